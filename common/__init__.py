@@ -1,0 +1,1 @@
+"""Code shared by the ground server and the UAV nodes: scenario, SCMDP environment, reward."""

@@ -1,0 +1,157 @@
+"""Validated configuration models, loadable from JSON/TOML files and overridable by ``key=value``.
+
+``EnvConfig`` holds every constant of DESIGN.md §2 (the SCMDP task). Defaults reproduce the
+paper's setting where the paper gives one (step range (0.01, 2)); the others are documented
+choices of this project.
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from enum import StrEnum
+from pathlib import Path
+from typing import Any, TypeVar
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+
+class ConfigError(ValueError):
+    """An invalid configuration; the message names the field and the value."""
+
+
+class RewardMode(StrEnum):
+    """How a step is rewarded (DESIGN.md §2)."""
+
+    PATH = "path"  # eq. 12: discounted line integral of ρ plus the region impulse
+    POINTWISE = "pointwise"  # ρ(s') + region reward at s' (variants without SCMDP)
+
+
+class DiscountMode(StrEnum):
+    """How a step is discounted."""
+
+    STEP = "step"  # eq. 15: γ_k = γ0^(L/κ) with the travelled length L
+    FIXED = "fixed"  # a constant γ
+
+
+class StepMode(StrEnum):
+    """Whether the actor chooses the step length."""
+
+    VARIABLE = "variable"  # Δs from the first actor output, mapped to [Δs_min, Δs_max]
+    FIXED = "fixed"  # Δs = fixed_step; the first actor output is ignored
+
+
+class StrictModel(BaseModel):
+    """Base for config models: unknown keys are errors, assignments are validated."""
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, use_enum_values=False)
+
+
+class EnvConfig(StrictModel):
+    """Constants of the SCMDP task (DESIGN.md §2)."""
+
+    step_min: float = Field(0.01, gt=0, description="Δs_min > 0 (Theorem 2 needs it). Paper: 0.01.")
+    step_max: float = Field(2.0, gt=0, description="Δs_max ≥ Δs_min. Paper: 2.")
+    gamma0: float = Field(0.99, gt=0, lt=1, description="Baseline discount γ0 ∈ (0, 1) of eq. 15.")
+    kappa: float = Field(
+        0.1, gt=0, description="Length scale κ of eq. 15: γ per unit length is γ0^(1/κ) ≈ 0.904."
+    )
+    c_rho: float = Field(1.0, ge=0, description="C_ρ of the density ρ(s) = −C_ρ‖s − g‖/D_ref.")
+    c_goal: float = Field(100.0, ge=0, description="C_goal: impulse on entering the goal.")
+    c_obs: float = Field(
+        100.0, ge=0, description="C_obs: penalty on entering an obstacle / leaving."
+    )
+    d_ref: float | None = Field(
+        None, gt=0, description="D_ref normaliser of ρ; None = the arena diagonal."
+    )
+    gamma_fixed: float = Field(0.99, gt=0, lt=1, description="γ of the fixed-discount variants.")
+    max_steps: int = Field(100, ge=1, description="Episode truncation (not terminal: bootstrap).")
+    reward_mode: RewardMode = Field(RewardMode.PATH, description="path (eq. 12) or pointwise.")
+    discount_mode: DiscountMode = Field(DiscountMode.STEP, description="step (eq. 15) or fixed.")
+    step_mode: StepMode = Field(StepMode.VARIABLE, description="variable or fixed step length.")
+    fixed_step: float = Field(0.6, gt=0, description="Δs of the fixed-step mode.")
+
+    @model_validator(mode="after")
+    def _check(self) -> EnvConfig:
+        if self.step_max < self.step_min:
+            raise ValueError(
+                f"step_max = {self.step_max} is below step_min = {self.step_min}: "
+                "need step_min ≤ step_max"
+            )
+        return self
+
+
+M = TypeVar("M", bound=BaseModel)
+
+
+def _format_error(model: type[BaseModel], err: ValidationError, source: str) -> str:
+    parts = []
+    for e in err.errors():
+        loc = ".".join(str(p) for p in e["loc"])
+        msg = e["msg"].removeprefix("Value error, ")
+        parts.append(f"{loc} = {e.get('input')!r}: {msg}" if loc else msg)
+    return f"{source}: invalid {model.__name__}: " + "; ".join(parts)
+
+
+def parse_overrides(pairs: list[str]) -> dict[str, Any]:
+    """Turn ``["a=1", "b.c=x"]`` into a nested dict; values stay strings for pydantic to coerce."""
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"override {pair!r} is not of the form key=value")
+        node = out
+        *parents, leaf = key.strip().split(".")
+        for p in parents:
+            node = node.setdefault(p, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"override {pair!r} conflicts with another override of {p}")
+        node[leaf] = None if value.strip().lower() in ("none", "null") else value.strip()
+    return out
+
+
+def _deep_update(base: dict[str, Any], new: dict[str, Any]) -> dict[str, Any]:
+    merged = dict(base)
+    for k, v in new.items():
+        merged[k] = (
+            _deep_update(merged[k], v)
+            if isinstance(v, dict) and isinstance(merged.get(k), dict)
+            else v
+        )
+    return merged
+
+
+def read_config_file(path: str | Path) -> dict[str, Any]:
+    """Read a JSON or TOML file into a dict."""
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"{p}: no such config file")
+    text = p.read_text(encoding="utf-8")
+    try:
+        data = tomllib.loads(text) if p.suffix.lower() == ".toml" else json.loads(text)
+    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as err:
+        raise ConfigError(f"{p}: cannot parse: {err}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{p}: the top level must be an object")
+    return data
+
+
+def build_config(
+    model: type[M],
+    path: str | Path | None = None,
+    overrides: list[str] | None = None,
+    base: dict[str, Any] | None = None,
+) -> M:
+    """Build ``model`` from ``base``, then a file, then ``key=value`` overrides (last wins)."""
+    data: dict[str, Any] = dict(base or {})
+    source = "config"
+    if path is not None:
+        data = _deep_update(data, read_config_file(path))
+        source = str(path)
+    if overrides:
+        data = _deep_update(data, parse_overrides(overrides))
+        source = f"{source} + overrides"
+    try:
+        return model.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(_format_error(model, err, source)) from None

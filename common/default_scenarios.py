@@ -1,0 +1,86 @@
+"""Built-in scenarios in the paper's spirit (Section IV.A): 11 ball obstacles, one goal ball,
+100 UAV start points, meant for the step range (0.01, 2).
+
+The obstacles leave passages of 0.3–1.5 units in a 10-unit arena, so a 2-unit step is coarse
+compared with the gaps (the situation where a variable step size pays off). Starts are drawn
+once from a fixed seed in the lower-left corner region, away from the goal in the opposite corner.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from common.scenario import Scenario
+
+_OBSTACLES_2D = [
+    ((3.2, 3.3), 0.7),
+    ((2.3, 5.6), 1.0),
+    ((5.4, 2.3), 1.0),
+    ((4.9, 5.0), 0.9),
+    ((2.0, 8.2), 0.8),
+    ((8.2, 2.0), 0.8),
+    ((7.2, 4.4), 0.9),
+    ((4.4, 7.4), 0.9),
+    ((6.9, 6.9), 0.8),
+    ((8.9, 6.4), 0.6),
+    ((6.4, 8.9), 0.6),
+]
+_GOAL_2D = ((8.9, 8.9), 0.5)
+
+_OBSTACLES_3D = [
+    ((3.3, 3.3, 3.3), 1.0),
+    ((2.4, 6.0, 3.0), 1.2),
+    ((6.0, 2.4, 3.0), 1.2),
+    ((3.0, 3.0, 6.6), 1.2),
+    ((5.2, 5.2, 5.0), 1.2),
+    ((7.4, 4.2, 6.6), 1.1),
+    ((4.2, 7.4, 6.6), 1.1),
+    ((6.6, 6.6, 2.6), 1.1),
+    ((7.4, 7.4, 7.4), 0.9),
+    ((8.8, 5.6, 8.8), 0.7),
+    ((5.6, 8.8, 8.8), 0.7),
+]
+_GOAL_3D = ((8.9, 8.9, 8.9), 0.6)
+
+
+def _draw_starts(
+    dim: int, obstacles: list, n: int, low: float, high: float, margin: float, seed: int
+) -> list[list[float]]:
+    rng = np.random.default_rng(seed)
+    centers = np.array([c for c, _ in obstacles])
+    radii = np.array([r for _, r in obstacles])
+    starts: list[list[float]] = []
+    while len(starts) < n:
+        p = rng.uniform(low, high, size=dim)
+        if np.all(np.linalg.norm(centers - p, axis=1) > radii + margin):
+            starts.append([round(float(v), 4) for v in p])
+    return starts
+
+
+def _build(name: str, dim: int, obstacles: list, goal: tuple, n_starts: int) -> Scenario:
+    return Scenario(
+        name=name,
+        dim=dim,
+        bounds=[(0.0, 10.0)] * dim,
+        obstacles=[{"center": list(c), "radius": r} for c, r in obstacles],
+        goal={"center": list(goal[0]), "radius": goal[1]},
+        starts=_draw_starts(dim, obstacles, n_starts, 0.3, 3.2, 0.15, seed=2024 + dim),
+    )
+
+
+def default_2d(n_starts: int = 100) -> Scenario:
+    """The default 2-D map: 10×10 arena, 11 discs, goal disc in the far corner, 100 starts."""
+    return _build("default-2d", 2, _OBSTACLES_2D, _GOAL_2D, n_starts)
+
+
+def default_3d(n_starts: int = 100) -> Scenario:
+    """The 3-D counterpart: 10×10×10 arena, 11 spheres, goal sphere in the far corner."""
+    return _build("default-3d", 3, _OBSTACLES_3D, _GOAL_3D, n_starts)
+
+
+BUILTIN_SCENARIOS: dict[str, Callable[[], Scenario]] = {
+    "default-2d": default_2d,
+    "default-3d": default_3d,
+}

@@ -1,0 +1,40 @@
+"""Record types that flow between stages, defined once (NamedTuples with fixed fields)."""
+
+from __future__ import annotations
+
+from enum import IntEnum
+from typing import NamedTuple
+
+import numpy as np
+
+
+class Outcome(IntEnum):
+    """How a step (or an episode) ended. ``label`` is the FORMATS.md spelling."""
+
+    MOVED = 0  # the step ran its full length in free space
+    GOAL = 1
+    COLLISION = 2
+    OUT_OF_BOUNDS = 3
+    MAX_STEPS = 4  # episode truncation: not terminal, bootstrap through it
+
+    @property
+    def label(self) -> str:
+        return "moved" if self is Outcome.MOVED else self.name.lower()
+
+    @classmethod
+    def from_label(cls, label: str) -> Outcome:
+        return cls.MOVED if label == "moved" else cls[label.upper()]
+
+
+TERMINAL_OUTCOMES = (Outcome.GOAL, Outcome.COLLISION, Outcome.OUT_OF_BOUNDS)
+
+
+class StepResult(NamedTuple):
+    """One batched environment step for N UAVs (or N graph edges)."""
+
+    next_state: np.ndarray  # (N, d) float64, the cut end point
+    reward: np.ndarray  # (N,) float64
+    discount: np.ndarray  # (N,) float64, γ_k of this step
+    terminal: np.ndarray  # (N,) bool: goal, collision or out of bounds
+    outcome: np.ndarray  # (N,) int8 Outcome values
+    length: np.ndarray  # (N,) float64, travelled (cut) length

@@ -1,0 +1,45 @@
+#!/usr/bin/env bash
+# One entry point for people and CI: sets up .venv (idempotent), then runs a job.
+#   ./dev.sh demo [ARGS]   set up, then run the main job (see README)
+#   ./dev.sh test [ARGS]   set up, then lint (ruff) and run the test suite (pytest ARGS)
+#   ./dev.sh setup         only set up
+set -euo pipefail
+cd "$(dirname "$0")"
+VENV="${RVSDRL_VENV:-.venv}"
+PYTHON="${PYTHON:-python3}"
+
+setup() {
+  if [ ! -x "$VENV/bin/python" ]; then
+    "$PYTHON" -m venv "$VENV"
+  fi
+  local stamp="$VENV/.rvsdrl-setup" want
+  want="$(cat pyproject.toml dev.sh | sha256sum | cut -c1-16)"
+  if [ "$(cat "$stamp" 2>/dev/null || true)" != "$want" ]; then
+    echo "setting up $VENV (first run: about a minute)" >&2
+    "$VENV/bin/python" -m pip install -q --upgrade pip
+    # The CPU build of torch first: a bare 'torch' requirement would pull a multi-GB CUDA build.
+    "$VENV/bin/python" -m pip install -q "torch==2.13.0"
+    "$VENV/bin/python" -m pip install -q -e ".[dev]"
+    echo "$want" >"$stamp"
+  fi
+}
+
+cmd="${1:-help}"
+shift || true
+case "$cmd" in
+  setup) setup ;;
+  demo)
+    setup
+    exec "$VENV/bin/rvsdrl" demo "$@"
+    ;;
+  test)
+    setup
+    "$VENV/bin/ruff" check .
+    "$VENV/bin/ruff" format --check .
+    exec "$VENV/bin/python" -m pytest "$@"
+    ;;
+  *)
+    sed -n '2,6p' "$0"
+    exit 2
+    ;;
+esac

@@ -1,0 +1,1 @@
+"""The ground server: map, RRG, common training stage, serving over Zenoh."""

@@ -1,0 +1,195 @@
+"""``rvsdrl``: thin typer commands over plain functions (each command parses and delegates)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from common.config import ConfigError, EnvConfig, build_config
+from common.scenario import Scenario, ScenarioError, load_scenario, save_scenario
+
+app = typer.Typer(help=__doc__, no_args_is_help=True, add_completion=False)
+scenario_app = typer.Typer(help="Check, draw and export scenario files.", no_args_is_help=True)
+app.add_typer(scenario_app, name="scenario")
+console = Console()
+err_console = Console(stderr=True)
+
+ScenarioArg = Annotated[
+    str, typer.Argument(help="Scenario JSON/TOML file, or a built-in name: default-2d, default-3d.")
+]
+ScenarioOpt = Annotated[
+    str,
+    typer.Option(
+        "--scenario", "-s", help="Scenario file or built-in name (default-2d, default-3d)."
+    ),
+]
+ConfigOpt = Annotated[
+    Path | None,
+    typer.Option("--config", "-c", help="Config file (JSON or TOML) with EnvConfig keys."),
+]
+SetOpt = Annotated[
+    list[str] | None,
+    typer.Option("--set", help="Override one config key, e.g. --set gamma0=0.98 (repeatable)."),
+]
+
+
+def fail(message: str) -> typer.Exit:
+    """Print an error on stderr and return the exit (code 2) for the caller to raise."""
+    err_console.print(f"[bold red]error:[/] {message}", highlight=False)
+    return typer.Exit(code=2)
+
+
+def get_scenario(name: str) -> Scenario:
+    try:
+        return load_scenario(name)
+    except ScenarioError as err:
+        raise fail(str(err)) from None
+
+
+def get_env_config(path: Path | None, overrides: list[str] | None) -> EnvConfig:
+    try:
+        return build_config(EnvConfig, path, overrides)
+    except ConfigError as err:
+        raise fail(str(err)) from None
+
+
+def scenario_summary(sc: Scenario) -> Table:
+    """A one-screen rich table describing a scenario."""
+    from common.reward import path_return
+
+    table = Table(title=f"scenario {sc.name or ''}", show_header=False)
+    table.add_row("dim", str(sc.dim))
+    table.add_row("bounds", "  ".join(f"[{lo:g}, {hi:g}]" for lo, hi in sc.bounds))
+    table.add_row("obstacles", f"{len(sc.obstacles)} balls, radii {_range(sc.obstacle_radii)}")
+    table.add_row("goal", f"centre {sc.goal.center}, radius {sc.goal.radius:g}")
+    table.add_row("starts", f"{len(sc.starts)} UAVs")
+    d_goal = np.linalg.norm(sc.start_points - sc.goal_center, axis=1)
+    table.add_row("start → goal", f"straight-line distance {_range(d_goal)}")
+    blocked = sum(
+        path_return(np.stack([p, sc.goal_center]), sc, EnvConfig()).outcome.label != "goal"
+        for p in sc.start_points
+    )
+    table.add_row(
+        "blocked", f"{blocked} of {len(sc.starts)} straight lines to the goal hit something"
+    )
+    free = sc.free_volume_estimate(50_000)
+    table.add_row("free volume", f"{free:.3g} of {np.prod(sc.high - sc.low):.3g} (Monte Carlo)")
+    return table
+
+
+def _range(v: np.ndarray) -> str:
+    return "—" if len(v) == 0 else f"{v.min():.3g} – {v.max():.3g}"
+
+
+@scenario_app.command("check")
+def scenario_check(file: ScenarioArg) -> None:
+    """Validate a scenario against FORMATS.md and print a summary (exit code 2 on error)."""
+    console.print(scenario_summary(get_scenario(file)))
+
+
+@scenario_app.command("show")
+def scenario_show(
+    file: ScenarioArg,
+    out: Annotated[Path, typer.Option("--out", "-o", help="PNG file to write.")] = Path(
+        "scenario.png"
+    ),
+) -> None:
+    """Draw a scenario (obstacles, goal, starts) to a PNG file."""
+    from common.drawing import draw_scenario, new_axes, save_figure
+
+    sc = get_scenario(file)
+    fig, ax = new_axes(sc)
+    draw_scenario(ax, sc)
+    ax.set_title(sc.name or str(file))
+    console.print(f"wrote {save_figure(fig, out)}")
+
+
+@scenario_app.command("export")
+def scenario_export(
+    name: ScenarioArg,
+    out: Annotated[Path, typer.Argument(help="JSON file to write.")],
+) -> None:
+    """Write a scenario (e.g. a built-in one) as a FORMATS.md JSON file."""
+    save_scenario(get_scenario(name), out)
+    console.print(f"wrote {out}")
+
+
+@app.command()
+def rollout(
+    scenario: ScenarioOpt = "default-2d",
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder for rollout.png.")] = Path(
+        "runs/rollout"
+    ),
+    policy: Annotated[
+        str, typer.Option(help="random: uniform actions; straight: longest step towards the goal.")
+    ] = "random",
+    seed: Annotated[int, typer.Option(help="Seed of the random policy.")] = 0,
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
+) -> None:
+    """Roll out a scripted policy from every start; print outcomes and draw the paths."""
+    from common.drawing import draw_paths, draw_scenario, new_axes, save_figure
+    from rvsdrl.rollout import outcome_counts, random_policy, straight_policy
+    from rvsdrl.rollout import rollout as run_rollout
+
+    sc = get_scenario(scenario)
+    cfg = get_env_config(config, set_)
+    if policy == "random":
+        pol = random_policy(sc.dim, np.random.default_rng(seed))
+    elif policy == "straight":
+        pol = straight_policy(sc, cfg)
+    else:
+        raise fail(f"--policy = {policy!r}: use random or straight")
+    res = run_rollout(sc, cfg, pol)
+    table = Table(title=f"{policy} policy on {sc.name}")
+    for k in ("UAVs", *outcome_counts(res.outcomes), "mean return", "mean length", "mean steps"):
+        table.add_column(k, justify="right")
+    counts = outcome_counts(res.outcomes)
+    table.add_row(
+        str(len(res.paths)), *map(str, counts.values()), f"{res.returns.mean():.3f}",
+        f"{res.lengths.mean():.3f}", f"{res.steps.mean():.1f}",
+    )  # fmt: skip
+    console.print(table)
+    if sc.dim <= 3:
+        fig, ax = new_axes(sc)
+        draw_scenario(ax, sc)
+        draw_paths(ax, res.paths)
+        ax.set_title(f"{policy} policy: {counts['goal']} of {len(res.paths)} reach the goal")
+        console.print(f"wrote {save_figure(fig, out / 'rollout.png')}")
+
+
+@app.command()
+def demo(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder for the pictures.")] = Path(
+        "runs/demo"
+    ),
+) -> None:
+    """The main job at this stage: draw both default maps and roll out scripted policies."""
+    for name in ("default-2d", "default-3d"):
+        scenario_check(name)
+        scenario_show(name, out / f"{name}.png")
+    rollout(
+        scenario="default-2d", out=out / "random", policy="random", seed=0, config=None, set_=None
+    )
+    rollout(
+        scenario="default-2d",
+        out=out / "straight",
+        policy="straight",
+        seed=0,
+        config=None,
+        set_=None,
+    )
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app()
+
+
+if __name__ == "__main__":
+    main()

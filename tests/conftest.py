@@ -1,0 +1,41 @@
+"""Shared test helpers: random scenarios in any dimension."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from common.scenario import Scenario
+
+
+def random_scenario(rng: np.random.Generator, dim: int, n_obstacles: int = 8) -> Scenario:
+    """A random valid scenario in [0, 10]^dim with ball obstacles, a goal and 5 starts."""
+    low, high = 0.0, 10.0
+    goal_r = rng.uniform(0.3, 1.0)
+    goal_c = rng.uniform(low + goal_r, high - goal_r, size=dim)
+    obstacles = []
+    while len(obstacles) < n_obstacles:
+        r = rng.uniform(0.2, 1.5)
+        c = rng.uniform(low, high, size=dim)
+        if np.linalg.norm(c - goal_c) > r + goal_r + 0.1:
+            obstacles.append({"center": c.tolist(), "radius": float(r)})
+    starts = []
+    while len(starts) < 5:
+        p = rng.uniform(low, high, size=dim)
+        free = all(
+            np.linalg.norm(p - np.array(o["center"])) > o["radius"] + 0.05 for o in obstacles
+        )
+        if free and np.linalg.norm(p - goal_c) > goal_r + 0.05:
+            starts.append(p.tolist())
+    return Scenario(
+        dim=dim,
+        bounds=[(low, high)] * dim,
+        obstacles=obstacles,
+        goal={"center": goal_c.tolist(), "radius": float(goal_r)},
+        starts=starts,
+    )
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(12345)

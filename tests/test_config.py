@@ -1,0 +1,58 @@
+"""EnvConfig: documented defaults, validation naming the field, files and command-line overrides."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from common.config import ConfigError, DiscountMode, EnvConfig, RewardMode, StepMode, build_config
+
+
+def test_defaults_reproduce_the_paper_step_range() -> None:
+    cfg = EnvConfig()
+    assert (cfg.step_min, cfg.step_max) == (0.01, 2.0)
+    assert cfg.reward_mode is RewardMode.PATH and cfg.discount_mode is DiscountMode.STEP
+    assert cfg.step_mode is StepMode.VARIABLE
+    for name, field in EnvConfig.model_fields.items():
+        assert field.description, f"{name} has no description"
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        (["step_min=0"], r"step_min = '0': Input should be greater than 0"),
+        (["gamma0=1"], r"gamma0 = '1': Input should be less than 1"),
+        (["gamma0=0"], r"gamma0 = '0': Input should be greater than 0"),
+        (["kappa=-1"], r"kappa = '-1'"),
+        (["step_min=3"], r"step_max = 2.0 is below step_min = 3.0"),
+        (["reward_mode=wavy"], r"reward_mode = 'wavy': Input should be 'path' or 'pointwise'"),
+        (["max_steps=0"], r"max_steps = '0'"),
+        (["no_such_key=1"], r"no_such_key = '1': Extra inputs are not permitted"),
+        (["gamma0"], r"override 'gamma0' is not of the form key=value"),
+    ],
+)
+def test_invalid_values_name_the_field_and_value(overrides: list[str], message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        build_config(EnvConfig, overrides=overrides)
+
+
+def test_file_then_overrides(tmp_path: Path) -> None:
+    (tmp_path / "c.json").write_text(json.dumps({"gamma0": 0.95, "kappa": 0.2}))
+    (tmp_path / "c.toml").write_text('gamma0 = 0.97\nreward_mode = "pointwise"\n')
+    cfg = build_config(EnvConfig, tmp_path / "c.json", ["kappa=0.3", "d_ref=none"])
+    assert (cfg.gamma0, cfg.kappa, cfg.d_ref) == (0.95, 0.3, None)
+    cfg = build_config(EnvConfig, tmp_path / "c.toml")
+    assert cfg.gamma0 == 0.97 and cfg.reward_mode is RewardMode.POINTWISE
+    with pytest.raises(ConfigError, match=r"missing.json: no such config file"):
+        build_config(EnvConfig, tmp_path / "missing.json")
+    (tmp_path / "bad.json").write_text(json.dumps({"gamma0": 2}))
+    with pytest.raises(ConfigError, match=r"bad.json: invalid EnvConfig: gamma0 = 2"):
+        build_config(EnvConfig, tmp_path / "bad.json")
+
+
+def test_assignment_is_validated() -> None:
+    cfg = EnvConfig()
+    with pytest.raises(ValueError, match="greater than 0"):
+        cfg.step_min = -1.0

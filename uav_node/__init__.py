@@ -1,0 +1,1 @@
+"""UAV nodes: decentralized training stage of one or many UAVs, reporting over Zenoh."""
