@@ -38,3 +38,22 @@ class StepResult(NamedTuple):
     terminal: np.ndarray  # (N,) bool: goal, collision or out of bounds
     outcome: np.ndarray  # (N,) int8 Outcome values
     length: np.ndarray  # (N,) float64, travelled (cut) length
+
+
+class Transitions(NamedTuple):
+    """A set of transitions (s, a, r, s', γ_k, terminal); leading shape (N,) or (K, B)."""
+
+    obs: np.ndarray  # (..., d) float32, normalised to [-1, 1]^d
+    action: np.ndarray  # (..., d+1) float32, actor space
+    reward: np.ndarray  # (...,) float32
+    next_obs: np.ndarray  # (..., d) float32
+    discount: np.ndarray  # (...,) float32, the per-transition γ_k (eq. 15, or the fixed γ)
+    terminal: np.ndarray  # (...,) bool: no bootstrap (goal, collision, out of bounds)
+
+
+class Batch(NamedTuple):
+    """A replay sample for K agents: transitions (K, B, ...), IS weights and buffer indices."""
+
+    data: Transitions
+    weight: np.ndarray  # (K, B) float32 importance-sampling weights (1 for uniform replay)
+    index: np.ndarray  # (K, B) int64 per-agent buffer indices, for the priority update

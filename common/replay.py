@@ -1,0 +1,305 @@
+"""Replay for K agents: one shared read-only common part plus each agent's own transitions.
+
+Rank-based prioritized experience replay (Schaul et al. 2016, arXiv:1511.05952; eq. 10 of the
+paper): ``P(t) = D_t^α / Σ_k D_k^α`` with ``D_t = 1/rank(t)`` by ``|δ|`` (rank 1 = largest),
+new transitions at the top, importance-sampling weights ``w = (N·P(t))^-β / max w`` with ``β``
+annealed linearly to 1. Uniform replay is the same class with ``prioritized=False``.
+
+Cost (N = one agent's buffer size, B = batch size):
+* sampling is stratified over B equal-mass segments of the rank distribution (Schaul §3.3):
+  a binary search in the cumulative table of ``i^-α`` per sample, O(B log N), for all agents
+  in one vectorised call;
+* a priority update writes B values, O(B); the updated transitions keep their previous rank
+  (they are "stale") until the next re-rank;
+* a re-rank of one agent merges its stale and new transitions (sorted, O(U log U)) into the
+  still-sorted rest (O(N)). It runs when the stale and new transitions reach ``rerank_fraction``
+  of the buffer, i.e. after ≥ rerank_fraction·N/B updates: amortised O(B·log N / fraction) per
+  batch, sub-linear in N, and at most that fraction of ranks is ever out of date (Schaul et al.
+  themselves rank with an approximately sorted heap).
+
+Agent ``k``'s buffer index ``i`` is the common transition ``i`` for ``i < n_common`` and its own
+``i − n_common``-th transition after that. ``B_j ← B`` of Algorithm 1 thus costs no copy.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from common.types import Batch, Transitions
+
+_FIELDS = Transitions._fields
+
+
+class TransitionStore:
+    """Append-only columnar storage of transitions (capacity doubles as needed)."""
+
+    def __init__(self, obs_dim: int, act_dim: int, capacity: int = 1024) -> None:
+        self.obs_dim, self.act_dim = obs_dim, act_dim
+        self.size = 0
+        self._arrays = self._alloc(max(capacity, 1))
+
+    def _alloc(self, cap: int) -> dict[str, np.ndarray]:
+        d, a = self.obs_dim, self.act_dim
+        return {
+            "obs": np.zeros((cap, d), np.float32),
+            "action": np.zeros((cap, a), np.float32),
+            "reward": np.zeros(cap, np.float32),
+            "next_obs": np.zeros((cap, d), np.float32),
+            "discount": np.zeros(cap, np.float32),
+            "terminal": np.zeros(cap, bool),
+        }
+
+    @property
+    def capacity(self) -> int:
+        return len(self._arrays["reward"])
+
+    def append(self, t: Transitions) -> np.ndarray:
+        """Append N transitions; return their indices."""
+        n = len(t.reward)
+        if self.size + n > self.capacity:
+            new = self._alloc(max(2 * self.capacity, self.size + n))
+            for k, arr in self._arrays.items():
+                new[k][: self.size] = arr[: self.size]
+            self._arrays = new
+        for k, v in zip(_FIELDS, t, strict=True):
+            self._arrays[k][self.size : self.size + n] = v
+        idx = np.arange(self.size, self.size + n)
+        self.size += n
+        return idx
+
+    def get(self, index: np.ndarray) -> Transitions:
+        """Gather transitions at ``index`` (any shape)."""
+        return Transitions(*(self._arrays[k][index] for k in _FIELDS))
+
+    def view(self) -> Transitions:
+        """All stored transitions (views, no copy)."""
+        return Transitions(*(self._arrays[k][: self.size] for k in _FIELDS))
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        return {k: v[: self.size].copy() for k, v in self._arrays.items()}
+
+    @classmethod
+    def from_state_dict(cls, state: dict[str, np.ndarray]) -> TransitionStore:
+        n, d = state["obs"].shape
+        store = cls(d, state["action"].shape[1], n)
+        store.append(Transitions(*(state[k] for k in _FIELDS)))
+        return store
+
+
+@njit(cache=True)
+def _rerank(order, n_sorted, prio, stale, fresh, n_fresh, size):
+    """Merge stale and new transitions into the sorted order (descending priority)."""
+    keep = np.empty(n_sorted, np.int64)
+    nk = 0
+    for j in range(n_sorted):
+        if not stale[order[j]]:
+            keep[nk] = order[j]
+            nk += 1
+    moved = np.empty(size - nk, np.int64)
+    nm = 0
+    for j in range(n_sorted):
+        if stale[order[j]]:
+            moved[nm] = order[j]
+            nm += 1
+    for j in range(n_fresh - 1, -1, -1):  # most recent first among equal (top) priorities
+        moved[nm] = fresh[j]
+        nm += 1
+    moved = moved[:nm]
+    moved = moved[np.argsort(-prio[moved], kind="mergesort")]
+    a = b = out = 0
+    while a < nk or b < nm:
+        if b >= nm or (a < nk and prio[keep[a]] >= prio[moved[b]]):
+            order[out] = keep[a]
+            a += 1
+        else:
+            order[out] = moved[b]
+            b += 1
+        out += 1
+    for j in range(size):
+        stale[j] = False
+    return out
+
+
+class SwarmReplay:
+    """Replay of K agents over a shared common store; each agent has its own priorities."""
+
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        n_agents: int = 1,
+        common: TransitionStore | None = None,
+        prioritized: bool = True,
+        alpha: float = 0.7,
+        beta0: float = 0.5,
+        beta_steps: int = 100_000,
+        rerank_fraction: float = 0.1,
+    ) -> None:
+        self.k = n_agents
+        self.store = common if common is not None else TransitionStore(obs_dim, act_dim)
+        self.n_common = self.store.size
+        self.prioritized, self.alpha = prioritized, alpha
+        self.beta0, self.beta_steps, self.rerank_fraction = beta0, beta_steps, rerank_fraction
+        self.samples_drawn = 0
+        cap = max(2 * self.n_common, 1024)
+        self.size = np.full(n_agents, self.n_common, np.int64)
+        self.own = np.zeros((n_agents, max(cap - self.n_common, 16)), np.int64)  # local → store
+        self.prio = np.full((n_agents, cap), np.inf, np.float32)  # |δ|, inf = never replayed
+        self.order = np.zeros((n_agents, cap), np.int64)
+        self.n_sorted = np.zeros(n_agents, np.int64)
+        self.fresh = np.zeros((n_agents, cap), np.int64)
+        self.n_fresh = np.zeros(n_agents, np.int64)
+        self.stale = np.zeros((n_agents, cap), bool)
+        self.n_stale = np.zeros(n_agents, np.int64)
+        # the common transitions start as "new" for every agent: all at the top, in store order
+        self.fresh[:, : self.n_common] = np.arange(self.n_common)[::-1]
+        self.n_fresh[:] = self.n_common
+        self._cum = np.zeros(1)
+        self._grow_cum(cap)
+
+    # ----------------------------------------------------------------- growth
+    def _grow_cum(self, n: int) -> None:
+        """Cumulative table C[i] = Σ_{j ≤ i} j^-α (C[0] = 0), the rank distribution's CDF."""
+        if len(self._cum) <= n:
+            ranks = np.arange(1, 2 * n + 2, dtype=np.float64)
+            self._cum = np.concatenate([[0.0], np.cumsum(ranks**-self.alpha)])
+
+    def _grow_agents(self, need: int) -> None:
+        cap = self.prio.shape[1]
+        if need <= cap:
+            return
+        new_cap = max(2 * cap, need)
+
+        def widen(a: np.ndarray, fill) -> np.ndarray:
+            out = np.full((self.k, new_cap), fill, a.dtype)
+            out[:, :cap] = a
+            return out
+
+        self.prio = widen(self.prio, np.inf)
+        self.order, self.fresh = widen(self.order, 0), widen(self.fresh, 0)
+        self.stale = widen(self.stale, False)
+        self._grow_cum(new_cap)
+
+    # ------------------------------------------------------------------- add
+    def add(self, agent: np.ndarray, t: Transitions) -> None:
+        """Append transitions; ``agent[i]`` (N,) is the agent whose own buffer gets row i."""
+        agent = np.asarray(agent, np.int64)
+        idx = self.store.append(t)
+        counts = np.bincount(agent, minlength=self.k)
+        self._grow_agents(int((self.size + counts).max()))
+        own_need = int((self.size + counts).max()) - self.n_common
+        if own_need > self.own.shape[1]:
+            own = np.zeros((self.k, max(2 * self.own.shape[1], own_need)), np.int64)
+            own[:, : self.own.shape[1]] = self.own
+            self.own = own
+        # position of each row among its agent's new rows, in order
+        order = np.argsort(agent, kind="stable")
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        rank_in_agent = np.empty(len(agent), np.int64)
+        rank_in_agent[order] = np.arange(len(agent)) - np.repeat(starts, counts)
+        local = self.size[agent] + rank_in_agent
+        self.own[agent, local - self.n_common] = idx
+        self.prio[agent, local] = np.inf
+        f = self.n_fresh[agent] + rank_in_agent
+        self.fresh[agent, f] = local
+        self.n_fresh += counts
+        self.size += counts
+
+    # ---------------------------------------------------------------- sample
+    @property
+    def beta(self) -> float:
+        return self.beta0 + (1.0 - self.beta0) * min(1.0, self.samples_drawn / self.beta_steps)
+
+    def probabilities(self, agent: int = 0) -> np.ndarray:
+        """P(t) of eq. 10 for each local index of ``agent`` (uniform when not prioritized)."""
+        n = int(self.size[agent])
+        p = np.zeros(n)
+        if not self.prioritized:
+            p[:] = 1.0 / n
+            return p
+        ranked = self.ranked(agent)
+        p[ranked] = np.arange(1, n + 1, dtype=np.float64) ** -self.alpha / self._cum[n]
+        return p
+
+    def ranked(self, agent: int = 0) -> np.ndarray:
+        """Local indices of ``agent`` in rank order (rank 1 first), as sampling sees them."""
+        f = int(self.n_fresh[agent])
+        return np.concatenate([self.fresh[agent, :f][::-1], self.order[agent, : self.n_sorted[agent]]])
+
+    def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
+        """B transitions per agent (stratified over ranks by eq. 10, or uniform)."""
+        k, n = self.k, self.size
+        if (n == 0).any():
+            raise ValueError("cannot sample: an agent's replay buffer is empty")
+        rows = np.arange(k)[:, None]
+        if self.prioritized:
+            u = (np.arange(batch_size) + rng.random((k, batch_size))) / batch_size
+            target = u * self._cum[n][:, None]
+            rank = np.searchsorted(self._cum, target, side="left") - 1  # 0-based rank
+            rank = np.clip(rank, 0, n[:, None] - 1)
+            f = self.n_fresh[:, None]
+            in_fresh = rank < f
+            local = np.where(
+                in_fresh,
+                self.fresh[rows, np.clip(f - 1 - rank, 0, None)],
+                self.order[rows, np.clip(rank - f, 0, None)],
+            )
+            beta = self.beta
+            p = (rank + 1.0) ** -self.alpha / self._cum[n][:, None]
+            p_min = n.astype(np.float64) ** -self.alpha / self._cum[n]
+            weight = ((n[:, None] * p) ** -beta / (n * p_min)[:, None] ** -beta).astype(np.float32)
+        else:
+            local = (rng.random((k, batch_size)) * n[:, None]).astype(np.int64)
+            weight = np.ones((k, batch_size), np.float32)
+        self.samples_drawn += 1
+        own = np.clip(local - self.n_common, 0, None)
+        store_idx = np.where(local < self.n_common, local, self.own[rows, own])
+        return Batch(self.store.get(store_idx), weight, local)
+
+    def update_priorities(self, index: np.ndarray, td_error: np.ndarray) -> None:
+        """Set |δ| of the sampled transitions (K, B); re-rank agents whose ranks grew stale."""
+        if not self.prioritized:
+            return
+        rows = np.broadcast_to(np.arange(self.k)[:, None], index.shape)
+        newly = ~self.stale[rows, index]
+        cap = self.prio.shape[1]
+        keys = np.unique((rows * cap + index)[newly])  # duplicates within a batch count once
+        self.n_stale += np.bincount(keys // cap, minlength=self.k)
+        self.stale[rows, index] = True
+        self.prio[rows, index] = np.abs(td_error).astype(np.float32)
+        due = self.n_stale + self.n_fresh >= np.maximum(self.rerank_fraction * self.size, 1)
+        for a in np.flatnonzero(due):
+            self.rerank(int(a))
+
+    def rerank(self, agent: int) -> None:
+        """Sort ``agent``'s ranks by current priorities (merge of stale/new into the rest)."""
+        n = int(self.size[agent])
+        self.n_sorted[agent] = _rerank(
+            self.order[agent], int(self.n_sorted[agent]), self.prio[agent], self.stale[agent],
+            self.fresh[agent], int(self.n_fresh[agent]), n,
+        )  # fmt: skip
+        self.n_fresh[agent] = 0
+        self.n_stale[agent] = 0
+
+    # --------------------------------------------------------------- persist
+    _STATE = ("size", "own", "prio", "order", "n_sorted", "fresh", "n_fresh", "stale", "n_stale")
+
+    def state_dict(self, include_store: bool = True) -> dict[str, np.ndarray]:
+        """Everything needed to continue bit-identically (arrays only)."""
+        state = {f"replay.{k}": getattr(self, k).copy() for k in self._STATE}
+        state["replay.meta"] = np.array([self.n_common, self.samples_drawn], np.int64)
+        if include_store:
+            state |= {f"store.{k}": v for k, v in self.store.state_dict().items()}
+        return state
+
+    def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
+        if "store.obs" in state:
+            self.store = TransitionStore.from_state_dict(
+                {k.removeprefix("store."): v for k, v in state.items() if k.startswith("store.")}
+            )
+        for k in self._STATE:
+            setattr(self, k, np.array(state[f"replay.{k}"]))
+        self.k = len(self.size)
+        self.n_common, self.samples_drawn = (int(v) for v in state["replay.meta"])
+        self._grow_cum(self.prio.shape[1])

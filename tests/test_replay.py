@@ -1,0 +1,135 @@
+"""Replay: eq. 10 rank-based sampling frequencies, IS weights, priorities, persistence."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import chisquare
+
+from common.replay import SwarmReplay, TransitionStore
+from common.types import Transitions
+
+
+def fake(n: int, rng: np.random.Generator, d: int = 2) -> Transitions:
+    return Transitions(
+        rng.normal(size=(n, d)).astype(np.float32), rng.normal(size=(n, d + 1)).astype(np.float32),
+        rng.normal(size=n).astype(np.float32), rng.normal(size=(n, d)).astype(np.float32),
+        rng.uniform(0.8, 1, n).astype(np.float32), rng.random(n) < 0.1,
+    )  # fmt: skip
+
+
+def primed(n: int, alpha: float, rng, k: int = 1) -> tuple[SwarmReplay, np.ndarray]:
+    """A buffer whose n transitions all have known distinct priorities, freshly ranked."""
+    store = TransitionStore(2, 3)
+    store.append(fake(n, rng))
+    rep = SwarmReplay(2, 3, n_agents=k, common=store, alpha=alpha, rerank_fraction=10.0)
+    td = rng.exponential(size=(k, n))
+    rep.update_priorities(np.tile(np.arange(n), (k, 1)), td)
+    for a in range(k):
+        rep.rerank(a)
+    return rep, td
+
+
+def test_sampling_frequencies_follow_eq10(rng) -> None:
+    n, alpha, batches, bsz = 200, 0.7, 4000, 64
+    rep, td = primed(n, alpha, rng)
+    counts = np.zeros(n)
+    for _ in range(batches):
+        b = rep.sample(bsz, rng)
+        np.add.at(counts, b.index[0], 1)
+    rank = np.empty(n, int)
+    rank[np.argsort(-td[0])] = np.arange(1, n + 1)  # rank 1 = largest |δ|
+    p = rank.astype(float) ** -alpha
+    p /= p.sum()
+    np.testing.assert_allclose(rep.probabilities(0), p, rtol=1e-12)
+    expected = p * batches * bsz
+    # stratified sampling is less noisy than multinomial, so a chi-square test is conservative
+    assert chisquare(counts, expected).pvalue > 0.01
+    # and clearly rejects the wrong exponent
+    wrong = rank.astype(float) ** -(alpha + 0.2)
+    assert chisquare(counts, wrong / wrong.sum() * batches * bsz).pvalue < 1e-6
+
+
+def test_importance_weights(rng) -> None:
+    n, alpha = 100, 0.6
+    rep, td = primed(n, alpha, rng)
+    rep.beta0, rep.beta_steps = 0.4, 10
+    b = rep.sample(32, rng)
+    p = rep.probabilities(0)[b.index[0]]
+    p_min = rep.probabilities(0).min()
+    np.testing.assert_allclose(b.weight[0], (n * p) ** -0.4 / (n * p_min) ** -0.4, rtol=1e-6)
+    assert b.weight.max() <= 1.0
+    for _ in range(20):
+        rep.sample(8, rng)
+    assert rep.beta == 1.0  # annealed to 1
+    b = rep.sample(32, rng)
+    np.testing.assert_allclose(b.weight[0], p_min / rep.probabilities(0)[b.index[0]], rtol=1e-6)
+
+
+def test_new_transitions_go_to_the_top_and_priorities_rerank(rng) -> None:
+    rep, td = primed(50, 0.7, rng)
+    rep.add(np.zeros(3, int), fake(3, rng))
+    top = rep.ranked(0)[:3]
+    assert sorted(top.tolist()) == [50, 51, 52]
+    assert top[0] == 52  # most recent first
+    # updating priorities then re-ranking gives exact descending order of |δ|
+    idx = np.arange(53)[None, :]
+    new_td = rng.exponential(size=(1, 53))
+    rep.update_priorities(idx, new_td)
+    rep.rerank(0)
+    np.testing.assert_array_equal(rep.ranked(0), np.argsort(-new_td[0], kind="stable"))
+
+
+def test_agents_share_the_common_part_but_not_priorities_or_own_data(rng) -> None:
+    store = TransitionStore(2, 3)
+    common = fake(10, rng)
+    store.append(common)
+    rep = SwarmReplay(2, 3, n_agents=3, common=store)
+    own = fake(4, rng)
+    rep.add(np.array([2, 0, 2, 2]), own)
+    assert rep.size.tolist() == [11, 10, 13]
+    b = rep.sample(64, rng)
+    for k in range(3):
+        seen = b.index[k]
+        assert seen.max() < rep.size[k]
+    # agent 2's own index 10..12 are rows 0, 2, 3 of `own`
+    got = rep.store.get(rep.own[2, :3])
+    np.testing.assert_array_equal(got.obs, own.obs[[0, 2, 3]])
+    rep.update_priorities(b.index, rng.normal(size=b.index.shape))
+    assert not np.array_equal(rep.prio[0, :10], rep.prio[1, :10])
+
+
+def test_uniform_replay_samples_uniformly(rng) -> None:
+    store = TransitionStore(2, 3)
+    store.append(fake(50, rng))
+    rep = SwarmReplay(2, 3, common=store, prioritized=False)
+    counts = np.zeros(50)
+    for _ in range(2000):
+        b = rep.sample(25, rng)
+        assert np.all(b.weight == 1)
+        np.add.at(counts, b.index[0], 1)
+    assert chisquare(counts).pvalue > 0.01
+
+
+def test_state_dict_round_trip_is_lossless(rng) -> None:
+    rep, _ = primed(40, 0.7, rng, k=2)
+    rep.add(np.array([0, 1, 1]), fake(3, rng))
+    rep.update_priorities(rep.sample(8, rng).index, rng.normal(size=(2, 8)))
+    state = rep.state_dict()
+    again = SwarmReplay(2, 3, n_agents=2, alpha=0.7, rerank_fraction=10.0)  # same settings
+    again.load_state_dict(state)
+    r1, r2 = np.random.default_rng(5), np.random.default_rng(5)
+    for _ in range(5):
+        b1, b2 = rep.sample(16, r1), again.sample(16, r2)
+        for x, y in zip(b1.data, b2.data, strict=True):
+            np.testing.assert_array_equal(x, y)
+        np.testing.assert_array_equal(b1.weight, b2.weight)
+        td = r1.normal(size=(2, 16))
+        r2.normal(size=(2, 16))
+        rep.update_priorities(b1.index, td)
+        again.update_priorities(b2.index, td)
+
+
+def test_empty_buffer_refuses_to_sample(rng) -> None:
+    with pytest.raises(ValueError, match="empty"):
+        SwarmReplay(2, 3).sample(4, rng)
