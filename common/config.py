@@ -155,3 +155,22 @@ def build_config(
         return model.model_validate(data)
     except ValidationError as err:
         raise ConfigError(_format_error(model, err, source)) from None
+
+
+class AgentConfig(StrictModel):
+    """DDPG (and its TD3 options) for an ensemble of K independent agents."""
+
+    hidden: list[int] = Field([64, 64], min_length=1, description="Hidden layer sizes of both nets.")
+    actor_lr: float = Field(1e-3, gt=0, description="Adam learning rate of the actor.")
+    critic_lr: float = Field(1e-3, gt=0, description="Adam learning rate of the critic.")
+    tau: float = Field(0.005, gt=0, le=1, description="Polyak factor of the target networks.")
+    batch_size: int = Field(256, ge=1, description="Transitions per update per agent (n_B).")
+    noise_std: float = Field(0.2, ge=0, description="Gaussian exploration noise (actor space).")
+    twin_critic: bool = Field(False, description="TD3: min of two critics in the target.")
+    target_noise: float = Field(0.0, ge=0, description="TD3 target policy smoothing std (0 = off).")
+    target_noise_clip: float = Field(0.5, ge=0, description="Clip of the target smoothing noise.")
+    actor_delay: int = Field(1, ge=1, description="Critic updates per actor update (TD3: 2).")
+    bc_weight: float = Field(
+        0.0, ge=0, description="TD3+BC behaviour term weight in the actor loss (0 = plain DDPG)."
+    )
+    device: str = Field("cpu", description="torch device: cpu or cuda.")

@@ -1,0 +1,196 @@
+"""DDPG as an ensemble of K independent agents updated in one batched call.
+
+Each agent has its own actor, critic, target networks and Adam state; their weights are stacked
+along a leading K axis and every layer is one ``torch.baddbmm``. Losses are summed over agents
+(each agent's loss is the mean over its own batch), so every agent receives exactly the
+gradient it would get alone, and Adam is elementwise: the ensemble gives the same parameters
+as K separate agents run one by one on the same batches. One agent is the ensemble with K = 1.
+
+Critic target (DESIGN.md §2): ``y = r + (1 − terminal)·γ_k·Q'(s', μ'(s'))`` with the stored
+per-transition ``γ_k``; the critic loss is importance-weighted for PER, and the update returns
+the TD errors for the caller to update priorities.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from typing import NamedTuple
+
+import numpy as np
+import torch
+from torch import nn
+
+from common.config import AgentConfig
+from common.types import Batch
+
+
+class StackedMLP(nn.Module):
+    """K independent MLPs with ReLU hidden layers; input (K, B, in) → output (K, B, out)."""
+
+    def __init__(self, k: int, sizes: list[int], out_tanh: bool, gen: torch.Generator) -> None:
+        super().__init__()
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for fan_in, fan_out in zip(sizes[:-1], sizes[1:], strict=True):
+            bound = 1.0 / math.sqrt(fan_in)  # torch.nn.Linear's default initialisation
+            w = (torch.rand(k, fan_in, fan_out, generator=gen) * 2 - 1) * bound
+            b = (torch.rand(k, 1, fan_out, generator=gen) * 2 - 1) * bound
+            self.weights.append(nn.Parameter(w))
+            self.biases.append(nn.Parameter(b))
+        self.out_tanh = out_tanh
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+            x = torch.baddbmm(b, x, w)
+            if i < last:
+                x = torch.relu(x)
+        return torch.tanh(x) if self.out_tanh else x
+
+
+class UpdateStats(NamedTuple):
+    """What one ensemble update reports, per agent."""
+
+    critic_loss: np.ndarray  # (K,)
+    actor_loss: np.ndarray  # (K,) nan when the actor was not updated (actor_delay)
+    q_mean: np.ndarray  # (K,) mean Q(s, a) of the batch
+    td_error: np.ndarray  # (K, B) δ = y − Q(s, a), for the priority update
+
+
+class EnsembleDDPG:
+    """K DDPG agents (optionally TD3-style) trained as one batched ensemble."""
+
+    def __init__(self, k: int, obs_dim: int, act_dim: int, config: AgentConfig, seed: int = 0):
+        self.k, self.obs_dim, self.act_dim, self.config = k, obs_dim, act_dim, config
+        self.device = torch.device(config.device)
+        gen = torch.Generator().manual_seed(seed)
+        h = list(config.hidden)
+        self.actor = StackedMLP(k, [obs_dim, *h, act_dim], True, gen).to(self.device)
+        n_critics = 2 if config.twin_critic else 1
+        self.critics = nn.ModuleList(
+            StackedMLP(k, [obs_dim + act_dim, *h, 1], False, gen) for _ in range(n_critics)
+        ).to(self.device)
+        self.actor_target = copy.deepcopy(self.actor)
+        self.critic_targets = copy.deepcopy(self.critics)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr)
+        self.critic_opt = torch.optim.Adam(self.critics.parameters(), lr=config.critic_lr)
+        self.noise_gen = torch.Generator(device=self.device).manual_seed(seed + 1)
+        self.updates = 0
+
+    # ---------------------------------------------------------------- acting
+    @torch.no_grad()
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Greedy actions μ(s) for observations (K, M, d) → (K, M, d+1)."""
+        x = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
+        return self.actor(x).cpu().numpy()
+
+    def explore(self, obs: np.ndarray, rng: np.random.Generator, std: float | None = None):
+        """μ(s) + Gaussian noise, clipped to the actor space."""
+        std = self.config.noise_std if std is None else std
+        a = self.act(obs)
+        return np.clip(a + rng.normal(0.0, std, size=a.shape), -1.0, 1.0).astype(np.float32)
+
+    @torch.no_grad()
+    def value(self, obs: np.ndarray) -> np.ndarray:
+        """V(s) = Q(s, μ(s)) for observations (K, M, d) → (K, M)."""
+        x = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
+        return self.critics[0](torch.cat([x, self.actor(x)], -1)).squeeze(-1).cpu().numpy()
+
+    # -------------------------------------------------------------- learning
+    def _tensor(self, a: np.ndarray) -> torch.Tensor:
+        return torch.as_tensor(a, device=self.device)
+
+    def update(self, batch: Batch) -> UpdateStats:
+        """One critic update (and actor + target update every ``actor_delay``) of all K agents."""
+        cfg = self.config
+        d = batch.data
+        obs, act = self._tensor(d.obs), self._tensor(d.action)
+        rew, nxt = self._tensor(d.reward), self._tensor(d.next_obs)
+        disc, term = self._tensor(d.discount), self._tensor(d.terminal)
+        weight = self._tensor(batch.weight)
+        with torch.no_grad():
+            next_act = self.actor_target(nxt)
+            if cfg.target_noise > 0:
+                noise = torch.randn(next_act.shape, generator=self.noise_gen, device=self.device)
+                noise = (noise * cfg.target_noise).clamp(-cfg.target_noise_clip, cfg.target_noise_clip)
+                next_act = (next_act + noise).clamp(-1.0, 1.0)
+            nxt_in = torch.cat([nxt, next_act], -1)
+            q_next = torch.stack([c(nxt_in).squeeze(-1) for c in self.critic_targets]).min(0).values
+            y = rew + (~term).float() * disc * q_next
+        sa = torch.cat([obs, act], -1)
+        qs = [c(sa).squeeze(-1) for c in self.critics]
+        td = y - qs[0]
+        per_agent = sum((weight * (q - y) ** 2).mean(1) for q in qs)
+        self.critic_opt.zero_grad(set_to_none=True)
+        per_agent.sum().backward()
+        self.critic_opt.step()
+
+        actor_loss = torch.full((self.k,), float("nan"))
+        self.updates += 1
+        if self.updates % cfg.actor_delay == 0:
+            pi = self.actor(obs)
+            q_pi = self.critics[0](torch.cat([obs, pi], -1)).squeeze(-1)
+            if cfg.bc_weight > 0:  # TD3+BC: normalised Q term plus behaviour cloning
+                scale = q_pi.abs().mean(1, keepdim=True).detach().clamp_min(1e-6)
+                loss_k = -(q_pi / scale).mean(1) + cfg.bc_weight * ((pi - act) ** 2).mean((1, 2))
+            else:
+                loss_k = -q_pi.mean(1)
+            self.actor_opt.zero_grad(set_to_none=True)
+            loss_k.sum().backward()
+            self.actor_opt.step()
+            actor_loss = loss_k.detach()
+            self._polyak()
+        return UpdateStats(
+            per_agent.detach().cpu().numpy(), actor_loss.cpu().numpy(),
+            qs[0].detach().mean(1).cpu().numpy(), td.detach().cpu().numpy(),
+        )  # fmt: skip
+
+    @torch.no_grad()
+    def _polyak(self) -> None:
+        """target ← (1 − τ)·target + τ·online, for the actor and every critic."""
+        tau = self.config.tau
+        pairs = [(self.actor_target, self.actor), (self.critic_targets, self.critics)]
+        for target, online in pairs:
+            torch._foreach_lerp_(list(target.parameters()), list(online.parameters()), tau)
+
+    # ----------------------------------------------------------- persistence
+    def state_dict(self) -> dict[str, torch.Tensor | dict]:
+        """Weights, targets and optimiser states (plain tensors: loads with weights_only)."""
+        return {
+            "actor": self.actor.state_dict(),
+            "critics": self.critics.state_dict(),
+            "actor_target": self.actor_target.state_dict(),
+            "critic_targets": self.critic_targets.state_dict(),
+            "actor_opt": self.actor_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "noise_gen": self.noise_gen.get_state(),
+            "updates": torch.tensor(self.updates),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.actor.load_state_dict(state["actor"])
+        self.critics.load_state_dict(state["critics"])
+        self.actor_target.load_state_dict(state["actor_target"])
+        self.critic_targets.load_state_dict(state["critic_targets"])
+        self.actor_opt.load_state_dict(state["actor_opt"])
+        self.critic_opt.load_state_dict(state["critic_opt"])
+        self.noise_gen.set_state(state["noise_gen"])
+        self.updates = int(state["updates"])
+
+    def replicate(self, k: int, seed: int = 0) -> EnsembleDDPG:
+        """A K-agent ensemble whose every member is a copy of agent 0 (Agent_j ← Agent_com)."""
+        new = EnsembleDDPG(k, self.obs_dim, self.act_dim, self.config, seed)
+        new.load_state_dict(_tile_state(self.state_dict(), self.k, k))
+        return new
+
+
+def _tile_state(state, k_old: int, k_new: int):
+    """Repeat agent 0 of every stacked tensor (leading dim k_old) k_new times."""
+    if isinstance(state, dict):
+        return {key: _tile_state(v, k_old, k_new) for key, v in state.items()}
+    if isinstance(state, list):
+        return [_tile_state(v, k_old, k_new) for v in state]
+    if isinstance(state, torch.Tensor) and state.dim() >= 2 and state.shape[0] == k_old:
+        return state[:1].repeat(k_new, *([1] * (state.dim() - 1))).clone()
+    return state

@@ -1,0 +1,89 @@
+"""Ensemble DDPG: K agents in one batched call equal K separate agents; the target is right."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from common.agent import EnsembleDDPG
+from common.config import AgentConfig
+from common.types import Batch, Transitions
+
+
+def random_batch(rng, k: int, b: int, d: int = 2) -> Batch:
+    t = Transitions(
+        rng.uniform(-1, 1, (k, b, d)).astype(np.float32), rng.uniform(-1, 1, (k, b, d + 1)).astype(np.float32),
+        rng.normal(size=(k, b)).astype(np.float32), rng.uniform(-1, 1, (k, b, d)).astype(np.float32),
+        rng.uniform(0.5, 1, (k, b)).astype(np.float32), rng.random((k, b)) < 0.2,
+    )  # fmt: skip
+    return Batch(t, rng.uniform(0.2, 1, (k, b)).astype(np.float32), np.zeros((k, b), np.int64))
+
+
+def take(batch: Batch, j: int) -> Batch:
+    return Batch(Transitions(*(x[j : j + 1] for x in batch.data)), batch.weight[j : j + 1], batch.index[j : j + 1])
+
+
+@pytest.mark.parametrize(
+    "cfg",
+    [AgentConfig(hidden=[32, 32]), AgentConfig(hidden=[16, 16], twin_critic=True, actor_delay=2, bc_weight=0.5)],
+    ids=["ddpg", "td3-bc"],
+)
+def test_ensemble_equals_separate_agents(cfg: AgentConfig, rng) -> None:
+    k = 4
+    ens = EnsembleDDPG(k, 2, 3, cfg, seed=3)
+    singles = []
+    for j in range(k):
+        one = EnsembleDDPG(1, 2, 3, cfg, seed=100 + j)
+        state = ens.state_dict()
+        one.load_state_dict(_slice(state, j, k) | {"noise_gen": one.noise_gen.get_state()})
+        singles.append(one)
+    for _ in range(6):
+        batch = random_batch(rng, k, 64)
+        stats = ens.update(batch)
+        for j, one in enumerate(singles):
+            s1 = one.update(take(batch, j))
+            np.testing.assert_allclose(s1.td_error[0], stats.td_error[j], rtol=1e-4, atol=1e-5)
+    for j, one in enumerate(singles):
+        for (name, p_ens), p_one in zip(ens.actor.named_parameters(), one.actor.parameters(), strict=True):
+            torch.testing.assert_close(p_ens[j : j + 1], p_one, rtol=1e-4, atol=1e-5, msg=name)
+        for p_ens, p_one in zip(ens.critics.parameters(), one.critics.parameters(), strict=True):
+            torch.testing.assert_close(p_ens[j : j + 1], p_one, rtol=1e-4, atol=1e-5)
+        for p_ens, p_one in zip(ens.critic_targets.parameters(), one.critic_targets.parameters(), strict=True):
+            torch.testing.assert_close(p_ens[j : j + 1], p_one, rtol=1e-4, atol=1e-5)
+
+
+def _slice(state, j: int, k: int):
+    if isinstance(state, dict):
+        return {key: _slice(v, j, k) for key, v in state.items()}
+    if isinstance(state, list):
+        return [_slice(v, j, k) for v in state]
+    if isinstance(state, torch.Tensor) and state.dim() >= 2 and state.shape[0] == k:
+        return state[j : j + 1].clone()
+    return state
+
+
+def test_critic_target_uses_per_transition_discount_and_terminal(rng) -> None:
+    cfg = AgentConfig(hidden=[8], critic_lr=1e-9, actor_lr=1e-9)
+    agent = EnsembleDDPG(1, 2, 3, cfg)
+    batch = random_batch(rng, 1, 32)
+    d = batch.data
+    with torch.no_grad():
+        nxt = torch.as_tensor(d.next_obs)
+        q_next = agent.critic_targets[0](torch.cat([nxt, agent.actor_target(nxt)], -1)).squeeze(-1).numpy()
+        q = agent.critics[0](torch.cat([torch.as_tensor(d.obs), torch.as_tensor(d.action)], -1)).squeeze(-1).numpy()
+    expected_td = d.reward + (~d.terminal) * d.discount * q_next - q
+    stats = agent.update(batch)
+    np.testing.assert_allclose(stats.td_error, expected_td, rtol=1e-5, atol=1e-6)
+
+
+def test_replicate_copies_the_common_agent(rng) -> None:
+    common = EnsembleDDPG(1, 3, 4, AgentConfig(hidden=[8, 8]), seed=1)
+    common.update(random_batch(rng, 1, 16, d=3))
+    swarm = common.replicate(5)
+    obs = rng.uniform(-1, 1, (1, 7, 3)).astype(np.float32)
+    a0 = common.act(obs)
+    a = swarm.act(np.repeat(obs, 5, axis=0))
+    np.testing.assert_allclose(a, np.repeat(a0, 5, axis=0), rtol=1e-6)
+    assert a.shape == (5, 7, 4)
+    assert np.all(np.abs(a) <= 1)
