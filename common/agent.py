@@ -14,6 +14,7 @@ the TD errors for the caller to update priorities.
 from __future__ import annotations
 
 import copy
+import itertools
 import math
 from typing import NamedTuple
 
@@ -32,7 +33,7 @@ class StackedMLP(nn.Module):
         super().__init__()
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
-        for fan_in, fan_out in zip(sizes[:-1], sizes[1:], strict=True):
+        for fan_in, fan_out in itertools.pairwise(sizes):
             bound = 1.0 / math.sqrt(fan_in)  # torch.nn.Linear's default initialisation
             w = (torch.rand(k, fan_in, fan_out, generator=gen) * 2 - 1) * bound
             b = (torch.rand(k, 1, fan_out, generator=gen) * 2 - 1) * bound
@@ -113,7 +114,9 @@ class EnsembleDDPG:
             next_act = self.actor_target(nxt)
             if cfg.target_noise > 0:
                 noise = torch.randn(next_act.shape, generator=self.noise_gen, device=self.device)
-                noise = (noise * cfg.target_noise).clamp(-cfg.target_noise_clip, cfg.target_noise_clip)
+                noise = (noise * cfg.target_noise).clamp(
+                    -cfg.target_noise_clip, cfg.target_noise_clip
+                )
                 next_act = (next_act + noise).clamp(-1.0, 1.0)
             nxt_in = torch.cat([nxt, next_act], -1)
             q_next = torch.stack([c(nxt_in).squeeze(-1) for c in self.critic_targets]).min(0).values

@@ -94,7 +94,7 @@ def _format_error(model: type[BaseModel], err: ValidationError, source: str) -> 
 
 
 def parse_overrides(pairs: list[str]) -> dict[str, Any]:
-    """Turn ``["a=1", "b.c=x"]`` into a nested dict; values stay strings for pydantic to coerce."""
+    """Turn ``["a=1", "b.c=x"]`` into a nested dict; scalar values stay text for pydantic to coerce."""
     out: dict[str, Any] = {}
     for pair in pairs:
         key, sep, value = pair.partition("=")
@@ -106,8 +106,20 @@ def parse_overrides(pairs: list[str]) -> dict[str, Any]:
             node = node.setdefault(p, {})
             if not isinstance(node, dict):
                 raise ConfigError(f"override {pair!r} conflicts with another override of {p}")
-        node[leaf] = None if value.strip().lower() in ("none", "null") else value.strip()
+        node[leaf] = _override_value(value.strip(), pair)
     return out
+
+
+def _override_value(value: str, pair: str) -> Any:
+    """``none``/``null`` → None, JSON lists and objects decoded; other text left to pydantic."""
+    if value.lower() in ("none", "null"):
+        return None
+    if value and value[0] in "[{":
+        try:
+            return json.loads(value)
+        except json.JSONDecodeError as err:
+            raise ConfigError(f"override {pair!r}: the value is not valid JSON: {err}") from None
+    return value
 
 
 def _deep_update(base: dict[str, Any], new: dict[str, Any]) -> dict[str, Any]:
@@ -160,7 +172,9 @@ def build_config(
 class AgentConfig(StrictModel):
     """DDPG (and its TD3 options) for an ensemble of K independent agents."""
 
-    hidden: list[int] = Field([64, 64], min_length=1, description="Hidden layer sizes of both nets.")
+    hidden: list[int] = Field(
+        [64, 64], min_length=1, description="Hidden layer sizes of both nets."
+    )
     actor_lr: float = Field(1e-3, gt=0, description="Adam learning rate of the actor.")
     critic_lr: float = Field(1e-3, gt=0, description="Adam learning rate of the critic.")
     tau: float = Field(0.005, gt=0, le=1, description="Polyak factor of the target networks.")
@@ -174,3 +188,41 @@ class AgentConfig(StrictModel):
         0.0, ge=0, description="TD3+BC behaviour term weight in the actor loss (0 = plain DDPG)."
     )
     device: str = Field("cpu", description="torch device: cpu or cuda.")
+
+
+class ReplayConfig(StrictModel):
+    """Replay (rank-based PER of eq. 10 or uniform)."""
+
+    prioritized: bool = Field(True, description="Rank-based PER (True) or uniform replay.")
+    alpha: float = Field(0.7, ge=0, description="α of eq. 10 (Schaul et al.'s rank-based value).")
+    beta0: float = Field(0.5, ge=0, le=1, description="Initial IS exponent β, annealed to 1.")
+    beta_steps: int = Field(100_000, ge=1, description="Sampling calls over which β reaches 1.")
+    rerank_fraction: float = Field(
+        0.1, gt=0, description="Re-rank an agent when this share of its ranks is out of date."
+    )
+
+
+class CommonStageConfig(StrictModel):
+    """The ground server's common training stage (Algorithm 1, lines 3–29; DESIGN.md §3)."""
+
+    iterations: int = Field(20_000, ge=1, description="N_inc: RRG iterations (one vertex each).")
+    updates_per_iteration: int = Field(1, ge=0, description="Agent updates after each iteration.")
+    warmup_transitions: int = Field(
+        2_000, ge=0, description="Transitions collected before the first update."
+    )
+    zeta: float | None = Field(None, gt=0, description="ζ_RRG; None = Karaman–Frazzoli bound.")
+    zeta_scale: float = Field(1.0, gt=0, description="Multiplies the Karaman–Frazzoli bound.")
+    step_dist: str = Field(
+        "uniform", pattern="^(uniform|loguniform)$", description="Δs_rand: uniform or loguniform."
+    )
+    checkpoint_every: int = Field(2_000, ge=1, description="Iterations between checkpoints.")
+
+
+class RunConfig(StrictModel):
+    """Everything a training run needs; ``--set section.key=value`` overrides one field."""
+
+    seed: int = Field(0, description="Seed of every random generator of the run.")
+    env: EnvConfig = Field(default_factory=EnvConfig)
+    agent: AgentConfig = Field(default_factory=AgentConfig)
+    replay: ReplayConfig = Field(default_factory=ReplayConfig)
+    common: CommonStageConfig = Field(default_factory=CommonStageConfig)

@@ -225,7 +225,9 @@ class SwarmReplay:
     def ranked(self, agent: int = 0) -> np.ndarray:
         """Local indices of ``agent`` in rank order (rank 1 first), as sampling sees them."""
         f = int(self.n_fresh[agent])
-        return np.concatenate([self.fresh[agent, :f][::-1], self.order[agent, : self.n_sorted[agent]]])
+        return np.concatenate(
+            [self.fresh[agent, :f][::-1], self.order[agent, : self.n_sorted[agent]]]
+        )
 
     def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
         """B transitions per agent (stratified over ranks by eq. 10, or uniform)."""

@@ -29,7 +29,11 @@ def kf_zeta(scenario: Scenario) -> float:
     """Karaman–Frazzoli's RRG/PRM* bound 2·(1 + 1/d)^(1/d)·(μ(χ_free)/ζ_d)^(1/d)."""
     d = scenario.dim
     unit_ball = math.pi ** (d / 2) / math.gamma(d / 2 + 1)
-    return 2.0 * (1.0 + 1.0 / d) ** (1.0 / d) * (scenario.free_volume_estimate() / unit_ball) ** (1.0 / d)
+    return (
+        2.0
+        * (1.0 + 1.0 / d) ** (1.0 / d)
+        * (scenario.free_volume_estimate() / unit_ball) ** (1.0 / d)
+    )
 
 
 def near_radius(n: int, zeta: float, step_max: float, dim: int) -> float:
@@ -152,7 +156,7 @@ def _near(p, r, verts, n, head, nxt, low, h, ncell, strides, brute, out):
                 out[m] = v
                 m += 1
         return m
-    cells = int(math.ceil(r / h))
+    cells = math.ceil(r / h)
     m, _ = _scan_box(p, cells, False, verts, head, nxt, low, h, ncell, strides, out, 0, r * r)
     # grid order is not vertex order: sort so that index and brute force agree exactly
     out[:m] = np.sort(out[:m])
@@ -176,10 +180,7 @@ def _grow(verts, n, head, nxt, src, dst, n_edges, s_rand, steps, zeta, step_max,
         t = 1.0 if dist <= steps[it] else steps[it] / dist
         for i in range(d):
             new_v[i] = verts[near_v, i] + t * (s[i] - verts[near_v, i])
-        if n <= 1:
-            r = step_max
-        else:
-            r = min(step_max, zeta * (math.log(n) / n) ** (1.0 / d))
+        r = step_max if n <= 1 else min(step_max, zeta * (math.log(n) / n) ** (1.0 / d))
         m = _near(new_v, r, verts, n, head, nxt, low, h, ncell, strides, brute, tmp)
         if n_edges + 2 * (m + 1) > src.shape[0]:
             return n, n_edges, it, 2
@@ -236,7 +237,9 @@ class RRG:
         self.ncell = np.maximum(np.ceil(extent / h).astype(np.int64), 1)
         self.strides = np.concatenate([[1], np.cumprod(self.ncell)[:-1]]).astype(np.int64)
         total = int(np.prod(self.ncell))
-        self.head, self.nxt = _rebuild(self.verts, self.n, sc.low, h, self.ncell, self.strides, total)
+        self.head, self.nxt = _rebuild(
+            self.verts, self.n, sc.low, h, self.ncell, self.strides, total
+        )
         self._rebuild_at = max(2 * self.n, 16)
 
     def _reserve(self, n_vertices: int) -> None:
@@ -281,7 +284,9 @@ class RRG:
         if step_dist == "uniform":
             steps = rng.uniform(self.step_min, self.step_max, size=count)
         elif step_dist == "loguniform":
-            steps = np.exp(rng.uniform(math.log(self.step_min), math.log(self.step_max), size=count))
+            steps = np.exp(
+                rng.uniform(math.log(self.step_min), math.log(self.step_max), size=count)
+            )
         else:
             raise ValueError(f"step_dist = {step_dist!r}: use uniform or loguniform")
         return pts[:count], steps
@@ -302,7 +307,9 @@ class RRG:
                 self._build_grid()
             elif reason == 2:
                 self._grow_edges()
-        return EdgeBatch(self.src[first_edge : self.n_edges].copy(), self.dst[first_edge : self.n_edges].copy())
+        return EdgeBatch(
+            self.src[first_edge : self.n_edges].copy(), self.dst[first_edge : self.n_edges].copy()
+        )
 
     @property
     def vertices(self) -> np.ndarray:
@@ -313,7 +320,11 @@ class RRG:
         return self.src[: self.n_edges], self.dst[: self.n_edges]
 
     def state_dict(self) -> dict[str, np.ndarray]:
-        return {"rrg.verts": self.vertices.copy(), "rrg.src": self.edges[0].copy(), "rrg.dst": self.edges[1].copy()}
+        return {
+            "rrg.verts": self.vertices.copy(),
+            "rrg.src": self.edges[0].copy(),
+            "rrg.dst": self.edges[1].copy(),
+        }
 
     def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
         verts = np.asarray(state["rrg.verts"], float)

@@ -21,12 +21,19 @@ def random_batch(rng, k: int, b: int, d: int = 2) -> Batch:
 
 
 def take(batch: Batch, j: int) -> Batch:
-    return Batch(Transitions(*(x[j : j + 1] for x in batch.data)), batch.weight[j : j + 1], batch.index[j : j + 1])
+    return Batch(
+        Transitions(*(x[j : j + 1] for x in batch.data)),
+        batch.weight[j : j + 1],
+        batch.index[j : j + 1],
+    )
 
 
 @pytest.mark.parametrize(
     "cfg",
-    [AgentConfig(hidden=[32, 32]), AgentConfig(hidden=[16, 16], twin_critic=True, actor_delay=2, bc_weight=0.5)],
+    [
+        AgentConfig(hidden=[32, 32]),
+        AgentConfig(hidden=[16, 16], twin_critic=True, actor_delay=2, bc_weight=0.5),
+    ],
     ids=["ddpg", "td3-bc"],
 )
 def test_ensemble_equals_separate_agents(cfg: AgentConfig, rng) -> None:
@@ -45,11 +52,15 @@ def test_ensemble_equals_separate_agents(cfg: AgentConfig, rng) -> None:
             s1 = one.update(take(batch, j))
             np.testing.assert_allclose(s1.td_error[0], stats.td_error[j], rtol=1e-4, atol=1e-5)
     for j, one in enumerate(singles):
-        for (name, p_ens), p_one in zip(ens.actor.named_parameters(), one.actor.parameters(), strict=True):
+        for (name, p_ens), p_one in zip(
+            ens.actor.named_parameters(), one.actor.parameters(), strict=True
+        ):
             torch.testing.assert_close(p_ens[j : j + 1], p_one, rtol=1e-4, atol=1e-5, msg=name)
         for p_ens, p_one in zip(ens.critics.parameters(), one.critics.parameters(), strict=True):
             torch.testing.assert_close(p_ens[j : j + 1], p_one, rtol=1e-4, atol=1e-5)
-        for p_ens, p_one in zip(ens.critic_targets.parameters(), one.critic_targets.parameters(), strict=True):
+        for p_ens, p_one in zip(
+            ens.critic_targets.parameters(), one.critic_targets.parameters(), strict=True
+        ):
             torch.testing.assert_close(p_ens[j : j + 1], p_one, rtol=1e-4, atol=1e-5)
 
 
@@ -70,8 +81,16 @@ def test_critic_target_uses_per_transition_discount_and_terminal(rng) -> None:
     d = batch.data
     with torch.no_grad():
         nxt = torch.as_tensor(d.next_obs)
-        q_next = agent.critic_targets[0](torch.cat([nxt, agent.actor_target(nxt)], -1)).squeeze(-1).numpy()
-        q = agent.critics[0](torch.cat([torch.as_tensor(d.obs), torch.as_tensor(d.action)], -1)).squeeze(-1).numpy()
+        q_next = (
+            agent.critic_targets[0](torch.cat([nxt, agent.actor_target(nxt)], -1))
+            .squeeze(-1)
+            .numpy()
+        )
+        q = (
+            agent.critics[0](torch.cat([torch.as_tensor(d.obs), torch.as_tensor(d.action)], -1))
+            .squeeze(-1)
+            .numpy()
+        )
     expected_td = d.reward + (~d.terminal) * d.discount * q_next - q
     stats = agent.update(batch)
     np.testing.assert_allclose(stats.td_error, expected_td, rtol=1e-5, atol=1e-6)

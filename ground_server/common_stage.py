@@ -1,0 +1,167 @@
+"""The common training stage (Algorithm 1, lines 3–29): grow the RRG, turn each iteration's new
+edges into transitions, and train the common agent on the growing buffer ``B``.
+
+Resumable: ``checkpoint()`` saves the graph, the buffer with its priorities, the agent with its
+optimiser, every RNG state and the iteration; a stage rebuilt from that checkpoint continues
+bit-identically to one that was never interrupted.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from common.agent import EnsembleDDPG
+from common.checkpoint import load_checkpoint, numpy_of, save_checkpoint
+from common.config import RunConfig
+from common.env import Dynamics
+from common.replay import SwarmReplay
+from common.scenario import Scenario
+from ground_server.graph_transitions import edge_transitions
+from ground_server.rrg import RRG, kf_zeta
+
+METRICS_FILE = "common.jsonl"
+
+
+class CheckpointMismatch(ValueError):
+    """A checkpoint that belongs to another configuration or scenario."""
+
+
+class CommonStage:
+    """State and one-iteration step of the common training stage."""
+
+    def __init__(self, scenario: Scenario, config: RunConfig) -> None:
+        self.scenario, self.config = scenario, config
+        env, d = config.env, scenario.dim
+        self.dynamics = Dynamics(scenario, env)
+        cs = config.common
+        self.zeta = cs.zeta if cs.zeta is not None else kf_zeta(scenario) * cs.zeta_scale
+        self.rrg = RRG(scenario, env.step_min, env.step_max, self.zeta)
+        rc = config.replay
+        self.replay = SwarmReplay(
+            d, d + 1, 1, prioritized=rc.prioritized, alpha=rc.alpha, beta0=rc.beta0,
+            beta_steps=rc.beta_steps, rerank_fraction=rc.rerank_fraction,
+        )  # fmt: skip
+        self.agent = EnsembleDDPG(1, d, d + 1, config.agent, seed=config.seed)
+        self.rng = np.random.default_rng(config.seed)
+        self.iteration = 0
+        self.updates = 0
+        self.collisions = 0
+
+    def step(self) -> dict[str, Any]:
+        """One RRG iteration, its transitions, and ``updates_per_iteration`` agent updates."""
+        cs = self.config.common
+        pts, steps = self.rrg.sample(1, self.rng, cs.step_dist)
+        edges = self.rrg.grow(pts, steps)
+        t, stats = edge_transitions(self.dynamics, self.rrg.vertices, edges.src, edges.dst)
+        if stats.transitions:
+            self.replay.add(np.zeros(stats.transitions, np.int64), t)
+        self.collisions += stats.collisions
+        metrics: dict[str, Any] = {
+            "iteration": self.iteration + 1, "vertices": self.rrg.n,
+            "transitions": int(self.replay.size[0]), "new_transitions": stats.transitions,
+        }  # fmt: skip
+        if self.replay.size[0] >= max(cs.warmup_transitions, 1):
+            losses, qs = [], []
+            for _ in range(cs.updates_per_iteration):
+                batch = self.replay.sample(self.config.agent.batch_size, self.rng)
+                st = self.agent.update(batch)
+                self.replay.update_priorities(batch.index, st.td_error)
+                losses.append(float(st.critic_loss[0]))
+                qs.append(float(st.q_mean[0]))
+                self.updates += 1
+            if losses:
+                metrics |= {"critic_loss": float(np.mean(losses)), "q_mean": float(np.mean(qs))}
+        metrics["updates"] = self.updates
+        self.iteration += 1
+        return metrics
+
+    # ------------------------------------------------------------ persistence
+    def _identity(self) -> dict[str, Any]:
+        return {
+            "config": self.config.model_dump(mode="json"),
+            "scenario": self.scenario.model_dump(mode="json"),
+        }
+
+    def save(self, folder: Path) -> None:
+        state = self.rrg.state_dict() | self.replay.state_dict()
+        state["agent"] = self.agent.state_dict()
+        meta = self._identity() | {
+            "stage": "common", "iteration": self.iteration, "updates": self.updates,
+            "collisions": self.collisions, "zeta": self.zeta, "rng": self.rng.bit_generator.state,
+        }  # fmt: skip
+        save_checkpoint(folder, state, meta)
+
+    def restore(self, folder: Path) -> bool:
+        """Load the checkpoint in ``folder`` if there is one; False if there is none."""
+        found = load_checkpoint(folder)
+        if found is None:
+            return False
+        state, meta = found
+        for key, value in self._identity().items():
+            if meta.get(key) != value:
+                raise CheckpointMismatch(
+                    f"{folder}: the checkpoint was made with another {key}; "
+                    "use another --out folder or --fresh to start over"
+                )
+        self.rrg.load_state_dict(numpy_of(state, "rrg."))
+        self.replay.load_state_dict(numpy_of(state, "replay.") | numpy_of(state, "store."))
+        self.agent.load_state_dict(state["agent"])
+        self.rng.bit_generator.state = meta["rng"]
+        self.iteration, self.updates = meta["iteration"], meta["updates"]
+        self.collisions, self.zeta = meta["collisions"], meta["zeta"]
+        return True
+
+
+def _trim_log(path: Path, iteration: int) -> None:
+    """Keep the metric lines up to ``iteration`` (those after it are redone on resume)."""
+    if not path.exists():
+        return
+    lines = path.read_text().splitlines()
+    kept = [ln for ln in lines if ln.strip() and json.loads(ln).get("iteration", 0) <= iteration]
+    path.write_text("".join(ln + "\n" for ln in kept))
+
+
+def run_common_stage(
+    scenario: Scenario,
+    config: RunConfig,
+    out: Path,
+    fresh: bool = False,
+    stop_after: int | None = None,
+    on_iteration: Callable[[dict[str, Any]], None] | None = None,
+) -> CommonStage:
+    """Run (or resume) the common stage in ``out``; checkpoint every ``checkpoint_every``.
+
+    ``stop_after`` ends the run after that many iterations in total (for tests and for
+    splitting long runs); the stage then resumes from its last checkpoint.
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    stage = CommonStage(scenario, config)
+    if not fresh:
+        stage.restore(out)
+    log = out / METRICS_FILE
+    if fresh and log.exists():
+        log.unlink()
+    _trim_log(log, stage.iteration)
+    total = (
+        config.common.iterations
+        if stop_after is None
+        else min(stop_after, config.common.iterations)
+    )
+    t0 = time.perf_counter()
+    with log.open("a") as f:
+        while stage.iteration < total:
+            m = stage.step()
+            m["wall_s"] = round(time.perf_counter() - t0, 4)
+            f.write(json.dumps(m) + "\n")
+            if on_iteration:
+                on_iteration(m)
+            if stage.iteration % config.common.checkpoint_every == 0 or stage.iteration == total:
+                f.flush()
+                stage.save(out)
+    return stage

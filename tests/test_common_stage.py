@@ -1,0 +1,67 @@
+"""The common stage runs, logs, checkpoints, and resumes bit-identically."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from common.config import RunConfig, build_config
+from common.default_scenarios import default_2d
+from ground_server.common_stage import CheckpointMismatch, run_common_stage
+
+SMALL = [
+    "common.iterations=120", "common.warmup_transitions=200", "common.checkpoint_every=40",
+    "common.updates_per_iteration=2", "agent.hidden=[16, 16]", "agent.batch_size=32", "seed=4",
+]  # fmt: skip
+
+
+def small_config(*extra: str) -> RunConfig:
+    cfg = build_config(RunConfig, overrides=SMALL + list(extra))
+    return cfg
+
+
+def test_resumed_stage_is_bit_identical(tmp_path: Path) -> None:
+    sc, cfg = default_2d(10), small_config()
+    straight = run_common_stage(sc, cfg, tmp_path / "a")
+    run_common_stage(sc, cfg, tmp_path / "b", stop_after=80)  # "killed" after its checkpoint at 80
+    resumed = run_common_stage(sc, cfg, tmp_path / "b")
+    assert resumed.iteration == straight.iteration == 120
+    np.testing.assert_array_equal(resumed.rrg.vertices, straight.rrg.vertices)
+    for a, b in zip(
+        straight.agent.actor.parameters(), resumed.agent.actor.parameters(), strict=True
+    ):
+        assert torch.equal(a, b)
+    for a, b in zip(
+        straight.agent.critics.parameters(), resumed.agent.critics.parameters(), strict=True
+    ):
+        assert torch.equal(a, b)
+    np.testing.assert_array_equal(straight.replay.prio, resumed.replay.prio)
+    la = (tmp_path / "a" / "common.jsonl").read_text().splitlines()
+    lb = (tmp_path / "b" / "common.jsonl").read_text().splitlines()
+    strip = lambda lines: [{k: v for k, v in json.loads(x).items() if k != "wall_s"} for x in lines]  # noqa: E731
+    assert strip(la) == strip(lb)
+    assert [json.loads(x)["iteration"] for x in lb] == list(range(1, 121))
+
+
+def test_checkpoint_of_another_config_is_refused(tmp_path: Path) -> None:
+    sc = default_2d(10)
+    run_common_stage(sc, small_config(), tmp_path, stop_after=40)
+    with pytest.raises(CheckpointMismatch, match="another config"):
+        run_common_stage(sc, small_config("env.gamma0=0.95"), tmp_path)
+    fresh = run_common_stage(
+        sc, small_config("env.gamma0=0.95"), tmp_path, fresh=True, stop_after=40
+    )
+    assert fresh.iteration == 40
+
+
+def test_stage_trains_on_collision_and_goal_transitions(tmp_path: Path) -> None:
+    stage = run_common_stage(default_2d(10), small_config(), tmp_path)
+    t = stage.replay.store.view()
+    assert stage.updates > 0
+    assert t.terminal.any()
+    assert stage.collisions > 0
+    assert np.isfinite(t.reward).all()
