@@ -218,6 +218,14 @@ class CommonStageConfig(StrictModel):
     checkpoint_every: int = Field(2_000, ge=1, description="Iterations between checkpoints.")
 
 
+class DecentralizedConfig(StrictModel):
+    """The decentralized stage (Algorithm 1, lines 30–39; DESIGN.md §4)."""
+
+    episodes: int = Field(300, ge=0, description="N_epi: rollout episodes of every UAV.")
+    updates_per_episode: int = Field(50, ge=0, description="Agent updates after each episode.")
+    warmup_transitions: int = Field(256, ge=1, description="Own + common transitions before updates.")
+
+
 class RunConfig(StrictModel):
     """Everything a training run needs; ``--set section.key=value`` overrides one field."""
 
@@ -226,3 +234,5 @@ class RunConfig(StrictModel):
     agent: AgentConfig = Field(default_factory=AgentConfig)
     replay: ReplayConfig = Field(default_factory=ReplayConfig)
     common: CommonStageConfig = Field(default_factory=CommonStageConfig)
+    decentralized: DecentralizedConfig = Field(default_factory=DecentralizedConfig)
+

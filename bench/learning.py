@@ -1,0 +1,111 @@
+"""Learning check of the common stage (issue 3): what the RRG stage gives an agent.
+
+(a) the common agent's greedy completeness right after the common stage, with a diagnosis:
+    the critic's value at the starts against the graph's own values (a Bellman backup over the
+    graph's transitions), and the step lengths the actor chooses;
+(b) then ``--minutes`` of online training of one agent flying all starts (batches from the
+    common buffer plus its own transitions, by eq. 10), against the same online training
+    from random weights with no RRG stage.
+
+    python bench/learning.py [--iterations 20000] [--minutes 5] [--set section.key=value ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from common.agent import EnsembleDDPG
+from common.config import RunConfig, build_config
+from common.default_scenarios import default_2d
+from common.env import normalize_states
+from common.evaluation import fly
+from ground_server.common_stage import run_common_stage
+from uav_node.decentralized import DecentralizedStage
+
+
+def graph_values(stage, sweeps: int = 400) -> np.ndarray:
+    """V over graph vertices: max over out-edges of r + (1 − terminal)·γ·V(dst), iterated."""
+    src, dst = stage.rrg.edges
+    sc = stage.scenario
+    starts = stage.rrg.vertices[src]
+    dist = np.linalg.norm(stage.rrg.vertices[dst] - starts, axis=1)
+    keep = ~(sc.in_obstacle(starts) | sc.in_goal(starts)) & (dist > 0)  # as edge_transitions
+    src, dst = src[keep], dst[keep]
+    t = stage.replay.store.view()
+    r, g, term = t.reward, t.discount, t.terminal
+    assert len(r) == len(src), "graph transitions and edges are out of step"
+    v = np.full(stage.rrg.n, -1e9)
+    for _ in range(sweeps):
+        q = r + np.where(term, 0.0, g * v[dst])
+        new = np.full_like(v, -1e9)
+        np.maximum.at(new, src, q)
+        if np.allclose(new, v, atol=1e-6):
+            break
+        v = new
+    return v
+
+
+def evaluate(agent, sc, cfg) -> tuple[float, float]:
+    roll = fly(sc, cfg.env, agent, sc.start_points[None])
+    return roll.completeness, float(roll.step_lengths.mean())
+
+
+def online(sc, cfg: RunConfig, agent, common, minutes: float, seed: int) -> dict:
+    stage = DecentralizedStage(sc, cfg, agent, sc.start_points[None], common=common, seed=seed)
+    t0, best, history = time.perf_counter(), 0.0, []
+    while time.perf_counter() - t0 < 60 * minutes:
+        stage.episode()
+        if stage.episodes % 20 == 0:
+            c, _ = evaluate(stage.agent, sc, cfg)
+            best = max(best, c)
+            history.append((round(time.perf_counter() - t0), c))
+    final, step = evaluate(stage.agent, sc, cfg)
+    return {"final": final, "best": best, "episodes": stage.episodes, "updates": stage.updates,
+            "env_steps": stage.env_steps, "mean_step": step, "history": history}  # fmt: skip
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--iterations", type=int, default=20_000)
+    ap.add_argument("--minutes", type=float, default=5.0)
+    ap.add_argument("--set", action="append", default=[], help="RunConfig override (repeatable).")
+    ap.add_argument("--out", type=Path, default=None)
+    args = ap.parse_args()
+    cfg = build_config(RunConfig, overrides=[f"common.iterations={args.iterations}", *args.set])
+    sc = default_2d()
+    out = args.out or Path(tempfile.mkdtemp(prefix="rvsdrl-learning-"))
+    t0 = time.perf_counter()
+    stage = run_common_stage(sc, cfg, out, fresh=True)
+    common_s = time.perf_counter() - t0
+    comp, step = evaluate(stage.agent, sc, cfg)
+    v_graph = graph_values(stage)
+    near = [stage.rrg.nearest(p) for p in sc.start_points]
+    obs = normalize_states(sc, sc.start_points).astype(np.float32)[None]
+    v_critic = stage.agent.value(obs)[0]
+    report = {
+        "common": {"iterations": stage.iteration, "vertices": stage.rrg.n,
+                   "transitions": int(stage.replay.store.size), "updates": stage.updates,
+                   "collision_share": stage.collisions / max(stage.replay.store.size, 1),
+                   "wall_s": round(common_s, 1), "greedy_completeness": comp,
+                   "mean_step_chosen": step,
+                   "critic_value_at_starts": float(v_critic.mean()),
+                   "graph_value_at_starts": float(v_graph[near].mean())},  # fmt: skip
+    }
+    print(json.dumps(report, indent=1), flush=True)
+    report["online_after_rrg"] = online(sc, cfg, stage.agent, stage.replay.store, args.minutes, 1)
+    print(json.dumps({"online_after_rrg": report["online_after_rrg"]}, indent=1), flush=True)
+    scratch = EnsembleDDPG(1, sc.dim, sc.dim + 1, cfg.agent, seed=cfg.seed + 7)
+    report["online_from_scratch"] = online(sc, cfg, scratch, None, args.minutes, 2)
+    print(json.dumps({"online_from_scratch": report["online_from_scratch"]}, indent=1), flush=True)
+    (out / "learning.json").write_text(json.dumps(report, indent=1))
+    print(f"wrote {out / 'learning.json'}")
+
+
+if __name__ == "__main__":
+    main()

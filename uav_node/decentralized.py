@@ -1,0 +1,89 @@
+"""The decentralized stage (Algorithm 1, lines 30–39; DESIGN.md §4) for K agents in one process.
+
+Agent ``k`` flies the UAVs ``starts[k]`` (one UAV in the paper's swarm; or all starts for a
+single agent), appends its rollouts to its own buffer (a view over the shared common buffer
+plus its own transitions), samples by eq. 10 and trains. All K agents are one ensemble.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from common.agent import EnsembleDDPG
+from common.config import RunConfig
+from common.env import normalize_states
+from common.evaluation import Rollout, fly
+from common.replay import SwarmReplay, TransitionStore
+from common.scenario import Scenario
+from common.types import Outcome, Transitions
+
+
+class DecentralizedStage:
+    """K agents, their shared-common replay, and one episode + updates per ``episode()``."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        config: RunConfig,
+        agent: EnsembleDDPG,
+        starts: np.ndarray,
+        common: TransitionStore | None = None,
+        seed: int = 0,
+    ) -> None:
+        self.scenario, self.config, self.agent = scenario, config, agent
+        self.starts = np.asarray(starts, np.float64)  # (K, M, d)
+        k, m, d = self.starts.shape
+        rc = config.replay
+        self.replay = SwarmReplay(
+            d, d + 1, k, common=common, prioritized=rc.prioritized, alpha=rc.alpha,
+            beta0=rc.beta0, beta_steps=rc.beta_steps, rerank_fraction=rc.rerank_fraction,
+        )  # fmt: skip
+        self.owner = np.repeat(np.arange(k), m)
+        self.rng = np.random.default_rng(seed)
+        self.episodes = 0
+        self.updates = 0
+        self.env_steps = 0
+
+    def _store(self, obs: np.ndarray, act: np.ndarray, step) -> None:
+        a = step.active
+        if not a.any():
+            return
+        res = step.result
+        t = Transitions(
+            obs[a], act[a].astype(np.float32), res.reward[a].astype(np.float32),
+            normalize_states(self.scenario, res.next_state[a]).astype(np.float32),
+            res.discount[a].astype(np.float32), res.terminal[a].copy(),
+        )  # fmt: skip
+        self.replay.add(self.owner[a], t)
+        self.env_steps += int(a.sum())
+
+    def episode(self) -> dict[str, Any]:
+        """Roll out every UAV with exploration noise, store, then train every agent."""
+        roll = fly(self.scenario, self.config.env, self.agent, self.starts, self.rng, self._store)
+        dc = self.config.decentralized
+        losses = []
+        if self.replay.size.min() >= dc.warmup_transitions:
+            for _ in range(dc.updates_per_episode):
+                batch = self.replay.sample(self.config.agent.batch_size, self.rng)
+                st = self.agent.update(batch)
+                self.replay.update_priorities(batch.index, st.td_error)
+                losses.append(st.critic_loss)
+                self.updates += 1
+        self.episodes += 1
+        return self.metrics(roll, losses)
+
+    def metrics(self, roll: Rollout, losses: list[np.ndarray]) -> dict[str, Any]:
+        k = self.starts.shape[0]
+        goal = (roll.outcome == Outcome.GOAL).reshape(k, -1)
+        return {
+            "episode": self.episodes,
+            "return": roll.returns.reshape(k, -1).mean(1).tolist(),
+            "completeness": goal.mean(1).tolist(),
+            "swarm_return": float(roll.returns.mean()),
+            "swarm_completeness": float(goal.mean()),
+            "critic_loss": float(np.mean(losses)) if losses else None,
+            "updates": self.updates,
+            "env_steps": self.env_steps,
+        }
