@@ -40,11 +40,14 @@ def graph_values(stage, sweeps: int = 400) -> np.ndarray:
     t = stage.replay.store.view()
     r, g, term = t.reward, t.discount, t.terminal
     assert len(r) == len(src), "graph transitions and edges are out of step"
+    order = np.argsort(src, kind="stable")
+    src, dst, r, g, term = src[order], dst[order], r[order], g[order], term[order]
+    heads = np.flatnonzero(np.r_[True, src[1:] != src[:-1]])
     v = np.full(stage.rrg.n, -1e9)
     for _ in range(sweeps):
         q = r + np.where(term, 0.0, g * v[dst])
         new = np.full_like(v, -1e9)
-        np.maximum.at(new, src, q)
+        new[src[heads]] = np.maximum.reduceat(q, heads)
         if np.allclose(new, v, atol=1e-6):
             break
         v = new
@@ -89,13 +92,18 @@ def main() -> None:
     obs = normalize_states(sc, sc.start_points).astype(np.float32)[None]
     v_critic = stage.agent.value(obs)[0]
     report = {
-        "common": {"iterations": stage.iteration, "vertices": stage.rrg.n,
-                   "transitions": int(stage.replay.store.size), "updates": stage.updates,
-                   "collision_share": stage.collisions / max(stage.replay.store.size, 1),
-                   "wall_s": round(common_s, 1), "greedy_completeness": comp,
-                   "mean_step_chosen": step,
-                   "critic_value_at_starts": float(v_critic.mean()),
-                   "graph_value_at_starts": float(v_graph[near].mean())},  # fmt: skip
+        "common": {
+            "iterations": stage.iteration,
+            "vertices": stage.rrg.n,
+            "transitions": int(stage.replay.store.size),
+            "updates": stage.updates,
+            "collision_share": stage.collisions / max(stage.replay.store.size, 1),
+            "wall_s": round(common_s, 1),
+            "greedy_completeness": comp,
+            "mean_step_chosen": step,
+            "critic_value_at_starts": float(v_critic.mean()),
+            "graph_value_at_starts": float(v_graph[near].mean()),
+        },
     }
     print(json.dumps(report, indent=1), flush=True)
     report["online_after_rrg"] = online(sc, cfg, stage.agent, stage.replay.store, args.minutes, 1)

@@ -223,7 +223,9 @@ class DecentralizedConfig(StrictModel):
 
     episodes: int = Field(300, ge=0, description="N_epi: rollout episodes of every UAV.")
     updates_per_episode: int = Field(50, ge=0, description="Agent updates after each episode.")
-    warmup_transitions: int = Field(256, ge=1, description="Own + common transitions before updates.")
+    warmup_transitions: int = Field(
+        256, ge=1, description="Own + common transitions before updates."
+    )
 
 
 class RunConfig(StrictModel):
@@ -235,4 +237,3 @@ class RunConfig(StrictModel):
     replay: ReplayConfig = Field(default_factory=ReplayConfig)
     common: CommonStageConfig = Field(default_factory=CommonStageConfig)
     decentralized: DecentralizedConfig = Field(default_factory=DecentralizedConfig)
-

@@ -305,3 +305,48 @@ class SwarmReplay:
         self.k = len(self.size)
         self.n_common, self.samples_drawn = (int(v) for v in state["replay.meta"])
         self._grow_cum(self.prio.shape[1])
+
+
+class MixedReplay:
+    """Two rank-based (or uniform) replays, common and own, mixed at a fixed share per batch.
+
+    ``own_fraction`` of every batch comes from the agents' own transitions and the rest from
+    the shared common part; within each part sampling follows eq. 10 and the IS weights are
+    those of the part. (The paper's reading is one buffer ``B_j = B ∪ own``: ``SwarmReplay``.)
+    """
+
+    def __init__(self, common: SwarmReplay, own: SwarmReplay, own_fraction: float) -> None:
+        self.common, self.own, self.own_fraction = common, own, own_fraction
+        self._split = 0
+
+    @property
+    def size(self) -> np.ndarray:
+        return self.common.size + self.own.size
+
+    @property
+    def store(self) -> TransitionStore:
+        return self.common.store
+
+    def add(self, agent: np.ndarray, t: Transitions) -> None:
+        self.own.add(agent, t)
+
+    def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
+        n_own = round(self.own_fraction * batch_size) if self.own.size.min() > 0 else 0
+        self._split = batch_size - n_own
+        if n_own == 0:
+            return self.common.sample(batch_size, rng)
+        if self._split == 0:
+            return self.own.sample(batch_size, rng)
+        a, b = self.common.sample(self._split, rng), self.own.sample(n_own, rng)
+        data = Transitions(
+            *(np.concatenate([x, y], axis=1) for x, y in zip(a.data, b.data, strict=True))
+        )
+        return Batch(
+            data, np.concatenate([a.weight, b.weight], 1), np.concatenate([a.index, b.index], 1)
+        )
+
+    def update_priorities(self, index: np.ndarray, td_error: np.ndarray) -> None:
+        s = self._split
+        self.common.update_priorities(index[:, :s], td_error[:, :s])
+        if index.shape[1] > s:
+            self.own.update_priorities(index[:, s:], td_error[:, s:])

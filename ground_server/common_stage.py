@@ -26,6 +26,7 @@ from ground_server.graph_transitions import edge_transitions
 from ground_server.rrg import RRG, kf_zeta
 
 METRICS_FILE = "common.jsonl"
+RESUMABLE_CHANGES = ("iterations", "checkpoint_every")  # may differ between a run and its resume
 
 
 class CheckpointMismatch(ValueError):
@@ -105,8 +106,9 @@ class CommonStage:
         state, meta = found
         for key, value in self._identity().items():
             if meta.get(key) != value:
+                changed = ", ".join(_differences(meta.get(key), value)) or key
                 raise CheckpointMismatch(
-                    f"{folder}: the checkpoint was made with another {key}; "
+                    f"{folder}: the checkpoint was made with another {key} ({changed}); "
                     "use another --out folder or --fresh to start over"
                 )
         self.rrg.load_state_dict(numpy_of(state, "rrg."))
@@ -116,6 +118,16 @@ class CommonStage:
         self.iteration, self.updates = meta["iteration"], meta["updates"]
         self.collisions, self.zeta = meta["collisions"], meta["zeta"]
         return True
+
+
+def _differences(old: Any, new: Any, path: str = "") -> list[str]:
+    """Dotted paths where two JSON-like values differ, with both values."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        out = []
+        for k in sorted(set(old) | set(new)):
+            out += _differences(old.get(k), new.get(k), f"{path}.{k}" if path else k)
+        return out
+    return [] if old == new else [f"{path}: {old!r} → {new!r}"]
 
 
 def _trim_log(path: Path, iteration: int) -> None:

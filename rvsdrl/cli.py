@@ -10,7 +10,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from common.config import ConfigError, EnvConfig, build_config
+from common.config import ConfigError, EnvConfig, RunConfig, build_config
 from common.scenario import Scenario, ScenarioError, load_scenario, save_scenario
 
 app = typer.Typer(help=__doc__, no_args_is_help=True, add_completion=False)
@@ -30,11 +30,17 @@ ScenarioOpt = Annotated[
 ]
 ConfigOpt = Annotated[
     Path | None,
-    typer.Option("--config", "-c", help="Config file (JSON or TOML) with EnvConfig keys."),
+    typer.Option(
+        "--config",
+        "-c",
+        help="Run config file (JSON or TOML) with sections env, agent, replay, common, decentralized.",
+    ),
 ]
 SetOpt = Annotated[
     list[str] | None,
-    typer.Option("--set", help="Override one config key, e.g. --set gamma0=0.98 (repeatable)."),
+    typer.Option(
+        "--set", help="Override one config field, e.g. --set env.gamma0=0.98 (repeatable)."
+    ),
 ]
 
 
@@ -51,9 +57,9 @@ def get_scenario(name: str) -> Scenario:
         raise fail(str(err)) from None
 
 
-def get_env_config(path: Path | None, overrides: list[str] | None) -> EnvConfig:
+def get_config(path: Path | None, overrides: list[str] | None) -> RunConfig:
     try:
-        return build_config(EnvConfig, path, overrides)
+        return build_config(RunConfig, path, overrides)
     except ConfigError as err:
         raise fail(str(err)) from None
 
@@ -138,7 +144,7 @@ def rollout(
     from rvsdrl.rollout import rollout as run_rollout
 
     sc = get_scenario(scenario)
-    cfg = get_env_config(config, set_)
+    cfg = get_config(config, set_).env
     if policy == "random":
         pol = random_policy(sc.dim, np.random.default_rng(seed))
     elif policy == "straight":
@@ -161,6 +167,49 @@ def rollout(
         draw_paths(ax, res.paths)
         ax.set_title(f"{policy} policy: {counts['goal']} of {len(res.paths)} reach the goal")
         console.print(f"wrote {save_figure(fig, out / 'rollout.png')}")
+
+
+@app.command("train-common")
+def train_common(
+    scenario: ScenarioOpt = "default-2d",
+    out: Annotated[
+        Path, typer.Option("--out", "-o", help="Run folder: checkpoint, common.jsonl.")
+    ] = Path("runs/common"),
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
+    fresh: Annotated[
+        bool, typer.Option(help="Ignore a checkpoint in --out and start over.")
+    ] = False,
+) -> None:
+    """Common training stage: grow the RRG for common.iterations while training the common agent.
+
+    Resumes from the checkpoint in --out after an interruption (same config and scenario).
+    """
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from ground_server.common_stage import CheckpointMismatch, run_common_stage
+
+    sc = get_scenario(scenario)
+    cfg = get_config(config, set_)
+    columns = (TextColumn("common stage"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+               TextColumn("{task.fields[info]}"), TimeRemainingColumn())  # fmt: skip
+    with Progress(*columns, console=console) as bar:
+        task = bar.add_task("common", total=cfg.common.iterations, info="")
+
+        def show(m: dict) -> None:
+            info = f"V={m['vertices']:,} B={m['transitions']:,}"
+            if "critic_loss" in m:
+                info += f" loss={m['critic_loss']:.3g} Q={m['q_mean']:.3g}"
+            bar.update(task, completed=m["iteration"], info=info)
+
+        try:
+            stage = run_common_stage(sc, cfg, out, fresh=fresh, on_iteration=show)
+        except CheckpointMismatch as err:
+            raise fail(str(err)) from None
+    console.print(
+        f"common stage done: {stage.rrg.n:,} vertices, {stage.replay.store.size:,} transitions "
+        f"({stage.collisions:,} collisions), {stage.updates:,} updates → {out}"
+    )
 
 
 @app.command()

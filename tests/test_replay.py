@@ -133,3 +133,22 @@ def test_state_dict_round_trip_is_lossless(rng) -> None:
 def test_empty_buffer_refuses_to_sample(rng) -> None:
     with pytest.raises(ValueError, match="empty"):
         SwarmReplay(2, 3).sample(4, rng)
+
+
+def test_mixed_replay_takes_the_own_share_from_own_transitions(rng) -> None:
+    from common.replay import MixedReplay
+
+    store = TransitionStore(2, 3)
+    store.append(fake(100, rng))
+    mixed = MixedReplay(SwarmReplay(2, 3, 2, common=store), SwarmReplay(2, 3, 2), own_fraction=0.25)
+    b = mixed.sample(16, rng)  # no own transitions yet: all from the common part
+    assert b.index.shape == (2, 16)
+    mixed.add(np.array([0, 1, 1]), fake(3, rng))
+    b = mixed.sample(16, rng)
+    own_obs = mixed.own.store.view().obs
+    for k in range(2):
+        tail = b.data.obs[k, 12:]  # the last 4 of 16 come from agent k's own transitions
+        mine = own_obs[[0]] if k == 0 else own_obs[[1, 2]]
+        assert all(any(np.array_equal(row, m) for m in mine) for row in tail)
+    mixed.update_priorities(b.index, rng.normal(size=b.index.shape))
+    assert np.isfinite(mixed.own.prio[0, :1]).all()

@@ -15,7 +15,7 @@ from common.agent import EnsembleDDPG
 from common.config import RunConfig
 from common.env import normalize_states
 from common.evaluation import Rollout, fly
-from common.replay import SwarmReplay, TransitionStore
+from common.replay import MixedReplay, SwarmReplay, TransitionStore
 from common.scenario import Scenario
 from common.types import Outcome, Transitions
 
@@ -36,10 +36,18 @@ class DecentralizedStage:
         self.starts = np.asarray(starts, np.float64)  # (K, M, d)
         k, m, d = self.starts.shape
         rc = config.replay
-        self.replay = SwarmReplay(
-            d, d + 1, k, common=common, prioritized=rc.prioritized, alpha=rc.alpha,
-            beta0=rc.beta0, beta_steps=rc.beta_steps, rerank_fraction=rc.rerank_fraction,
-        )  # fmt: skip
+
+        def replay(shared: TransitionStore | None) -> SwarmReplay:
+            return SwarmReplay(
+                d, d + 1, k, common=shared, prioritized=rc.prioritized, alpha=rc.alpha,
+                beta0=rc.beta0, beta_steps=rc.beta_steps, rerank_fraction=rc.rerank_fraction,
+            )  # fmt: skip
+
+        own_fraction = config.decentralized.own_fraction
+        if own_fraction is None or common is None:
+            self.replay: SwarmReplay | MixedReplay = replay(common)
+        else:
+            self.replay = MixedReplay(replay(common), replay(None), own_fraction)
         self.owner = np.repeat(np.arange(k), m)
         self.rng = np.random.default_rng(seed)
         self.episodes = 0
