@@ -26,32 +26,17 @@ from common.default_scenarios import default_2d
 from common.env import normalize_states
 from common.evaluation import fly
 from ground_server.common_stage import run_common_stage
+from ground_server.graph_values import graph_backup
 from uav_node.decentralized import DecentralizedStage
 
 
-def graph_values(stage, sweeps: int = 400) -> np.ndarray:
-    """V over graph vertices: max over out-edges of r + (1 − terminal)·γ·V(dst), iterated."""
-    src, dst = stage.rrg.edges
-    sc = stage.scenario
-    starts = stage.rrg.vertices[src]
-    dist = np.linalg.norm(stage.rrg.vertices[dst] - starts, axis=1)
-    keep = ~(sc.in_obstacle(starts) | sc.in_goal(starts)) & (dist > 0)  # as edge_transitions
-    src, dst = src[keep], dst[keep]
+def graph_values(stage) -> np.ndarray:
+    """The graph's own vertex values (Bellman backup over its transitions)."""
     t = stage.replay.store.view()
-    r, g, term = t.reward, t.discount, t.terminal
-    assert len(r) == len(src), "graph transitions and edges are out of step"
-    order = np.argsort(src, kind="stable")
-    src, dst, r, g, term = src[order], dst[order], r[order], g[order], term[order]
-    heads = np.flatnonzero(np.r_[True, src[1:] != src[:-1]])
-    v = np.full(stage.rrg.n, -1e9)
-    for _ in range(sweeps):
-        q = r + np.where(term, 0.0, g * v[dst])
-        new = np.full_like(v, -1e9)
-        new[src[heads]] = np.maximum.reduceat(q, heads)
-        if np.allclose(new, v, atol=1e-6):
-            break
-        v = new
-    return v
+    n = len(stage.edge_src)
+    return graph_backup(
+        stage.edge_src, stage.edge_dst, t.reward[:n], t.discount[:n], t.terminal[:n], stage.rrg.n
+    )
 
 
 def evaluate(agent, sc, cfg) -> tuple[float, float]:

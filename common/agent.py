@@ -102,8 +102,12 @@ class EnsembleDDPG:
     def _tensor(self, a: np.ndarray) -> torch.Tensor:
         return torch.as_tensor(a, device=self.device)
 
-    def update(self, batch: Batch) -> UpdateStats:
-        """One critic update (and actor + target update every ``actor_delay``) of all K agents."""
+    def update(self, batch: Batch, targets: np.ndarray | None = None) -> UpdateStats:
+        """One critic update (and actor + target update every ``actor_delay``) of all K agents.
+
+        ``targets`` (K, B), optional: fixed critic targets replacing the bootstrapped ones
+        where finite (the graph backup of the common stage).
+        """
         cfg = self.config
         d = batch.data
         obs, act = self._tensor(d.obs), self._tensor(d.action)
@@ -121,6 +125,9 @@ class EnsembleDDPG:
             nxt_in = torch.cat([nxt, next_act], -1)
             q_next = torch.stack([c(nxt_in).squeeze(-1) for c in self.critic_targets]).min(0).values
             y = rew + (~term).float() * disc * q_next
+            if targets is not None:
+                fixed = self._tensor(targets)
+                y = torch.where(torch.isfinite(fixed), fixed, y)
         sa = torch.cat([obs, act], -1)
         qs = [c(sa).squeeze(-1) for c in self.critics]
         td = y - qs[0]

@@ -216,6 +216,12 @@ class CommonStageConfig(StrictModel):
         "uniform", pattern="^(uniform|loguniform)$", description="Δs_rand: uniform or loguniform."
     )
     checkpoint_every: int = Field(2_000, ge=1, description="Iterations between checkpoints.")
+    graph_targets: bool = Field(
+        False,
+        description="Beyond the paper: critic targets of graph transitions from a Bellman backup"
+        " over the graph itself (refreshed every graph_backup_every iterations).",
+    )
+    graph_backup_every: int = Field(500, ge=1, description="Iterations between graph backups.")
 
 
 class DecentralizedConfig(StrictModel):

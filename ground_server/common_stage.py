@@ -23,6 +23,7 @@ from common.env import Dynamics
 from common.replay import SwarmReplay
 from common.scenario import Scenario
 from ground_server.graph_transitions import edge_transitions
+from ground_server.graph_values import edge_targets, graph_backup
 from ground_server.rrg import RRG, kf_zeta
 
 METRICS_FILE = "common.jsonl"
@@ -53,6 +54,11 @@ class CommonStage:
         self.iteration = 0
         self.updates = 0
         self.collisions = 0
+        # per stored transition: the edge it came from (for the graph backup)
+        self.edge_src = np.zeros(0, np.int64)
+        self.edge_dst = np.zeros(0, np.int64)
+        self.vertex_values = np.zeros(0)
+        self.targets = np.zeros(0, np.float32)
 
     def step(self) -> dict[str, Any]:
         """One RRG iteration, its transitions, and ``updates_per_iteration`` agent updates."""
@@ -62,6 +68,10 @@ class CommonStage:
         t, stats = edge_transitions(self.dynamics, self.rrg.vertices, edges.src, edges.dst)
         if stats.transitions:
             self.replay.add(np.zeros(stats.transitions, np.int64), t)
+            self.edge_src = np.concatenate([self.edge_src, edges.src[stats.kept]])
+            self.edge_dst = np.concatenate([self.edge_dst, edges.dst[stats.kept]])
+        if cs.graph_targets and (self.iteration + 1) % cs.graph_backup_every == 0:
+            self.refresh_targets()
         self.collisions += stats.collisions
         metrics: dict[str, Any] = {
             "iteration": self.iteration + 1, "vertices": self.rrg.n,
@@ -71,7 +81,15 @@ class CommonStage:
             losses, qs = [], []
             for _ in range(cs.updates_per_iteration):
                 batch = self.replay.sample(self.config.agent.batch_size, self.rng)
-                st = self.agent.update(batch)
+                fixed = None
+                if cs.graph_targets and len(self.targets):
+                    idx = batch.index
+                    fixed = np.where(
+                        idx < len(self.targets),
+                        self.targets[np.minimum(idx, len(self.targets) - 1)],
+                        np.nan,
+                    )
+                st = self.agent.update(batch, fixed)
                 self.replay.update_priorities(batch.index, st.td_error)
                 losses.append(float(st.critic_loss[0]))
                 qs.append(float(st.q_mean[0]))
@@ -81,6 +99,18 @@ class CommonStage:
         metrics["updates"] = self.updates
         self.iteration += 1
         return metrics
+
+    def refresh_targets(self) -> None:
+        """Back up the graph (warm-started from the last values) and recompute edge targets."""
+        t = self.replay.store.view()
+        n = len(self.edge_src)
+        self.vertex_values = graph_backup(
+            self.edge_src, self.edge_dst, t.reward[:n], t.discount[:n], t.terminal[:n],
+            self.rrg.n, self.vertex_values,
+        )  # fmt: skip
+        self.targets = edge_targets(
+            self.vertex_values, self.edge_dst, t.reward[:n], t.discount[:n], t.terminal[:n]
+        )
 
     # ------------------------------------------------------------ persistence
     def _identity(self) -> dict[str, Any]:
@@ -92,6 +122,8 @@ class CommonStage:
     def save(self, folder: Path) -> None:
         state = self.rrg.state_dict() | self.replay.state_dict()
         state["agent"] = self.agent.state_dict()
+        state |= {"graph.edge_src": self.edge_src, "graph.edge_dst": self.edge_dst,
+                  "graph.values": self.vertex_values, "graph.targets": self.targets}  # fmt: skip
         meta = self._identity() | {
             "stage": "common", "iteration": self.iteration, "updates": self.updates,
             "collisions": self.collisions, "zeta": self.zeta, "rng": self.rng.bit_generator.state,
@@ -114,6 +146,9 @@ class CommonStage:
         self.rrg.load_state_dict(numpy_of(state, "rrg."))
         self.replay.load_state_dict(numpy_of(state, "replay.") | numpy_of(state, "store."))
         self.agent.load_state_dict(state["agent"])
+        g = numpy_of(state, "graph.")
+        self.edge_src, self.edge_dst = g["graph.edge_src"], g["graph.edge_dst"]
+        self.vertex_values, self.targets = g["graph.values"], g["graph.targets"]
         self.rng.bit_generator.state = meta["rng"]
         self.iteration, self.updates = meta["iteration"], meta["updates"]
         self.collisions, self.zeta = meta["collisions"], meta["zeta"]

@@ -18,6 +18,7 @@ from common.types import Outcome, Transitions
 
 class EdgeStats(NamedTuple):
     transitions: int
+    kept: np.ndarray  # (E,) bool: which of the given edges became transitions, in order
     skipped: int  # edges starting inside an obstacle or the goal (or of zero length)
     collisions: int
     out_of_bounds: int
@@ -47,7 +48,7 @@ def edge_transitions(
     )
     out = res.outcome
     stats = EdgeStats(
-        len(dist), int((~keep).sum()), int((out == Outcome.COLLISION).sum()),
+        len(dist), keep, int((~keep).sum()), int((out == Outcome.COLLISION).sum()),
         int((out == Outcome.OUT_OF_BOUNDS).sum()), int((out == Outcome.GOAL).sum()),
     )  # fmt: skip
     return t, stats
