@@ -205,6 +205,7 @@ class ReplayConfig(StrictModel):
 class CommonStageConfig(StrictModel):
     """The ground server's common training stage (Algorithm 1, lines 3–29; DESIGN.md §3)."""
 
+    enabled: bool = Field(True, description="Run the RRG common stage (False: DDPG from scratch).")
     iterations: int = Field(20_000, ge=1, description="N_inc: RRG iterations (one vertex each).")
     updates_per_iteration: int = Field(1, ge=0, description="Agent updates after each iteration.")
     warmup_transitions: int = Field(
@@ -232,11 +233,17 @@ class DecentralizedConfig(StrictModel):
     warmup_transitions: int = Field(
         256, ge=1, description="Own + common transitions before updates."
     )
+    own_fraction: float | None = Field(
+        None, ge=0, le=1,
+        description="Share of each batch from the UAV's own transitions (eq. 10 within each part);"
+        " None = one buffer B_j = B ∪ own, as in the paper.",
+    )  # fmt: skip
 
 
 class RunConfig(StrictModel):
     """Everything a training run needs; ``--set section.key=value`` overrides one field."""
 
+    variant: str = Field("rvsddpg", description="Name of the Table I preset this run started from.")
     seed: int = Field(0, description="Seed of every random generator of the run.")
     env: EnvConfig = Field(default_factory=EnvConfig)
     agent: AgentConfig = Field(default_factory=AgentConfig)

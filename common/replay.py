@@ -287,19 +287,40 @@ class SwarmReplay:
     # --------------------------------------------------------------- persist
     _STATE = ("size", "own", "prio", "order", "n_sorted", "fresh", "n_fresh", "stale", "n_stale")
 
-    def state_dict(self, include_store: bool = True) -> dict[str, np.ndarray]:
-        """Everything needed to continue bit-identically (arrays only)."""
+    def state_dict(self, include_common: bool = True) -> dict[str, np.ndarray]:
+        """Everything needed to continue bit-identically (arrays only).
+
+        With ``include_common=False`` the shared common transitions are left out (the loader
+        already holds them): only the rows appended after them are saved.
+        """
         state = {f"replay.{k}": getattr(self, k).copy() for k in self._STATE}
         state["replay.meta"] = np.array([self.n_common, self.samples_drawn], np.int64)
-        if include_store:
-            state |= {f"store.{k}": v for k, v in self.store.state_dict().items()}
+        rows = self.store.state_dict()
+        if include_common:
+            state |= {f"store.{k}": v for k, v in rows.items()}
+        else:
+            state |= {f"own_store.{k}": v[self.n_common :] for k, v in rows.items()}
         return state
 
     def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
+        """Restore; an ``own_store`` state is appended to the common rows this replay holds."""
         if "store.obs" in state:
             self.store = TransitionStore.from_state_dict(
                 {k.removeprefix("store."): v for k, v in state.items() if k.startswith("store.")}
             )
+        elif "own_store.obs" in state:
+            n_common = int(state["replay.meta"][0])
+            if self.store.size < n_common:
+                raise ValueError(
+                    f"replay holds {self.store.size} common rows, the state needs {n_common}"
+                )
+            self.store.size = n_common
+            own = {
+                k.removeprefix("own_store."): v
+                for k, v in state.items()
+                if k.startswith("own_store.")
+            }
+            self.store.append(Transitions(*(own[k] for k in _FIELDS)))
         for k in self._STATE:
             setattr(self, k, np.array(state[f"replay.{k}"]))
         self.k = len(self.size)

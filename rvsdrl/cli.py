@@ -212,6 +212,118 @@ def train_common(
     )
 
 
+VariantOpt = Annotated[
+    str,
+    typer.Option(
+        help="Table I preset: rvsddpg, rvsddpg-fd, rvsddpg-star, ddpg-vs, ddpg-fs-0.6, ddpg-fs-2."
+    ),
+]
+
+
+def get_variant_config(variant: str, path: Path | None, overrides: list[str] | None) -> RunConfig:
+    from common.variants import variant_config
+
+    try:
+        return variant_config(variant, path, overrides)
+    except ConfigError as err:
+        raise fail(str(err)) from None
+
+
+@app.command()
+def train(
+    variant: VariantOpt = "rvsddpg",
+    scenario: ScenarioOpt = "default-2d",
+    out: Annotated[
+        Path, typer.Option("--out", "-o", help="Run folder (checkpoints, logs, eval.json).")
+    ] = Path("runs/train"),
+    seed: Annotated[
+        int | None, typer.Option(help="Seed of the run (default: config's seed, 0).")
+    ] = None,
+    device: Annotated[str, typer.Option(help="torch device: cpu or cuda.")] = "cpu",
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
+    fresh: Annotated[
+        bool, typer.Option(help="Ignore checkpoints in --out and start over.")
+    ] = False,
+) -> None:
+    """Train a swarm: common stage (if the variant has one), decentralized stage, evaluation.
+
+    Killed and run again with the same arguments, it resumes from its last checkpoints.
+    """
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from ground_server.common_stage import CheckpointMismatch
+    from rvsdrl.train import run_training
+
+    sc = get_scenario(scenario)
+    extra = (
+        list(set_ or [])
+        + [f"agent.device={device}"]
+        + ([f"seed={seed}"] if seed is not None else [])
+    )
+    cfg = get_variant_config(variant, config, extra)
+    columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+               TextColumn("{task.fields[info]}"), TimeRemainingColumn())  # fmt: skip
+    with Progress(*columns, console=console) as bar:
+        common = bar.add_task(
+            "common stage", total=cfg.common.iterations, info="", visible=cfg.common.enabled
+        )
+        dec = bar.add_task("decentralized", total=cfg.decentralized.episodes, info="")
+
+        def on_iteration(m: dict) -> None:
+            bar.update(
+                common, completed=m["iteration"], info=f"V={m['vertices']:,} B={m['transitions']:,}"
+            )
+
+        def on_episode(m: dict) -> None:
+            info = f"return={m['swarm_return']:.2f} complete={m['swarm_completeness']:.2f}"
+            bar.update(dec, completed=m["episode"], info=info)
+
+        try:
+            _, ev = run_training(sc, cfg, out, fresh, on_iteration, on_episode)
+        except CheckpointMismatch as err:
+            raise fail(str(err)) from None
+    print_eval(ev)
+    console.print(f"wrote {out / 'eval.json'}")
+
+
+def print_eval(ev) -> None:
+    s = ev.summary
+    table = Table(title=f"{ev.variant} on {ev.scenario}")
+    for col in ("UAVs", "completeness", "mean return", "mean feasible length"):
+        table.add_column(col, justify="right")
+    length = "—" if s.mean_length_feasible is None else f"{s.mean_length_feasible:.3f}"
+    table.add_row(str(len(ev.uavs)), f"{s.completeness:.3f}", f"{s.mean_return:.3f}", length)
+    console.print(table)
+
+
+@app.command()
+def evaluate(
+    run: Annotated[Path, typer.Argument(help="Run folder written by rvsdrl train.")],
+    scenario: Annotated[
+        str | None,
+        typer.Option(
+            "--scenario", "-s", help="Evaluate on this map instead (same number of starts)."
+        ),
+    ] = None,
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Evaluation file (default RUN/eval.json).")
+    ] = None,
+) -> None:
+    """Greedy test episode of every UAV; writes the FORMATS.md evaluation file and prints metrics."""
+    from common.eval_file import write_eval_file
+    from rvsdrl.train import evaluate_run
+
+    sc = get_scenario(scenario if scenario is not None else str(run / "scenario.json"))
+    try:
+        ev = evaluate_run(run, sc)
+    except (FileNotFoundError, ValueError) as err:
+        raise fail(str(err)) from None
+    path = write_eval_file(ev, out or run / "eval.json")
+    print_eval(ev)
+    console.print(f"wrote {path}")
+
+
 @app.command()
 def demo(
     out: Annotated[Path, typer.Option("--out", "-o", help="Folder for the pictures.")] = Path(

@@ -78,7 +78,9 @@ def test_graph_backup_targets_are_the_graph_values(tmp_path: Path) -> None:
     v = graph_backup(stage.edge_src, stage.edge_dst, t.reward, t.discount, t.terminal, stage.rrg.n)
     # fixed point: V(v) = max_e r_e + γ_e V(dst_e); the goal vertex's neighbours see C_goal
     n = len(stage.targets)
-    y = np.where(t.terminal[:n], t.reward[:n], t.reward[:n] + t.discount[:n] * v[stage.edge_dst[:n]])
+    y = np.where(
+        t.terminal[:n], t.reward[:n], t.reward[:n] + t.discount[:n] * v[stage.edge_dst[:n]]
+    )
     best = np.full(stage.rrg.n, -np.inf)
     np.maximum.at(best, stage.edge_src[:n], y)
     reached = v > -1e8

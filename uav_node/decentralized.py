@@ -7,11 +7,13 @@ plus its own transitions), samples by eq. 10 and trains. All K agents are one en
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from common.agent import EnsembleDDPG
+from common.checkpoint import load_checkpoint, save_checkpoint
 from common.config import RunConfig
 from common.env import normalize_states
 from common.evaluation import Rollout, fly
@@ -81,6 +83,48 @@ class DecentralizedStage:
                 self.updates += 1
         self.episodes += 1
         return self.metrics(roll, losses)
+
+    # ------------------------------------------------------------ persistence
+    def _replays(self) -> dict[str, SwarmReplay]:
+        if isinstance(self.replay, MixedReplay):
+            return {"common": self.replay.common, "own": self.replay.own}
+        return {"common": self.replay}
+
+    def save(self, folder: Path) -> None:
+        """Checkpoint agents, own transitions, priorities and RNG (not the shared common rows)."""
+        state: dict[str, Any] = {"agent": self.agent.state_dict()}
+        for name, rep in self._replays().items():
+            state |= {f"{name}.{k}": v for k, v in rep.state_dict(include_common=False).items()}
+        meta = {"stage": "decentralized", "episodes": self.episodes, "updates": self.updates,
+                "env_steps": self.env_steps, "rng": self.rng.bit_generator.state,
+                "agents": int(self.starts.shape[0])}  # fmt: skip
+        save_checkpoint(folder, state, meta)
+
+    def restore(self, folder: Path) -> bool:
+        """Continue from the checkpoint in ``folder`` (False if none)."""
+        found = load_checkpoint(folder)
+        if found is None:
+            return False
+        state, meta = found
+        if meta.get("agents") != self.starts.shape[0]:
+            raise ValueError(
+                f"{folder}: checkpoint of {meta.get('agents')} agents, this stage has {self.starts.shape[0]}"
+            )
+        self.agent.load_state_dict(state["agent"])
+        for name, rep in self._replays().items():
+            part = {
+                k.removeprefix(f"{name}."): v.numpy()
+                for k, v in state.items()
+                if k.startswith(f"{name}.")
+            }
+            rep.load_state_dict(part)
+        self.rng.bit_generator.state = meta["rng"]
+        self.episodes, self.updates, self.env_steps = (
+            meta["episodes"],
+            meta["updates"],
+            meta["env_steps"],
+        )
+        return True
 
     def metrics(self, roll: Rollout, losses: list[np.ndarray]) -> dict[str, Any]:
         k = self.starts.shape[0]

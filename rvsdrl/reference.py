@@ -1,0 +1,198 @@
+"""Reference planners for the path-difference metric (DESIGN.md §6).
+
+* ``rrt_star``: OMPL's RRT* (the registry's ``ompl`` wheel) with a stated time budget. OMPL's
+  motion checks are discrete, so the returned path is re-checked exactly with the project's
+  own swept-segment test and clipped where it first enters the goal ball.
+* ``exact_shortest_2d``: for 2-D disc maps, the exact shortest path to the goal disc by the
+  tangent (visibility) graph with arcs: straight tangent segments between discs and arcs along
+  them, searched by Dijkstra. Exact when the goal disc meets no obstacle and the optimal path
+  stays inside the box (checked: otherwise None).
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from common.config import EnvConfig
+from common.reward import path_return
+from common.scenario import Scenario
+from common.types import Outcome
+
+
+class ReferencePath(NamedTuple):
+    length: float  # length to where the path first enters the goal ball
+    path: np.ndarray  # (K, d) polyline (arcs sampled for the exact planner)
+
+
+# ------------------------------------------------------------------- RRT* (OMPL)
+def rrt_star(
+    scenario: Scenario, start: np.ndarray, time_budget: float = 1.0, seed: int = 0
+) -> ReferencePath | None:
+    """OMPL RRT* from ``start`` to the goal ball, minimising path length, for ``time_budget`` s."""
+    from ompl import base as ob
+    from ompl import geometric as og
+    from ompl import util as ou
+
+    ou.setLogLevel(ou.LOG_ERROR)
+    ou.RNG.setSeed(seed)
+    d = scenario.dim
+    space = ob.RealVectorStateSpace(d)
+    bounds = ob.RealVectorBounds(d)
+    for i, (lo, hi) in enumerate(scenario.bounds):
+        bounds.setLow(i, lo)
+        bounds.setHigh(i, hi)
+    space.setBounds(bounds)
+    ss = og.SimpleSetup(space)
+    centers, radii = scenario.obstacle_centers, scenario.obstacle_radii
+
+    def valid(state) -> bool:
+        p = np.array([state[i] for i in range(d)])
+        return bool(np.all(np.linalg.norm(centers - p, axis=1) > radii)) if len(radii) else True
+
+    ss.setStateValidityChecker(valid)
+    s, g = space.allocState(), space.allocState()
+    for i in range(d):
+        s[i], g[i] = float(start[i]), float(scenario.goal_center[i])
+    ss.setStartAndGoalStates(s, g, float(scenario.goal.radius))
+    si = ss.getSpaceInformation()
+    si.setStateValidityCheckingResolution(0.002)
+    ss.setPlanner(og.RRTstar(si))
+    ss.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
+    if not ss.solve(time_budget) or not ss.haveExactSolutionPath():
+        return None
+    sol = ss.getSolutionPath()
+    pts = np.array([[sol.getState(k)[i] for i in range(d)] for k in range(sol.getStateCount())])
+    score = path_return(pts, scenario, EnvConfig())  # exact sweep; cut at the goal entry
+    if score.outcome is not Outcome.GOAL:
+        return None
+    return ReferencePath(score.length, score.path)
+
+
+# -------------------------------------------------- exact shortest path (2-D discs)
+def _blocked(a: np.ndarray, b: np.ndarray, centers: np.ndarray, radii: np.ndarray) -> bool:
+    """Does the open segment a–b pass strictly inside a disc? (tangency allowed)"""
+    if len(radii) == 0:
+        return False
+    ab = b - a
+    L2 = float(ab @ ab)
+    t = np.clip(((centers - a) @ ab) / L2, 0.0, 1.0) if L2 > 0 else np.zeros(len(radii))
+    closest = a + t[:, None] * ab
+    return bool(np.any(np.linalg.norm(centers - closest, axis=1) < radii * (1 - 1e-9) - 1e-12))
+
+
+def _point_tangents(p: np.ndarray, c: np.ndarray, r: float) -> list[np.ndarray]:
+    v = p - c
+    dist = float(np.linalg.norm(v))
+    if dist <= r:
+        return []
+    base = math.atan2(v[1], v[0])
+    a = math.acos(r / dist)
+    return [c + r * np.array([math.cos(base + s * a), math.sin(base + s * a)]) for s in (1, -1)]
+
+
+def _circle_tangents(c1, r1, c2, r2) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Outer and inner common tangent segments between two circles (as point pairs)."""
+    out = []
+    v = c2 - c1
+    dist = float(np.linalg.norm(v))
+    base = math.atan2(v[1], v[0])
+    for sign2 in (1, -1):  # outer (+1) and inner (−1) tangents
+        rr = (r1 - sign2 * r2) / dist
+        if abs(rr) > 1:
+            continue
+        a = math.acos(rr)
+        for s in (1, -1):
+            n = np.array([math.cos(base + s * a), math.sin(base + s * a)])
+            out.append((c1 + r1 * n, c2 + sign2 * r2 * n))
+    return out
+
+
+def exact_shortest_2d(scenario: Scenario, start: np.ndarray) -> ReferencePath | None:
+    """Exact shortest path from ``start`` to the goal disc of a 2-D disc map (or None)."""
+    if scenario.dim != 2:
+        raise ValueError("the exact shortest path is computed for 2-D disc maps only")
+    centers, radii = scenario.obstacle_centers, scenario.obstacle_radii
+    goal, gr = scenario.goal_center, scenario.goal.radius
+    if len(radii) and np.any(np.linalg.norm(centers - goal, axis=1) < radii + gr):
+        return None
+    nodes: list[np.ndarray] = [np.asarray(start, float), goal]
+    on_circle: list[int] = [-1, -1]
+    edges: dict[int, list[tuple[int, float]]] = {0: [], 1: []}
+
+    def add_node(p: np.ndarray, circle: int) -> int:
+        nodes.append(p)
+        on_circle.append(circle)
+        edges[len(nodes) - 1] = []
+        return len(nodes) - 1
+
+    def link(i: int, j: int, w: float) -> None:
+        edges[i].append((j, w))
+        edges[j].append((i, w))
+
+    if not _blocked(nodes[0], goal, centers, radii):
+        link(0, 1, float(np.linalg.norm(goal - nodes[0])))
+    for k, (c, r) in enumerate(zip(centers, radii, strict=True)):
+        for end in (0, 1):
+            for t in _point_tangents(nodes[end], c, r):
+                if not _blocked(nodes[end], t, centers, radii):
+                    link(end, add_node(t, k), float(np.linalg.norm(t - nodes[end])))
+        for m in range(k + 1, len(radii)):
+            for a, b in _circle_tangents(c, r, centers[m], radii[m]):
+                if not _blocked(a, b, centers, radii):
+                    link(add_node(a, k), add_node(b, m), float(np.linalg.norm(b - a)))
+    # arcs between angularly adjacent nodes on each circle (if the arc is free of other discs)
+    for k, (c, r) in enumerate(zip(centers, radii, strict=True)):
+        ids = [i for i, ci in enumerate(on_circle) if ci == k]
+        if len(ids) < 2:
+            continue
+        ang = sorted((math.atan2(*(nodes[i] - c)[::-1]), i) for i in ids)
+        for (a1, i1), (a2, i2) in zip(ang, ang[1:] + [(ang[0][0] + 2 * math.pi, ang[0][1])], strict=True):
+            da = a2 - a1
+            mids = c + r * np.stack([np.cos(a1 + da * np.linspace(0.1, 0.9, 5)),
+                                     np.sin(a1 + da * np.linspace(0.1, 0.9, 5))], 1)  # fmt: skip
+            others = np.delete(np.arange(len(radii)), k)
+            if len(others) and np.any(
+                np.linalg.norm(mids[:, None] - centers[others][None], axis=2) < radii[others][None]
+            ):
+                continue
+            link(i1, i2, r * da)
+    dist, prev = {0: 0.0}, {}
+    heap = [(0.0, 0)]
+    while heap:
+        du, u = heapq.heappop(heap)
+        if u == 1:
+            break
+        if du > dist.get(u, math.inf):
+            continue
+        for v, w in edges[u]:
+            if du + w < dist.get(v, math.inf):
+                dist[v], prev[v] = du + w, u
+                heapq.heappush(heap, (du + w, v))
+    if 1 not in dist:
+        return None
+    chain = [1]
+    while chain[-1] != 0:
+        chain.append(prev[chain[-1]])
+    chain.reverse()
+    pts = [nodes[0]]
+    for a, b in zip(chain, chain[1:], strict=False):
+        if on_circle[a] >= 0 and on_circle[a] == on_circle[b]:  # sample the arc
+            c, r = centers[on_circle[a]], radii[on_circle[a]]
+            a1 = math.atan2(*(nodes[a] - c)[::-1])
+            a2 = math.atan2(*(nodes[b] - c)[::-1])
+            da = (a2 - a1 + math.pi) % (2 * math.pi) - math.pi
+            for t in np.linspace(0, 1, 12)[1:]:
+                pts.append(c + r * np.array([math.cos(a1 + t * da), math.sin(a1 + t * da)]))
+        else:
+            pts.append(nodes[b])
+    path = np.array(pts)
+    if not np.all(scenario.in_bounds(path)):
+        return None
+    # the last segment points at the goal centre: the goal disc is entered r_g before it
+    last = path[-1] - path[-2]
+    path[-1] = path[-1] - gr * last / np.linalg.norm(last)
+    return ReferencePath(dist[1] - gr, path)

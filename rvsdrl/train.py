@@ -1,0 +1,130 @@
+"""The whole algorithm in one process: common stage, decentralized stage, evaluation.
+
+The distributed system runs exactly these stage functions, split over a ground server and UAV
+nodes. Folder layout of a run: ``common/`` (common-stage checkpoint and ``common.jsonl``),
+``decentralized/`` (swarm checkpoint), ``train.jsonl`` (per-episode swarm metrics),
+``eval.json`` (FORMATS.md evaluation), ``config.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from common.agent import EnsembleDDPG
+from common.config import RunConfig
+from common.eval_file import EvalFile, eval_file_from_rollout, write_eval_file
+from common.evaluation import fly
+from common.scenario import Scenario, save_scenario
+from ground_server.common_stage import run_common_stage
+from uav_node.decentralized import DecentralizedStage
+
+TRAIN_LOG = "train.jsonl"
+
+
+def _trim(path: Path, key: str, upto: int) -> None:
+    if path.exists():
+        lines = [ln for ln in path.read_text().splitlines() if ln.strip()]
+        path.write_text("".join(ln + "\n" for ln in lines if json.loads(ln)[key] <= upto))
+
+
+def build_swarm(
+    scenario: Scenario, config: RunConfig, out: Path, fresh: bool = False,
+    on_iteration: Callable[[dict[str, Any]], None] | None = None,
+) -> DecentralizedStage:  # fmt: skip
+    """Run (or resume) the common stage if enabled, then give every UAV a copy (line 29)."""
+    d, n = scenario.dim, len(scenario.starts)
+    if config.common.enabled:
+        common = run_common_stage(
+            scenario, config, out / "common", fresh, on_iteration=on_iteration
+        )
+        agent, store = common.agent, common.replay.store
+    else:
+        agent, store = EnsembleDDPG(1, d, d + 1, config.agent, seed=config.seed), None
+    swarm = agent.replicate(n, seed=config.seed)
+    starts = scenario.start_points[:, None, :]
+    return DecentralizedStage(scenario, config, swarm, starts, common=store, seed=config.seed + 1)
+
+
+def run_training(
+    scenario: Scenario, config: RunConfig, out: Path, fresh: bool = False,
+    on_iteration: Callable[[dict[str, Any]], None] | None = None,
+    on_episode: Callable[[dict[str, Any]], None] | None = None,
+    checkpoint_every: int = 10, stop_after: int | None = None,
+) -> tuple[DecentralizedStage, EvalFile | None]:  # fmt: skip
+    """Both stages (resumable), then the greedy evaluation written to ``out/eval.json``."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.json").write_text(config.model_dump_json(indent=1))
+    save_scenario(scenario, out / "scenario.json")
+    stage = build_swarm(scenario, config, out, fresh, on_iteration)
+    if not fresh:
+        stage.restore(out / "decentralized")
+    log = out / TRAIN_LOG
+    if fresh and log.exists():
+        log.unlink()
+    _trim(log, "episode", stage.episodes)
+    total = config.decentralized.episodes
+    if stop_after is not None:
+        total = min(total, stop_after)
+    t0 = time.perf_counter()
+    with log.open("a") as f:
+        while stage.episodes < total:
+            m = stage.episode()
+            m["wall_s"] = round(time.perf_counter() - t0, 3)
+            f.write(json.dumps(m) + "\n")
+            if on_episode:
+                on_episode(m)
+            if stage.episodes % checkpoint_every == 0 or stage.episodes == total:
+                f.flush()
+                stage.save(out / "decentralized")
+    if stage.episodes < config.decentralized.episodes:
+        return stage, None
+    return stage, evaluate_stage(stage, scenario_name=scenario.name or "scenario", out=out)
+
+
+def evaluate_stage(
+    stage: DecentralizedStage, scenario_name: str, out: Path | None = None
+) -> EvalFile:
+    """Greedy episode of every UAV from its start; FORMATS.md evaluation (written to out)."""
+    roll = fly(stage.scenario, stage.config.env, stage.agent, stage.starts)
+    ev = eval_file_from_rollout(roll, stage.starts.reshape(-1, stage.scenario.dim), scenario_name,
+                                stage.config.variant)  # fmt: skip
+    if out is not None:
+        write_eval_file(ev, out / "eval.json")
+    return ev
+
+
+def load_swarm_agent(run: Path) -> tuple[RunConfig, EnsembleDDPG]:
+    """The trained swarm (config and K-agent ensemble) of a finished or interrupted run."""
+    from common.checkpoint import load_checkpoint
+
+    cfg_file = run / "config.json"
+    if not cfg_file.is_file():
+        raise FileNotFoundError(f"{run}: not a training run (no config.json)")
+    config = RunConfig.model_validate_json(cfg_file.read_text())
+    found = load_checkpoint(run / "decentralized")
+    if found is None:
+        raise FileNotFoundError(f"{run}: no decentralized-stage checkpoint yet")
+    state, meta = found
+    actor_w = state["agent"]["actor"]["weights.0"]
+    agent = EnsembleDDPG(meta["agents"], actor_w.shape[1], state["agent"]["actor"][
+        f"weights.{len(config.agent.hidden)}"].shape[2], config.agent)  # fmt: skip
+    agent.load_state_dict(state["agent"])
+    return config, agent
+
+
+def evaluate_run(run: Path, scenario: Scenario) -> EvalFile:
+    """Greedy evaluation of a trained swarm on ``scenario`` (same number of starts)."""
+    config, agent = load_swarm_agent(run)
+    if len(scenario.starts) != agent.k:
+        raise ValueError(
+            f"{scenario.name}: {len(scenario.starts)} starts, the swarm has {agent.k} UAVs"
+        )
+    starts = scenario.start_points[:, None, :]
+    roll = fly(scenario, config.env, agent, starts)
+    return eval_file_from_rollout(
+        roll, scenario.start_points, scenario.name or "scenario", config.variant
+    )

@@ -1,0 +1,80 @@
+"""The single-process pipeline: variants reach their code, evaluation files, kill and resume."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common.config import ConfigError
+from common.eval_file import read_eval_file
+from common.scenario import Scenario
+from common.variants import VARIANTS, variant_config
+from rvsdrl.train import evaluate_run, run_training
+
+TINY = [
+    "common.iterations=300", "common.warmup_transitions=200", "common.checkpoint_every=100",
+    "agent.hidden=[16, 16]", "agent.batch_size=32", "decentralized.episodes=6",
+    "decentralized.updates_per_episode=3", "decentralized.warmup_transitions=32", "env.max_steps=15",
+]  # fmt: skip
+
+
+def small_map(n: int = 3) -> Scenario:
+    return Scenario(
+        name="small", dim=2, bounds=[(0, 6), (0, 6)], obstacles=[{"center": [3, 3], "radius": 0.8}],
+        goal={"center": [5.2, 5.2], "radius": 0.5}, starts=[[0.5 + 0.4 * i, 0.8] for i in range(n)],
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("variant", sorted(VARIANTS))
+def test_each_variant_runs_and_its_flags_reach_the_code(variant: str, tmp_path: Path) -> None:
+    cfg = variant_config(variant, overrides=TINY)
+    stage, ev = run_training(small_map(), cfg, tmp_path)
+    assert ev is not None
+    assert ev.variant == variant
+    assert len(ev.uavs) == 3
+    own = stage.replay.store.view()
+    n_common = stage.replay.n_common
+    rows = slice(n_common, None)
+    discounts = own.discount[rows]
+    terminal = own.terminal[rows]
+    if cfg.env.discount_mode.value == "fixed":
+        assert np.all(discounts == np.float32(cfg.env.gamma_fixed))
+    else:
+        assert len(np.unique(discounts)) > 1  # γ_k = γ0^(L/κ) varies with the step length
+    if cfg.env.step_mode.value == "fixed":
+        moved = ~terminal
+        step = np.linalg.norm(
+            (own.next_obs[rows] - own.obs[rows])[moved] * 3.0, axis=1
+        )  # [-1,1] → 6 units
+        np.testing.assert_allclose(step, cfg.env.fixed_step, rtol=1e-4)
+    assert (n_common > 0) == cfg.common.enabled
+    assert stage.replay.prioritized == cfg.replay.prioritized
+
+
+def test_unknown_variant_is_refused() -> None:
+    with pytest.raises(ConfigError, match="variant = 'ddpg-xyz': use one of rvsddpg"):
+        variant_config("ddpg-xyz")
+
+
+def test_killed_and_resumed_run_ends_with_the_same_evaluation(tmp_path: Path) -> None:
+    cfg = variant_config("rvsddpg", overrides=TINY)
+    sc = small_map()
+    _, ev_straight = run_training(sc, cfg, tmp_path / "a", checkpoint_every=2)
+    _, partial = run_training(sc, cfg, tmp_path / "b", checkpoint_every=2, stop_after=4)
+    assert partial is None
+    _, ev_resumed = run_training(sc, cfg, tmp_path / "b", checkpoint_every=2)
+    assert ev_resumed.model_dump() == ev_straight.model_dump()
+    episodes = [
+        json.loads(x)["episode"] for x in (tmp_path / "b" / "train.jsonl").read_text().splitlines()
+    ]
+    assert episodes == [1, 2, 3, 4, 5, 6]
+    # the file on disk validates against FORMATS.md and the evaluate command reproduces it
+    on_disk = read_eval_file(tmp_path / "b" / "eval.json")
+    assert on_disk.model_dump() == ev_resumed.model_dump()
+    again = evaluate_run(tmp_path / "b", sc)
+    assert again.model_dump() == ev_resumed.model_dump()
+    with pytest.raises(ValueError, match="2 starts, the swarm has 3 UAVs"):
+        evaluate_run(tmp_path / "b", small_map(2))
