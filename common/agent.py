@@ -41,12 +41,17 @@ class StackedMLP(nn.Module):
             self.biases.append(nn.Parameter(b))
         self.out_tanh = out_tanh
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def preactivation(self, x: torch.Tensor) -> torch.Tensor:
+        """The last layer's output before the (optional) tanh."""
         last = len(self.weights) - 1
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
             x = torch.baddbmm(b, x, w)
             if i < last:
                 x = torch.relu(x)
+        return x
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = self.preactivation(x)
         return torch.tanh(x) if self.out_tanh else x
 
 
@@ -90,7 +95,10 @@ class EnsembleDDPG:
         """μ(s) + Gaussian noise, clipped to the actor space."""
         std = self.config.noise_std if std is None else std
         a = self.act(obs)
-        return np.clip(a + rng.normal(0.0, std, size=a.shape), -1.0, 1.0).astype(np.float32)
+        scale = np.full(a.shape[-1], std)
+        if self.config.noise_std_length is not None:
+            scale[0] = self.config.noise_std_length
+        return np.clip(a + rng.normal(0.0, 1.0, size=a.shape) * scale, -1.0, 1.0).astype(np.float32)
 
     @torch.no_grad()
     def value(self, obs: np.ndarray) -> np.ndarray:
@@ -102,11 +110,15 @@ class EnsembleDDPG:
     def _tensor(self, a: np.ndarray) -> torch.Tensor:
         return torch.as_tensor(a, device=self.device)
 
-    def update(self, batch: Batch, targets: np.ndarray | None = None) -> UpdateStats:
+    def update(
+        self, batch: Batch, targets: np.ndarray | None = None, bc_actions: np.ndarray | None = None,
+        bc_weight: float = 0.0,
+    ) -> UpdateStats:  # fmt: skip
         """One critic update (and actor + target update every ``actor_delay``) of all K agents.
 
         ``targets`` (K, B), optional: fixed critic targets replacing the bootstrapped ones
-        where finite (the graph backup of the common stage).
+        where finite (the graph backup of the common stage). ``bc_actions`` (K, B, d+1),
+        optional: actions the actor is pulled towards (weight ``bc_weight``) where finite.
         """
         cfg = self.config
         d = batch.data
@@ -139,13 +151,23 @@ class EnsembleDDPG:
         actor_loss = torch.full((self.k,), float("nan"))
         self.updates += 1
         if self.updates % cfg.actor_delay == 0:
-            pi = self.actor(obs)
+            pre = self.actor.preactivation(obs)
+            pi = torch.tanh(pre)
             q_pi = self.critics[0](torch.cat([obs, pi], -1)).squeeze(-1)
             if cfg.bc_weight > 0:  # TD3+BC: normalised Q term plus behaviour cloning
                 scale = q_pi.abs().mean(1, keepdim=True).detach().clamp_min(1e-6)
                 loss_k = -(q_pi / scale).mean(1) + cfg.bc_weight * ((pi - act) ** 2).mean((1, 2))
             else:
                 loss_k = -q_pi.mean(1)
+            if bc_actions is not None and bc_weight > 0:
+                target_a = self._tensor(bc_actions)
+                ok = torch.isfinite(target_a[..., 0])
+                diff = torch.where(
+                    ok[..., None], pi - torch.nan_to_num(target_a), torch.zeros_like(pi)
+                )
+                loss_k = loss_k + bc_weight * (diff**2).sum(-1).sum(1) / ok.sum(1).clamp_min(1)
+            if cfg.action_reg > 0:  # keeps the actor out of tanh saturation, where it cannot learn
+                loss_k = loss_k + cfg.action_reg * (pre**2).mean((1, 2))
             self.actor_opt.zero_grad(set_to_none=True)
             loss_k.sum().backward()
             self.actor_opt.step()

@@ -187,6 +187,12 @@ class AgentConfig(StrictModel):
     bc_weight: float = Field(
         0.0, ge=0, description="TD3+BC behaviour term weight in the actor loss (0 = plain DDPG)."
     )
+    action_reg: float = Field(
+        0.0, ge=0, description="Actor loss penalty on its pre-tanh outputs squared (0 = off)."
+    )
+    noise_std_length: float | None = Field(
+        None, ge=0, description="Exploration noise of the step-length output; None = noise_std."
+    )
     device: str = Field("cpu", description="torch device: cpu or cuda.")
 
 
@@ -223,6 +229,11 @@ class CommonStageConfig(StrictModel):
         " over the graph itself (refreshed every graph_backup_every iterations).",
     )
     graph_backup_every: int = Field(500, ge=1, description="Iterations between graph backups.")
+    graph_bc: float = Field(
+        0.0, ge=0,
+        description="Beyond the paper: weight of an actor term pulling μ(s) towards the graph's"
+        " own best action at the transition's start vertex (needs graph_targets).",
+    )  # fmt: skip
 
 
 class DecentralizedConfig(StrictModel):

@@ -23,7 +23,7 @@ from common.env import Dynamics
 from common.replay import SwarmReplay
 from common.scenario import Scenario
 from ground_server.graph_transitions import edge_transitions
-from ground_server.graph_values import edge_targets, graph_backup
+from ground_server.graph_values import edge_targets, graph_backup, greedy_edges
 from ground_server.rrg import RRG, kf_zeta
 
 METRICS_FILE = "common.jsonl"
@@ -59,6 +59,7 @@ class CommonStage:
         self.edge_dst = np.zeros(0, np.int64)
         self.vertex_values = np.zeros(0)
         self.targets = np.zeros(0, np.float32)
+        self.best_actions = np.zeros((0, scenario.dim + 1), np.float32)  # per vertex
 
     def step(self) -> dict[str, Any]:
         """One RRG iteration, its transitions, and ``updates_per_iteration`` agent updates."""
@@ -100,6 +101,21 @@ class CommonStage:
         self.iteration += 1
         return metrics
 
+    def graph_guidance(self, idx: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """Graph-backup critic targets and graph-greedy actions for sampled store indices."""
+        cs = self.config.common
+        if not cs.graph_targets or not len(self.targets):
+            return None, None
+        known = idx < len(self.targets)
+        safe = np.minimum(idx, len(self.targets) - 1)
+        fixed = np.where(known, self.targets[safe], np.nan)
+        bc = None
+        if cs.graph_bc > 0 and len(self.best_actions):
+            v = self.edge_src[safe]
+            bc = np.where((known & (v < len(self.best_actions)))[..., None],
+                          self.best_actions[np.minimum(v, len(self.best_actions) - 1)], np.nan)  # fmt: skip
+        return fixed, bc
+
     def refresh_targets(self) -> None:
         """Back up the graph (warm-started from the last values) and recompute edge targets."""
         t = self.replay.store.view()
@@ -111,6 +127,11 @@ class CommonStage:
         self.targets = edge_targets(
             self.vertex_values, self.edge_dst, t.reward[:n], t.discount[:n], t.terminal[:n]
         )
+        best = greedy_edges(self.vertex_values, self.edge_src, self.edge_dst, t.reward[:n],
+                            t.discount[:n], t.terminal[:n], self.rrg.n)  # fmt: skip
+        actions = np.full((self.rrg.n, self.scenario.dim + 1), np.nan, np.float32)
+        actions[best >= 0] = t.action[best[best >= 0]]
+        self.best_actions = actions
 
     # ------------------------------------------------------------ persistence
     def _identity(self) -> dict[str, Any]:
@@ -123,7 +144,8 @@ class CommonStage:
         state = self.rrg.state_dict() | self.replay.state_dict()
         state["agent"] = self.agent.state_dict()
         state |= {"graph.edge_src": self.edge_src, "graph.edge_dst": self.edge_dst,
-                  "graph.values": self.vertex_values, "graph.targets": self.targets}  # fmt: skip
+                  "graph.values": self.vertex_values, "graph.targets": self.targets,
+                  "graph.best_actions": self.best_actions}  # fmt: skip
         meta = self._identity() | {
             "stage": "common", "iteration": self.iteration, "updates": self.updates,
             "collisions": self.collisions, "zeta": self.zeta, "rng": self.rng.bit_generator.state,
@@ -149,6 +171,7 @@ class CommonStage:
         g = numpy_of(state, "graph.")
         self.edge_src, self.edge_dst = g["graph.edge_src"], g["graph.edge_dst"]
         self.vertex_values, self.targets = g["graph.values"], g["graph.targets"]
+        self.best_actions = g["graph.best_actions"]
         self.rng.bit_generator.state = meta["rng"]
         self.iteration, self.updates = meta["iteration"], meta["updates"]
         self.collisions, self.zeta = meta["collisions"], meta["zeta"]

@@ -49,3 +49,15 @@ def edge_targets(v: np.ndarray, dst, reward, discount, terminal) -> np.ndarray:
     """Critic targets r + (1 − terminal)·γ·V(dst) of edge transitions (NaN where V unknown)."""
     y = reward + np.where(terminal, 0.0, discount * v[dst])
     return np.where(terminal | (v[dst] > UNREACHED / 2), y, np.nan).astype(np.float32)
+
+
+def greedy_edges(
+    v: np.ndarray, src, dst, reward, discount, terminal, n_vertices: int
+) -> np.ndarray:
+    """Index of each vertex's best out-edge under ``v`` (argmax of r + γ·V(dst)); −1 if none."""
+    q = reward + np.where(terminal, 0.0, discount * v[dst])
+    order = np.lexsort((-q, src))  # by vertex, best edge first
+    first = np.r_[True, src[order][1:] != src[order][:-1]]
+    best = np.full(n_vertices, -1, np.int64)
+    best[src[order][first]] = order[first]
+    return best

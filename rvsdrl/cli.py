@@ -325,6 +325,30 @@ def evaluate(
 
 
 @app.command()
+def report(
+    runs: Annotated[
+        list[Path],
+        typer.Argument(help="Run folders written by rvsdrl train (any variants, seeds)."),
+    ],
+    out: Annotated[
+        Path, typer.Option("--out", "-o", help="Folder for the PNG pictures and table.md.")
+    ] = Path("runs/report"),
+    rrt_budget: Annotated[
+        float, typer.Option(help="OMPL RRT* seconds per start for the path difference.")
+    ] = 1.0,
+) -> None:
+    """Learning curves, value maps with test paths, the RRG, and a Table II in Markdown."""
+    from rvsdrl.report import make_report
+
+    missing = [str(r) for r in runs if not (r / "eval.json").is_file()]
+    if missing:
+        raise fail(f"no eval.json in {', '.join(missing)}: train (or evaluate) these runs first")
+    for path in make_report(runs, out, rrt_budget):
+        console.print(f"wrote {path}")
+    console.print((out / "table.md").read_text())
+
+
+@app.command()
 def demo(
     out: Annotated[Path, typer.Option("--out", "-o", help="Folder for the pictures.")] = Path(
         "runs/demo"

@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import heapq
+import itertools
 import math
 from typing import NamedTuple
 
@@ -150,7 +151,9 @@ def exact_shortest_2d(scenario: Scenario, start: np.ndarray) -> ReferencePath | 
         if len(ids) < 2:
             continue
         ang = sorted((math.atan2(*(nodes[i] - c)[::-1]), i) for i in ids)
-        for (a1, i1), (a2, i2) in zip(ang, ang[1:] + [(ang[0][0] + 2 * math.pi, ang[0][1])], strict=True):
+        for (a1, i1), (a2, i2) in zip(
+            ang, [*ang[1:], (ang[0][0] + 2 * math.pi, ang[0][1])], strict=True
+        ):
             da = a2 - a1
             mids = c + r * np.stack([np.cos(a1 + da * np.linspace(0.1, 0.9, 5)),
                                      np.sin(a1 + da * np.linspace(0.1, 0.9, 5))], 1)  # fmt: skip
@@ -179,7 +182,7 @@ def exact_shortest_2d(scenario: Scenario, start: np.ndarray) -> ReferencePath | 
         chain.append(prev[chain[-1]])
     chain.reverse()
     pts = [nodes[0]]
-    for a, b in zip(chain, chain[1:], strict=False):
+    for a, b in itertools.pairwise(chain):
         if on_circle[a] >= 0 and on_circle[a] == on_circle[b]:  # sample the arc
             c, r = centers[on_circle[a]], radii[on_circle[a]]
             a1 = math.atan2(*(nodes[a] - c)[::-1])

@@ -7,6 +7,7 @@ plus its own transitions), samples by eq. 10 and trains. All K agents are one en
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import Any
 
@@ -71,7 +72,9 @@ class DecentralizedStage:
 
     def episode(self) -> dict[str, Any]:
         """Roll out every UAV with exploration noise, store, then train every agent."""
+        t0 = time.perf_counter()
         roll = fly(self.scenario, self.config.env, self.agent, self.starts, self.rng, self._store)
+        t1 = time.perf_counter()
         dc = self.config.decentralized
         losses = []
         if self.replay.size.min() >= dc.warmup_transitions:
@@ -82,7 +85,9 @@ class DecentralizedStage:
                 losses.append(st.critic_loss)
                 self.updates += 1
         self.episodes += 1
-        return self.metrics(roll, losses)
+        m = self.metrics(roll, losses)
+        m |= {"rollout_s": round(t1 - t0, 4), "update_s": round(time.perf_counter() - t1, 4)}
+        return m
 
     # ------------------------------------------------------------ persistence
     def _replays(self) -> dict[str, SwarmReplay]:

@@ -1,0 +1,210 @@
+"""Pictures and tables of trained runs (Fig. 4 and Table II of the paper, DESIGN.md §6).
+
+``make_report(runs, out)`` writes, for the run folders given:
+* ``learning_curves.png``: swarm return and completeness per decentralized episode, one line per
+  variant, mean ± std over the runs (seeds) of that variant;
+* ``value_map_<run>.png``: ``V(s) = Q(s, μ(s))`` of UAV 0's agent on a 50×50 grid with obstacles,
+  goal and every UAV's greedy test path (2-D), or the 3-D test paths (3-D);
+* ``rrg_<run>.png``: the common stage's graph drawn over the map (a sample of its edges);
+* ``table.md``: Table II's layout (mean ± std over seeds) plus the feasible path length over
+  the exact shortest path (2-D discs) and over RRT*.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from common.drawing import draw_paths, draw_scenario, new_axes, save_figure
+from common.env import normalize_states
+from common.eval_file import EvalFile, read_eval_file
+from common.scenario import Scenario, load_scenario
+
+
+def _read_jsonl(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    return [json.loads(x) for x in path.read_text().splitlines() if x.strip()]
+
+
+def _variant(run: Path) -> str:
+    return json.loads((run / "config.json").read_text()).get("variant", run.name)
+
+
+def learning_curves(runs: list[Path], out: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    groups: dict[str, list[list[dict]]] = defaultdict(list)
+    for run in runs:
+        groups[_variant(run)].append(_read_jsonl(run / "train.jsonl"))
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    for variant, logs in sorted(groups.items()):
+        n = min(len(x) for x in logs)
+        if n == 0:
+            continue
+        for ax, key in zip(axes, ("swarm_return", "swarm_completeness"), strict=True):
+            vals = np.array([[m[key] for m in log[:n]] for log in logs])
+            mean, std = vals.mean(0), vals.std(0)
+            ep = np.arange(1, n + 1)
+            (line,) = ax.plot(ep, mean, label=f"{variant} ({len(logs)} run{'s' * (len(logs) > 1)})")
+            ax.fill_between(ep, mean - std, mean + std, color=line.get_color(), alpha=0.2)
+    axes[0].set(xlabel="decentralized episode", ylabel="mean return of the swarm (eq. 16)")
+    axes[1].set(
+        xlabel="decentralized episode", ylabel="completeness (exploring episodes)", ylim=(0, 1)
+    )
+    axes[0].legend()
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    return save_figure(fig, out / "learning_curves.png")
+
+
+def value_map(run: Path, out: Path, grid: int = 50) -> Path:
+    """Fig. 4 b–d: V(s) of UAV 0's agent with every UAV's greedy path (2-D); 3-D: paths only."""
+    import matplotlib.pyplot as plt
+
+    from rvsdrl.train import load_swarm_agent
+
+    sc = load_scenario(run / "scenario.json")
+    ev = read_eval_file(run / "eval.json")
+    paths = [np.array(u.path) for u in ev.uavs]
+    colors = ["tab:red" if u.outcome != "goal" else "white" for u in ev.uavs]
+    fig, ax = new_axes(sc)
+    if sc.dim == 2:
+        _, agent = load_swarm_agent(run)
+        xs = np.linspace(sc.low[0], sc.high[0], grid)
+        ys = np.linspace(sc.low[1], sc.high[1], grid)
+        pts = np.stack(np.meshgrid(xs, ys), -1).reshape(-1, 2)
+        obs = np.zeros((agent.k, len(pts), 2), np.float32)
+        obs[0] = normalize_states(sc, pts)
+        v = agent.value(obs)[0].reshape(grid, grid)
+        mesh = ax.pcolormesh(xs, ys, v, shading="nearest", cmap="viridis")
+        plt.colorbar(mesh, ax=ax, label="V(s) = Q(s, μ(s)) of UAV 0")
+    draw_scenario(ax, sc, starts=False)
+    draw_paths(ax, paths, colors)
+    s = ev.summary
+    ax.set_title(
+        f"{ev.variant}: completeness {s.completeness:.2f}, mean return {s.mean_return:.1f}"
+    )
+    return save_figure(fig, out / f"value_map_{run.name}.png")
+
+
+def rrg_picture(run: Path, out: Path, max_edges: int = 40_000) -> Path | None:
+    """The common stage's RRG over the map (a uniform sample of its edges)."""
+    from matplotlib.collections import LineCollection
+
+    from common.checkpoint import load_checkpoint
+
+    found = load_checkpoint(run / "common")
+    if found is None:
+        return None
+    state, _ = found
+    sc = load_scenario(run / "scenario.json")
+    if sc.dim != 2:
+        return None
+    verts, src, dst = (state[k].numpy() for k in ("rrg.verts", "rrg.src", "rrg.dst"))
+    keep = src < dst
+    src, dst = src[keep], dst[keep]
+    if len(src) > max_edges:
+        pick = np.random.default_rng(0).choice(len(src), max_edges, replace=False)
+        src, dst = src[pick], dst[pick]
+    fig, ax = new_axes(sc)
+    ax.add_collection(
+        LineCollection(np.stack([verts[src], verts[dst]], 1), lw=0.2, color="tab:blue", alpha=0.35)
+    )
+    draw_scenario(ax, sc, starts=False)
+    ax.set_title(
+        f"RRG: {len(verts):,} vertices, {int(keep.sum()):,} links (sample of {len(src):,} drawn)"
+    )
+    return save_figure(fig, out / f"rrg_{run.name}.png")
+
+
+def reference_lengths(
+    sc: Scenario, cache: Path, rrt_budget: float
+) -> dict[str, list[float | None]]:
+    """Exact (2-D) and RRT* shortest lengths from every start, cached in ``cache``."""
+    from rvsdrl.reference import exact_shortest_2d, rrt_star
+
+    key = f"{sc.model_dump_json()}|{rrt_budget}"
+    if cache.exists():
+        data = json.loads(cache.read_text())
+        if data.get("key") == key:
+            return data
+    exact = [None] * len(sc.starts)
+    if sc.dim == 2:
+        exact = [(r.length if (r := exact_shortest_2d(sc, s)) else None) for s in sc.start_points]
+    rrt = [
+        (r.length if (r := rrt_star(sc, s, rrt_budget, seed=j)) else None)
+        for j, s in enumerate(sc.start_points)
+    ]
+    data = {"key": key, "exact": exact, "rrt_star": rrt, "rrt_budget_s": rrt_budget}
+    cache.write_text(json.dumps(data))
+    return data
+
+
+def _mean_std(values: list[float]) -> str:
+    if not values:
+        return "—"
+    a = np.array(values, float)
+    return f"{a.mean():.3f} ± {a.std():.3f}"
+
+
+def table(runs: list[Path], out: Path, rrt_budget: float = 1.0) -> Path:
+    """Table II layout: per variant, mean ± std over its runs of each run's swarm average."""
+    groups: dict[str, list[EvalFile]] = defaultdict(list)
+    refs = {}
+    for run in runs:
+        ev = read_eval_file(run / "eval.json")
+        groups[ev.variant].append(ev)
+        sc = load_scenario(run / "scenario.json")
+        if ev.scenario not in refs:
+            refs[ev.scenario] = reference_lengths(
+                sc, out / f"references_{sc.name}.json", rrt_budget
+            )
+    lines = [
+        "| Algorithm | Average Reward | Completeness Rate | Path Difference (vs RRT*) | Length / exact shortest |",
+        "|---|---|---|---|---|",
+    ]
+    for variant, evs in sorted(groups.items()):
+        rew, comp, diff, ratio = [], [], [], []
+        for ev in evs:
+            ref = refs[ev.scenario]
+            rew.append(float(np.mean([u.reward_sum for u in ev.uavs])))
+            comp.append(ev.summary.completeness)
+            d = [
+                u.length - ref["rrt_star"][u.id]
+                for u in ev.uavs
+                if u.outcome == "goal" and ref["rrt_star"][u.id]
+            ]
+            q = [
+                u.length / ref["exact"][u.id]
+                for u in ev.uavs
+                if u.outcome == "goal" and ref["exact"][u.id]
+            ]
+            if d:
+                diff.append(float(np.mean(d)))
+            if q:
+                ratio.append(float(np.mean(q)))
+        lines.append(
+            f"| {variant} | {_mean_std(rew)} | {_mean_std(comp)} | {_mean_std(diff)} | {_mean_std(ratio)} |"
+        )
+    lines += ["", f"Average reward: undiscounted reward sum of the greedy test episode, mean over UAVs; "
+              f"RRT*: OMPL, {rrt_budget:g} s per start, re-checked exactly and cut at the goal entry."]  # fmt: skip
+    path = out / "table.md"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def make_report(runs: list[Path], out: Path, rrt_budget: float = 1.0) -> list[Path]:
+    """All pictures and the table for ``runs``; returns the files written."""
+    out.mkdir(parents=True, exist_ok=True)
+    files = [learning_curves(runs, out)]
+    for run in runs:
+        files.append(value_map(run, out))
+        rrg = rrg_picture(run, out)
+        if rrg:
+            files.append(rrg)
+    files.append(table(runs, out, rrt_budget))
+    return files

@@ -1,0 +1,53 @@
+"""Reference planners against known optima."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from common.scenario import Scenario
+from rvsdrl.reference import exact_shortest_2d, rrt_star
+
+
+def one_disc(goal_r: float = 0.5) -> Scenario:
+    return Scenario(
+        dim=2, bounds=[(-2, 12), (-5, 5)], obstacles=[{"center": [5, 0], "radius": 1}],
+        goal={"center": [10, 0], "radius": goal_r}, starts=[[0, 0]],
+    )  # fmt: skip
+
+
+def test_exact_shortest_path_around_one_disc() -> None:
+    sc = one_disc()
+    ref = exact_shortest_2d(sc, np.array([0.0, 0.0]))
+    d, r = 5.0, 1.0
+    optimum = 2 * math.sqrt(d * d - r * r) + r * (math.pi - 2 * math.acos(r / d)) - 0.5
+    assert ref.length == pytest.approx(optimum, rel=1e-12)
+    seg = np.linalg.norm(np.diff(ref.path, axis=0), axis=1).sum()
+    assert seg == pytest.approx(optimum, rel=2e-3)  # the drawn polyline samples the arc
+    assert np.linalg.norm(ref.path[-1] - sc.goal_center) == pytest.approx(0.5)
+
+
+def test_exact_shortest_path_in_free_space_and_between_two_discs() -> None:
+    free = Scenario(
+        dim=2, bounds=[(0, 10), (0, 10)], goal={"center": [9, 9], "radius": 0.5}, starts=[[1, 1]]
+    )
+    assert exact_shortest_2d(free, np.array([1.0, 1.0])).length == pytest.approx(
+        8 * math.sqrt(2) - 0.5
+    )
+    # a gap between two discs on the straight line: the straight line is optimal through it
+    gap = Scenario(
+        dim=2, bounds=[(0, 10), (-5, 5)], goal={"center": [9, 0], "radius": 0.5}, starts=[[1, 0]],
+        obstacles=[{"center": [5, 1.2], "radius": 1}, {"center": [5, -1.2], "radius": 1}],
+    )  # fmt: skip
+    assert exact_shortest_2d(gap, np.array([1.0, 0.0])).length == pytest.approx(7.5)
+
+
+def test_rrt_star_approaches_the_optimum_and_is_checked_exactly() -> None:
+    sc = one_disc()
+    exact = exact_shortest_2d(sc, np.array([0.0, 0.0])).length
+    ref = rrt_star(sc, np.array([0.0, 0.0]), time_budget=0.5, seed=1)
+    assert ref is not None
+    assert exact <= ref.length < 1.1 * exact
+    assert np.linalg.norm(ref.path[-1] - sc.goal_center) == pytest.approx(0.5, abs=1e-9)
