@@ -166,6 +166,8 @@ class EnsembleDDPG:
                     ok[..., None], pi - torch.nan_to_num(target_a), torch.zeros_like(pi)
                 )
                 loss_k = loss_k + bc_weight * (diff**2).sum(-1).sum(1) / ok.sum(1).clamp_min(1)
+            if cfg.length_bonus > 0:  # tie-break towards longer steps (the return is unchanged)
+                loss_k = loss_k - cfg.length_bonus * pi[..., 0].mean(1)
             if cfg.action_reg > 0:  # keeps the actor out of tanh saturation, where it cannot learn
                 loss_k = loss_k + cfg.action_reg * (pre**2).mean((1, 2))
             self.actor_opt.zero_grad(set_to_none=True)

@@ -187,6 +187,12 @@ class AgentConfig(StrictModel):
     bc_weight: float = Field(
         0.0, ge=0, description="TD3+BC behaviour term weight in the actor loss (0 = plain DDPG)."
     )
+    length_bonus: float = Field(
+        0.0, ge=0,
+        description="Beyond the paper: actor-only bonus per unit of the step-length output. In the"
+        " SCMDP a step of length → 0 is ε-optimal in every direction (Q(s, ℓ→0, d) → V(s)), so the"
+        " return cannot prefer fewer steps; this breaks the tie without touching reward or return.",
+    )  # fmt: skip
     action_reg: float = Field(
         0.0, ge=0, description="Actor loss penalty on its pre-tanh outputs squared (0 = off)."
     )

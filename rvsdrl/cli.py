@@ -7,61 +7,28 @@ from typing import Annotated
 
 import numpy as np
 import typer
-from rich.console import Console
 from rich.table import Table
 
-from common.config import ConfigError, EnvConfig, RunConfig, build_config
-from common.scenario import Scenario, ScenarioError, load_scenario, save_scenario
+from common.cli_options import (
+    ConfigOpt,
+    ScenarioArg,
+    ScenarioOpt,
+    SetOpt,
+    console,
+    fail,
+    get_config,
+    get_scenario,
+)
+from common.config import ConfigError, EnvConfig, RunConfig
+from common.scenario import Scenario, save_scenario
 
-app = typer.Typer(help=__doc__, no_args_is_help=True, add_completion=False)
+app = typer.Typer(
+    help="RVSDRL swarm planner: scenarios, training (common + decentralized stages), evaluation, reports.",
+    no_args_is_help=True,
+    add_completion=False,
+)
 scenario_app = typer.Typer(help="Check, draw and export scenario files.", no_args_is_help=True)
 app.add_typer(scenario_app, name="scenario")
-console = Console()
-err_console = Console(stderr=True)
-
-ScenarioArg = Annotated[
-    str, typer.Argument(help="Scenario JSON/TOML file, or a built-in name: default-2d, default-3d.")
-]
-ScenarioOpt = Annotated[
-    str,
-    typer.Option(
-        "--scenario", "-s", help="Scenario file or built-in name (default-2d, default-3d)."
-    ),
-]
-ConfigOpt = Annotated[
-    Path | None,
-    typer.Option(
-        "--config",
-        "-c",
-        help="Run config file (JSON or TOML) with sections env, agent, replay, common, decentralized.",
-    ),
-]
-SetOpt = Annotated[
-    list[str] | None,
-    typer.Option(
-        "--set", help="Override one config field, e.g. --set env.gamma0=0.98 (repeatable)."
-    ),
-]
-
-
-def fail(message: str) -> typer.Exit:
-    """Print an error on stderr and return the exit (code 2) for the caller to raise."""
-    err_console.print(f"[bold red]error:[/] {message}", highlight=False)
-    return typer.Exit(code=2)
-
-
-def get_scenario(name: str) -> Scenario:
-    try:
-        return load_scenario(name)
-    except ScenarioError as err:
-        raise fail(str(err)) from None
-
-
-def get_config(path: Path | None, overrides: list[str] | None) -> RunConfig:
-    try:
-        return build_config(RunConfig, path, overrides)
-    except ConfigError as err:
-        raise fail(str(err)) from None
 
 
 def scenario_summary(sc: Scenario) -> Table:
@@ -348,27 +315,31 @@ def report(
     console.print((out / "table.md").read_text())
 
 
+DEMO_BUDGET = [
+    "common.iterations=3000", "common.checkpoint_every=1000", "decentralized.episodes=20",
+    "decentralized.updates_per_episode=20",
+]  # fmt: skip
+
+
 @app.command()
 def demo(
-    out: Annotated[Path, typer.Option("--out", "-o", help="Folder for the pictures.")] = Path(
-        "runs/demo"
-    ),
+    out: Annotated[
+        Path, typer.Option("--out", "-o", help="Folder for runs, pictures and table.")
+    ] = Path("runs/demo"),
+    scenario: ScenarioOpt = "default-2d",
 ) -> None:
-    """The main job at this stage: draw both default maps and roll out scripted policies."""
-    for name in ("default-2d", "default-3d"):
-        scenario_check(name)
-        scenario_show(name, out / f"{name}.png")
-    rollout(
-        scenario="default-2d", out=out / "random", policy="random", seed=0, config=None, set_=None
-    )
-    rollout(
-        scenario="default-2d",
-        out=out / "straight",
-        policy="straight",
-        seed=0,
-        config=None,
-        set_=None,
-    )
+    """The main job (small budget): draw the map, train a 100-UAV swarm, evaluate, report.
+
+    Runs the common stage (RRG + common agent) and the decentralized stage of rvsddpg at a
+    budget of a couple of minutes, then writes eval.json, the pictures and a Table II.
+    """
+    scenario_check(scenario)
+    scenario_show(scenario, out / "scenario.png")
+    rollout(scenario=scenario, out=out / "random", policy="random", seed=0, config=None, set_=None)
+    run = out / "rvsddpg"
+    train(variant="rvsddpg", scenario=scenario, out=run, seed=None, device="cpu", config=None,
+          set_=DEMO_BUDGET, fresh=False)  # fmt: skip
+    report(runs=[run], out=out / "report", rrt_budget=0.2)
 
 
 def main() -> None:

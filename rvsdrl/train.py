@@ -8,8 +8,6 @@ nodes. Folder layout of a run: ``common/`` (common-stage checkpoint and ``common
 
 from __future__ import annotations
 
-import json
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -20,15 +18,7 @@ from common.eval_file import EvalFile, eval_file_from_rollout, write_eval_file
 from common.evaluation import fly
 from common.scenario import Scenario, save_scenario
 from ground_server.common_stage import run_common_stage
-from uav_node.decentralized import DecentralizedStage
-
-TRAIN_LOG = "train.jsonl"
-
-
-def _trim(path: Path, key: str, upto: int) -> None:
-    if path.exists():
-        lines = [ln for ln in path.read_text().splitlines() if ln.strip()]
-        path.write_text("".join(ln + "\n" for ln in lines if json.loads(ln)[key] <= upto))
+from uav_node.decentralized import DecentralizedStage, run_decentralized_stage
 
 
 def build_swarm(
@@ -60,26 +50,7 @@ def run_training(
     (out / "config.json").write_text(config.model_dump_json(indent=1))
     save_scenario(scenario, out / "scenario.json")
     stage = build_swarm(scenario, config, out, fresh, on_iteration)
-    if not fresh:
-        stage.restore(out / "decentralized")
-    log = out / TRAIN_LOG
-    if fresh and log.exists():
-        log.unlink()
-    _trim(log, "episode", stage.episodes)
-    total = config.decentralized.episodes
-    if stop_after is not None:
-        total = min(total, stop_after)
-    t0 = time.perf_counter()
-    with log.open("a") as f:
-        while stage.episodes < total:
-            m = stage.episode()
-            m["wall_s"] = round(time.perf_counter() - t0, 3)
-            f.write(json.dumps(m) + "\n")
-            if on_episode:
-                on_episode(m)
-            if stage.episodes % checkpoint_every == 0 or stage.episodes == total:
-                f.flush()
-                stage.save(out / "decentralized")
+    run_decentralized_stage(stage, out, fresh, on_episode, checkpoint_every, stop_after)
     if stage.episodes < config.decentralized.episodes:
         return stage, None
     return stage, evaluate_stage(stage, scenario_name=scenario.name or "scenario", out=out)

@@ -7,7 +7,9 @@ plus its own transitions), samples by eq. 10 and trains. All K agents are one en
 
 from __future__ import annotations
 
+import json
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -144,3 +146,43 @@ class DecentralizedStage:
             "updates": self.updates,
             "env_steps": self.env_steps,
         }
+
+
+TRAIN_LOG = "train.jsonl"
+
+
+def _trim_log(path: Path, upto: int) -> None:
+    """Keep the episode lines up to ``upto`` (later ones are redone after a resume)."""
+    if path.exists():
+        lines = [ln for ln in path.read_text().splitlines() if ln.strip()]
+        path.write_text("".join(ln + "\n" for ln in lines if json.loads(ln)["episode"] <= upto))
+
+
+def run_decentralized_stage(
+    stage: DecentralizedStage, out: Path, fresh: bool = False,
+    on_episode: Callable[[dict[str, Any]], None] | None = None,
+    checkpoint_every: int = 10, stop_after: int | None = None,
+) -> DecentralizedStage:  # fmt: skip
+    """Run (or resume from ``out/decentralized``) the episodes, logging to ``out/train.jsonl``."""
+    out.mkdir(parents=True, exist_ok=True)
+    if not fresh:
+        stage.restore(out / "decentralized")
+    log = out / TRAIN_LOG
+    if fresh and log.exists():
+        log.unlink()
+    _trim_log(log, stage.episodes)
+    total = stage.config.decentralized.episodes
+    if stop_after is not None:
+        total = min(total, stop_after)
+    t0 = time.perf_counter()
+    with log.open("a") as f:
+        while stage.episodes < total:
+            m = stage.episode()
+            m["wall_s"] = round(time.perf_counter() - t0, 3)
+            f.write(json.dumps(m) + "\n")
+            if on_episode:
+                on_episode(m)
+            if stage.episodes % checkpoint_every == 0 or stage.episodes == total:
+                f.flush()
+                stage.save(out / "decentralized")
+    return stage
