@@ -225,6 +225,11 @@ class CommonStageConfig(StrictModel):
     )
     zeta: float | None = Field(None, gt=0, description="ζ_RRG; None = Karaman–Frazzoli bound.")
     zeta_scale: float = Field(1.0, gt=0, description="Multiplies the Karaman–Frazzoli bound.")
+    sample_margin: float = Field(
+        0.0, ge=0, le=0.5,
+        description="s_rand from the box grown by this share of its extent per side: edges that"
+        " leave the box become out-of-bounds transitions (the paper samples the box: 0).",
+    )  # fmt: skip
     step_dist: str = Field(
         "uniform", pattern="^(uniform|loguniform)$", description="Δs_rand: uniform or loguniform."
     )

@@ -43,7 +43,7 @@ class CommonStage:
         self.dynamics = Dynamics(scenario, env)
         cs = config.common
         self.zeta = cs.zeta if cs.zeta is not None else kf_zeta(scenario) * cs.zeta_scale
-        self.rrg = RRG(scenario, env.step_min, env.step_max, self.zeta)
+        self.rrg = RRG(scenario, env.step_min, env.step_max, self.zeta, margin=cs.sample_margin)
         rc = config.replay
         self.replay = SwarmReplay(
             d, d + 1, 1, prioritized=rc.prioritized, alpha=rc.alpha, beta0=rc.beta0,

@@ -2,8 +2,8 @@
 
 An edge (s, s') gives the action of eqs. 7–8, ``Δs = clip(‖s' − s‖, Δs_min, Δs_max)``,
 ``d = (s' − s)/‖s' − s‖``, and one batched ``Dynamics.move`` call sweeps, cuts and rewards all
-of them. Edges that start inside an obstacle or the goal give no transition (no UAV is ever
-there); edges that run into an obstacle give collision transitions, valuable negatives.
+of them. Edges that start inside an obstacle, the goal or (with a sampling margin) outside the box
+give no transition (no UAV is ever there); edges that run into an obstacle give collision transitions, valuable negatives.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ def edge_transitions(
     starts, ends = verts[src], verts[dst]
     vec = ends - starts
     dist = np.linalg.norm(vec, axis=1)
-    keep = ~(sc.in_obstacle(starts) | sc.in_goal(starts)) & (dist > 0)
+    keep = ~(sc.in_obstacle(starts) | sc.in_goal(starts)) & sc.in_bounds(starts) & (dist > 0)
     starts, vec, dist = starts[keep], vec[keep], dist[keep]
     dirs = vec / dist[:, None]
     lengths = np.clip(dist, dynamics.config.step_min, dynamics.config.step_max)

@@ -215,8 +215,9 @@ class RRG:
     """The growing graph: vertices (n, d), directed edges, and the grid index."""
 
     def __init__(self, scenario: Scenario, step_min: float, step_max: float, zeta: float,
-                 brute: bool = False) -> None:  # fmt: skip
+                 brute: bool = False, margin: float = 0.0) -> None:  # fmt: skip
         self.scenario, self.step_min, self.step_max, self.zeta = scenario, step_min, step_max, zeta
+        self.margin = margin  # s_rand from the box grown by this share of its extent on each side
         self.brute = brute
         self.dim = scenario.dim
         self.verts = np.zeros((1024, self.dim))
@@ -275,11 +276,17 @@ class RRG:
 
     # ----------------------------------------------------------------- grow
     def sample(self, count: int, rng: np.random.Generator, step_dist: str = "uniform"):
-        """Draw ``count`` (s_rand ~ U(χ_free), Δs_rand) pairs; χ_free = box minus obstacles."""
+        """Draw ``count`` (s_rand ~ U(χ_free), Δs_rand) pairs; χ_free = box minus obstacles.
+
+        With ``margin`` > 0, s_rand comes from the box grown by that share of its extent: the
+        vertices outside it give out-of-bounds transitions (edges starting there are skipped).
+        """
         sc = self.scenario
+        grow = self.margin * (sc.high - sc.low)
         pts = np.empty((0, self.dim))
         while len(pts) < count:
-            cand = rng.uniform(sc.low, sc.high, size=(max(2 * (count - len(pts)), 8), self.dim))
+            size = (max(2 * (count - len(pts)), 8), self.dim)
+            cand = rng.uniform(sc.low - grow, sc.high + grow, size=size)
             pts = np.concatenate([pts, cand[~sc.in_obstacle(cand)]])
         if step_dist == "uniform":
             steps = rng.uniform(self.step_min, self.step_max, size=count)

@@ -107,3 +107,18 @@ def test_edges_become_environment_transitions() -> None:
     np.testing.assert_allclose(lengths, np.clip(np.linalg.norm(vec, axis=1), 0.01, 2.0), rtol=1e-5)
     np.testing.assert_allclose(dirs, vec / np.linalg.norm(vec, axis=1, keepdims=True), atol=1e-5)
     assert stats.collisions > 0 and stats.collisions == int((t.terminal & (t.reward < -50)).sum())
+
+
+def test_sampling_margin_shows_the_walls() -> None:
+    rng = np.random.default_rng(8)
+    sc = random_scenario(rng, 2)
+    counts = []
+    for margin in (0.0, 0.1):
+        g = RRG(sc, 0.01, 2.0, kf_zeta(sc), margin=margin)
+        pts, steps = g.sample(1500, np.random.default_rng(1))
+        edges = g.grow(pts, steps)
+        t, stats = edge_transitions(Dynamics(sc, EnvConfig()), g.vertices, edges.src, edges.dst)
+        assert np.all(sc.in_bounds(g.vertices[edges.src][stats.kept]))  # no UAV starts outside
+        counts.append(stats.out_of_bounds)
+    assert counts[0] <= 2
+    assert counts[1] > 50
