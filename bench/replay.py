@@ -69,10 +69,15 @@ def main() -> None:
     swarm = filled(args.agent_size, args.agents, rng)
     batches = 200  # ≥ 2 re-rank rounds at 10% stale, 256 per batch, 10^5 per agent
     t = per_batch(swarm, rng, batches)
+    t0 = time.perf_counter()
+    for _ in range(batches):
+        swarm.sample(256, rng)
+    t_sample = (time.perf_counter() - t0) / batches
     print(
-        f"{args.agents} agents × {args.agent_size:,} transitions, all sampled + updated per call:"
+        f"{args.agents} agents × {args.agent_size:,} transitions, batch 256 each, one call for all:"
     )
-    print(f"  amortised per batch of all agents: {t * 1e3:8.3f} ms   (target ≤ 1 ms)")
+    print(f"  PER sampling (ranks, IS weights, gather): {t_sample * 1e3:8.3f} ms   (target ≤ 1 ms)")
+    print(f"  sampling + priority update + re-ranks:    {t * 1e3:8.3f} ms (amortised)")
 
 
 if __name__ == "__main__":

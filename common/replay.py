@@ -121,6 +121,50 @@ def _rerank(order, n_sorted, prio, stale, fresh, n_fresh, size):
     return out
 
 
+GUIDE_CELLS = 1 << 16
+
+
+@njit(cache=True)
+def _sample_ranks(cum, guide, size, n_fresh, fresh, order, u, beta):
+    """Stratified eq. 10 sampling for all agents: (local indices, IS weights) of shape (K, B).
+
+    The rank of a draw t ∈ (0, C[n]] is the r with C[r] < t ≤ C[r+1]; ``guide`` (the first
+    index of each of GUIDE_CELLS equal-mass cells of the whole table) narrows the binary search
+    to a few entries, whatever the buffer size.
+    """
+    k_agents, batch = u.shape
+    local = np.empty((k_agents, batch), np.int64)
+    weight = np.empty((k_agents, batch), np.float32)
+    cells = guide.shape[0] - 1
+    scale = cells / cum[cum.shape[0] - 1]
+    for k in range(k_agents):
+        n = size[k]
+        total = cum[n]
+        f = n_fresh[k]
+        w_max = (cum[n] - cum[n - 1]) ** -beta  # (n·P_min)^-β up to the common factor (n/total)^-β
+        for j in range(batch):
+            t = u[k, j] * total
+            c = min(int(t * scale), cells - 1)
+            lo, hi = guide[c], min(guide[c + 1] + 1, n + 1)
+            r = lo + np.searchsorted(cum[lo:hi], t) - 1
+            r = min(max(r, 0), n - 1)
+            local[k, j] = fresh[k, f - 1 - r] if r < f else order[k, r - f]
+            weight[k, j] = (cum[r + 1] - cum[r]) ** -beta / w_max
+    return local, weight
+
+
+@njit(cache=True)
+def _mark_stale(prio, stale, n_stale, index, td):
+    """Write |δ| of sampled transitions and count newly stale ranks (duplicates once)."""
+    for k in range(index.shape[0]):
+        for j in range(index.shape[1]):
+            i = index[k, j]
+            if not stale[k, i]:
+                stale[k, i] = True
+                n_stale[k] += 1
+            prio[k, i] = abs(td[k, j])
+
+
 class SwarmReplay:
     """Replay of K agents over a shared common store; each agent has its own priorities."""
 
@@ -156,6 +200,7 @@ class SwarmReplay:
         self.fresh[:, : self.n_common] = np.arange(self.n_common)[::-1]
         self.n_fresh[:] = self.n_common
         self._cum = np.zeros(1)
+        self._guide = np.zeros(2, np.int64)
         self._grow_cum(cap)
 
     # ----------------------------------------------------------------- growth
@@ -164,6 +209,8 @@ class SwarmReplay:
         if len(self._cum) <= n:
             ranks = np.arange(1, 2 * n + 2, dtype=np.float64)
             self._cum = np.concatenate([[0.0], np.cumsum(ranks**-self.alpha)])
+            marks = np.linspace(0.0, self._cum[-1], GUIDE_CELLS + 1)
+            self._guide = np.searchsorted(self._cum, marks, side="left").astype(np.int64)
 
     def _grow_agents(self, need: int) -> None:
         cap = self.prio.shape[1]
@@ -237,20 +284,9 @@ class SwarmReplay:
         rows = np.arange(k)[:, None]
         if self.prioritized:
             u = (np.arange(batch_size) + rng.random((k, batch_size))) / batch_size
-            target = u * self._cum[n][:, None]
-            rank = np.searchsorted(self._cum, target, side="left") - 1  # 0-based rank
-            rank = np.clip(rank, 0, n[:, None] - 1)
-            f = self.n_fresh[:, None]
-            in_fresh = rank < f
-            local = np.where(
-                in_fresh,
-                self.fresh[rows, np.clip(f - 1 - rank, 0, None)],
-                self.order[rows, np.clip(rank - f, 0, None)],
-            )
-            beta = self.beta
-            p = (rank + 1.0) ** -self.alpha / self._cum[n][:, None]
-            p_min = n.astype(np.float64) ** -self.alpha / self._cum[n]
-            weight = ((n[:, None] * p) ** -beta / (n * p_min)[:, None] ** -beta).astype(np.float32)
+            local, weight = _sample_ranks(
+                self._cum, self._guide, n, self.n_fresh, self.fresh, self.order, u, float(self.beta)
+            )  # fmt: skip
         else:
             local = (rng.random((k, batch_size)) * n[:, None]).astype(np.int64)
             weight = np.ones((k, batch_size), np.float32)
@@ -263,13 +299,8 @@ class SwarmReplay:
         """Set |δ| of the sampled transitions (K, B); re-rank agents whose ranks grew stale."""
         if not self.prioritized:
             return
-        rows = np.broadcast_to(np.arange(self.k)[:, None], index.shape)
-        newly = ~self.stale[rows, index]
-        cap = self.prio.shape[1]
-        keys = np.unique((rows * cap + index)[newly])  # duplicates within a batch count once
-        self.n_stale += np.bincount(keys // cap, minlength=self.k)
-        self.stale[rows, index] = True
-        self.prio[rows, index] = np.abs(td_error).astype(np.float32)
+        _mark_stale(self.prio, self.stale, self.n_stale, np.ascontiguousarray(index, np.int64),
+                    np.ascontiguousarray(td_error, np.float64))  # fmt: skip
         due = self.n_stale + self.n_fresh >= np.maximum(self.rerank_fraction * self.size, 1)
         for a in np.flatnonzero(due):
             self.rerank(int(a))
