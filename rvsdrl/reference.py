@@ -30,16 +30,25 @@ class ReferencePath(NamedTuple):
 
 
 # ------------------------------------------------------------------- RRT* (OMPL)
+_OMPL_SEEDED = False
+
+
 def rrt_star(
     scenario: Scenario, start: np.ndarray, time_budget: float = 1.0, seed: int = 0
 ) -> ReferencePath | None:
-    """OMPL RRT* from ``start`` to the goal ball, minimising path length, for ``time_budget`` s."""
+    """OMPL RRT* from ``start`` to the goal ball, minimising path length, for ``time_budget`` s.
+
+    ``seed`` seeds OMPL's generator on the first call of the process (OMPL cannot be reseeded).
+    """
     from ompl import base as ob
     from ompl import geometric as og
     from ompl import util as ou
 
+    global _OMPL_SEEDED
     ou.setLogLevel(ou.LOG_ERROR)
-    ou.RNG.setSeed(seed)
+    if not _OMPL_SEEDED:  # OMPL takes a seed only before its first random number
+        ou.RNG.setSeed(seed)
+        _OMPL_SEEDED = True
     d = scenario.dim
     space = ob.RealVectorStateSpace(d)
     bounds = ob.RealVectorBounds(d)
