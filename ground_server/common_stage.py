@@ -55,8 +55,9 @@ class CommonStage:
         self.updates = 0
         self.collisions = 0
         # per stored transition: the edge it came from (for the graph backup)
-        self.edge_src = np.zeros(0, np.int64)
-        self.edge_dst = np.zeros(0, np.int64)
+        self._edge_chunks: list[tuple[np.ndarray, np.ndarray]] = []  # merged on demand
+        self._edges = (np.zeros(0, np.int64), np.zeros(0, np.int64))
+        self._target_src = np.zeros(0, np.int64)  # edge_src as of the last graph backup
         self.vertex_values = np.zeros(0)
         self.targets = np.zeros(0, np.float32)
         self.best_actions = np.zeros((0, scenario.dim + 1), np.float32)  # per vertex
@@ -69,8 +70,7 @@ class CommonStage:
         t, stats = edge_transitions(self.dynamics, self.rrg.vertices, edges.src, edges.dst)
         if stats.transitions:
             self.replay.add(np.zeros(stats.transitions, np.int64), t)
-            self.edge_src = np.concatenate([self.edge_src, edges.src[stats.kept]])
-            self.edge_dst = np.concatenate([self.edge_dst, edges.dst[stats.kept]])
+            self._edge_chunks.append((edges.src[stats.kept], edges.dst[stats.kept]))
         if cs.graph_targets and (self.iteration + 1) % cs.graph_backup_every == 0:
             self.refresh_targets()
         self.collisions += stats.collisions
@@ -101,6 +101,25 @@ class CommonStage:
         self.iteration += 1
         return metrics
 
+    def _merged_edges(self) -> tuple[np.ndarray, np.ndarray]:
+        """(src, dst) vertex of every stored transition (appending per iteration is O(1))."""
+        if self._edge_chunks:
+            src, dst = zip(*self._edge_chunks, strict=True)
+            self._edges = (
+                np.concatenate([self._edges[0], *src]),
+                np.concatenate([self._edges[1], *dst]),
+            )
+            self._edge_chunks = []
+        return self._edges
+
+    @property
+    def edge_src(self) -> np.ndarray:
+        return self._merged_edges()[0]
+
+    @property
+    def edge_dst(self) -> np.ndarray:
+        return self._merged_edges()[1]
+
     def graph_guidance(self, idx: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
         """Graph-backup critic targets and graph-greedy actions for sampled store indices."""
         cs = self.config.common
@@ -111,7 +130,7 @@ class CommonStage:
         fixed = np.where(known, self.targets[safe], np.nan)
         bc = None
         if cs.graph_bc > 0 and len(self.best_actions):
-            v = self.edge_src[safe]
+            v = self._target_src[safe]
             bc = np.where((known & (v < len(self.best_actions)))[..., None],
                           self.best_actions[np.minimum(v, len(self.best_actions) - 1)], np.nan)  # fmt: skip
         return fixed, bc
@@ -132,6 +151,7 @@ class CommonStage:
         actions = np.full((self.rrg.n, self.scenario.dim + 1), np.nan, np.float32)
         actions[best >= 0] = t.action[best[best >= 0]]
         self.best_actions = actions
+        self._target_src = self.edge_src.copy()
 
     # ------------------------------------------------------------ persistence
     def _identity(self) -> dict[str, Any]:
@@ -169,7 +189,8 @@ class CommonStage:
         self.replay.load_state_dict(numpy_of(state, "replay.") | numpy_of(state, "store."))
         self.agent.load_state_dict(state["agent"])
         g = numpy_of(state, "graph.")
-        self.edge_src, self.edge_dst = g["graph.edge_src"], g["graph.edge_dst"]
+        self._edges, self._edge_chunks = (g["graph.edge_src"], g["graph.edge_dst"]), []
+        self._target_src = self._edges[0][: len(g["graph.targets"])].copy()
         self.vertex_values, self.targets = g["graph.values"], g["graph.targets"]
         self.best_actions = g["graph.best_actions"]
         self.rng.bit_generator.state = meta["rng"]
