@@ -66,6 +66,11 @@ class EnvConfig(StrictModel):
     )
     gamma_fixed: float = Field(0.99, gt=0, lt=1, description="γ of the fixed-discount variants.")
     max_steps: int = Field(100, ge=1, description="Episode truncation (not terminal: bootstrap).")
+    timeout_terminal: bool = Field(
+        False,
+        description="Off the DESIGN reading: store the step that reaches max_steps as terminal"
+        " (no bootstrap), so that the return sees the step budget (diagnostic option).",
+    )
     reward_mode: RewardMode = Field(RewardMode.PATH, description="path (eq. 12) or pointwise.")
     discount_mode: DiscountMode = Field(DiscountMode.STEP, description="step (eq. 15) or fixed.")
     step_mode: StepMode = Field(StepMode.VARIABLE, description="variable or fixed step length.")

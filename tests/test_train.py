@@ -78,3 +78,20 @@ def test_killed_and_resumed_run_ends_with_the_same_evaluation(tmp_path: Path) ->
     assert again.model_dump() == ev_resumed.model_dump()
     with pytest.raises(ValueError, match="2 starts, the swarm has 3 UAVs"):
         evaluate_run(tmp_path / "b", small_map(2))
+
+
+def test_timeout_terminal_option_marks_truncated_steps_terminal() -> None:
+    from common.agent import EnsembleDDPG
+    from uav_node.decentralized import DecentralizedStage
+
+    open_map = Scenario(dim=2, bounds=[(0, 20), (0, 20)], goal={"center": [19, 19], "radius": 0.5},
+                        starts=[[10, 10], [9, 9], [11, 8]])  # fmt: skip
+    for flag in (False, True):
+        cfg = variant_config("ddpg-fs-0.6", overrides=[*TINY, f"env.timeout_terminal={flag}", "env.max_steps=2",
+                                                       "decentralized.updates_per_episode=0"])  # fmt: skip
+        agent = EnsembleDDPG(3, 2, 3, cfg.agent)
+        stage = DecentralizedStage(open_map, cfg, agent, open_map.start_points[:, None, :])
+        stage.episode()  # every UAV makes two free 0.6 steps, the second one truncates
+        t = stage.replay.store.view()
+        assert len(t.terminal) == 6
+        assert int(t.terminal.sum()) == (3 if flag else 0)

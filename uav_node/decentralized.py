@@ -67,7 +67,8 @@ class DecentralizedStage:
         t = Transitions(
             obs[a], act[a].astype(np.float32), res.reward[a].astype(np.float32),
             normalize_states(self.scenario, res.next_state[a]).astype(np.float32),
-            res.discount[a].astype(np.float32), res.terminal[a].copy(),
+            res.discount[a].astype(np.float32),
+            (res.terminal | (step.truncated & self.config.env.timeout_terminal))[a],
         )  # fmt: skip
         self.replay.add(self.owner[a], t)
         self.env_steps += int(a.sum())
