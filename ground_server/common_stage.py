@@ -190,9 +190,9 @@ class CommonStage:
         self.agent.load_state_dict(state["agent"])
         g = numpy_of(state, "graph.")
         self._edges, self._edge_chunks = (g["graph.edge_src"], g["graph.edge_dst"]), []
-        self._target_src = self._edges[0][: len(g["graph.targets"])].copy()
         self.vertex_values, self.targets = g["graph.values"], g["graph.targets"]
         self.best_actions = g["graph.best_actions"]
+        self._target_src = self._edges[0][: len(self.targets)].copy()
         self.rng.bit_generator.state = meta["rng"]
         self.iteration, self.updates = meta["iteration"], meta["updates"]
         self.collisions, self.zeta = meta["collisions"], meta["zeta"]
