@@ -219,12 +219,17 @@ class EnsembleDDPG:
         return new
 
 
+def map_stacked(state, k: int, fn):
+    """Apply ``fn`` to every tensor of a state dict whose leading dimension is the K agents."""
+    if isinstance(state, dict):
+        return {key: map_stacked(v, k, fn) for key, v in state.items()}
+    if isinstance(state, list):
+        return [map_stacked(v, k, fn) for v in state]
+    if isinstance(state, torch.Tensor) and state.dim() >= 2 and state.shape[0] == k:
+        return fn(state)
+    return state
+
+
 def _tile_state(state, k_old: int, k_new: int):
     """Repeat agent 0 of every stacked tensor (leading dim k_old) k_new times."""
-    if isinstance(state, dict):
-        return {key: _tile_state(v, k_old, k_new) for key, v in state.items()}
-    if isinstance(state, list):
-        return [_tile_state(v, k_old, k_new) for v in state]
-    if isinstance(state, torch.Tensor) and state.dim() >= 2 and state.shape[0] == k_old:
-        return state[:1].repeat(k_new, *([1] * (state.dim() - 1))).clone()
-    return state
+    return map_stacked(state, k_old, lambda t: t[:1].repeat(k_new, *([1] * (t.dim() - 1))).clone())

@@ -120,9 +120,9 @@ def rollout(
         raise fail(f"--policy = {policy!r}: use random or straight")
     res = run_rollout(sc, cfg, pol)
     table = Table(title=f"{policy} policy on {sc.name}")
-    for k in ("UAVs", *outcome_counts(res.outcomes), "mean return", "mean length", "mean steps"):
+    for k in ("UAVs", *outcome_counts(res.outcome), "mean return", "mean length", "mean steps"):
         table.add_column(k, justify="right")
-    counts = outcome_counts(res.outcomes)
+    counts = outcome_counts(res.outcome)
     table.add_row(
         str(len(res.paths)), *map(str, counts.values()), f"{res.returns.mean():.3f}",
         f"{res.lengths.mean():.3f}", f"{res.steps.mean():.1f}",

@@ -3,25 +3,27 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import NamedTuple
 
 import numpy as np
 
 from common.config import EnvConfig
-from common.env import SwarmEnv
+from common.evaluation import Rollout, fly
 from common.scenario import Scenario
 from common.types import Outcome
 
 Policy = Callable[[np.ndarray], np.ndarray]  # positions (N, d) → actor-space actions (N, d+1)
 
 
-class RolloutResult(NamedTuple):
-    paths: list[np.ndarray]  # per UAV, (K+1, d)
-    outcomes: np.ndarray  # (N,) Outcome codes
-    returns: np.ndarray  # (N,) eq. 16
-    reward_sums: np.ndarray
-    lengths: np.ndarray
-    steps: np.ndarray
+class _ScriptedActor:
+    """Lets ``fly`` (which hands normalised observations to an actor) run a world-space policy."""
+
+    def __init__(self, scenario: Scenario, policy: Policy) -> None:
+        self.scenario, self.policy = scenario, policy
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        sc = self.scenario
+        pos = sc.low + (obs.astype(np.float64) + 1.0) / 2.0 * (sc.high - sc.low)
+        return np.stack([self.policy(p) for p in pos])
 
 
 def random_policy(dim: int, rng: np.random.Generator) -> Policy:
@@ -40,18 +42,9 @@ def straight_policy(scenario: Scenario, config: EnvConfig) -> Policy:
     return act
 
 
-def rollout(scenario: Scenario, config: EnvConfig, policy: Policy) -> RolloutResult:
-    """Run one episode for every start of the scenario; per-UAV paths and outcomes."""
-    env = SwarmEnv(scenario, config)
-    trace = [env.positions.copy()]
-    while not env.done.all():
-        env.step(policy(env.positions))
-        trace.append(env.positions.copy())
-    stacked = np.stack(trace, axis=1)  # (N, T+1, d)
-    paths = [stacked[j, : env.steps[j] + 1] for j in range(env.n)]
-    return RolloutResult(
-        paths, env.outcome.copy(), env.returns, env.reward_sums, env.lengths, env.steps
-    )
+def rollout(scenario: Scenario, config: EnvConfig, policy: Policy) -> Rollout:
+    """Run one episode for every start of the scenario with the same loop as the evaluation."""
+    return fly(scenario, config, _ScriptedActor(scenario, policy), scenario.start_points[None])
 
 
 def outcome_counts(outcomes: np.ndarray) -> dict[str, int]:

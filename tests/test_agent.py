@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from common.agent import EnsembleDDPG
+from common.agent import EnsembleDDPG, map_stacked
 from common.config import AgentConfig
 from common.types import Batch, Transitions
 
@@ -65,13 +65,7 @@ def test_ensemble_equals_separate_agents(cfg: AgentConfig, rng) -> None:
 
 
 def _slice(state, j: int, k: int):
-    if isinstance(state, dict):
-        return {key: _slice(v, j, k) for key, v in state.items()}
-    if isinstance(state, list):
-        return [_slice(v, j, k) for v in state]
-    if isinstance(state, torch.Tensor) and state.dim() >= 2 and state.shape[0] == k:
-        return state[j : j + 1].clone()
-    return state
+    return map_stacked(state, k, lambda t: t[j : j + 1].clone())
 
 
 def test_critic_target_uses_per_transition_discount_and_terminal(rng) -> None:
