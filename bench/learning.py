@@ -44,8 +44,10 @@ def evaluate(agent, sc, cfg) -> tuple[float, float]:
     return roll.completeness, float(roll.step_lengths.mean())
 
 
-def online(sc, cfg: RunConfig, agent, common, minutes: float, seed: int) -> dict:
-    stage = DecentralizedStage(sc, cfg, agent, sc.start_points[None], common=common, seed=seed)
+def online(sc, cfg: RunConfig, agent, common, minutes: float, seed: int, guidance=None) -> dict:
+    stage = DecentralizedStage(
+        sc, cfg, agent, sc.start_points[None], common=common, seed=seed, guidance=guidance
+    )
     t0, best, history = time.perf_counter(), 0.0, []
     while time.perf_counter() - t0 < 60 * minutes:
         stage.episode()
@@ -91,7 +93,10 @@ def main() -> None:
         },
     }
     print(json.dumps(report, indent=1), flush=True)
-    report["online_after_rrg"] = online(sc, cfg, stage.agent, stage.replay.store, args.minutes, 1)
+    guidance = stage.guidance() if cfg.decentralized.graph_guidance else None
+    report["online_after_rrg"] = online(
+        sc, cfg, stage.agent, stage.replay.store, args.minutes, 1, guidance
+    )
     print(json.dumps({"online_after_rrg": report["online_after_rrg"]}, indent=1), flush=True)
     scratch = EnsembleDDPG(1, sc.dim, sc.dim + 1, cfg.agent, seed=cfg.seed + 7)
     report["online_from_scratch"] = online(sc, cfg, scratch, None, args.minutes, 2)

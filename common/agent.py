@@ -154,12 +154,15 @@ class EnsembleDDPG:
             pre = self.actor.preactivation(obs)
             pi = torch.tanh(pre)
             q_pi = self.critics[0](torch.cat([obs, pi], -1)).squeeze(-1)
-            if cfg.bc_weight > 0:  # TD3+BC: normalised Q term plus behaviour cloning
+            graph_bc = bc_actions is not None and bc_weight > 0
+            if cfg.bc_weight > 0 or graph_bc:  # TD3+BC: Q term normalised by its mean |Q|
                 scale = q_pi.abs().mean(1, keepdim=True).detach().clamp_min(1e-6)
-                loss_k = -(q_pi / scale).mean(1) + cfg.bc_weight * ((pi - act) ** 2).mean((1, 2))
+                loss_k = -(q_pi / scale).mean(1)
             else:
                 loss_k = -q_pi.mean(1)
-            if bc_actions is not None and bc_weight > 0:
+            if cfg.bc_weight > 0:  # behaviour cloning of the batch's own actions
+                loss_k = loss_k + cfg.bc_weight * ((pi - act) ** 2).mean((1, 2))
+            if graph_bc:
                 target_a = self._tensor(bc_actions)
                 ok = torch.isfinite(target_a[..., 0])
                 diff = torch.where(

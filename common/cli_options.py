@@ -57,3 +57,59 @@ def get_config(path: Path | None, overrides: list[str] | None) -> RunConfig:
         return build_config(RunConfig, path, overrides)
     except ConfigError as err:
         raise fail(str(err)) from None
+
+
+RunIdOpt = Annotated[
+    str,
+    typer.Option(
+        "--run-id",
+        help="Run id: every key expression lives under rvsdrl/<run-id>/ (README: Topics).",
+    ),
+]
+ConnectOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--connect",
+        help="Zenoh endpoint of a router to join, e.g. tcp/10.0.0.5:7447 (repeatable).",
+    ),
+]
+LogLevelOpt = Annotated[
+    str, typer.Option("--log-level", help="Python log level: debug, info, warning, error.")
+]
+
+
+def keys_for(run_id: str):
+    """The key expressions of ``run_id`` (a clear error for an unusable id)."""
+    from common.keys import Keys
+
+    try:
+        return Keys(f"rvsdrl/{run_id}")
+    except ValueError as err:
+        raise fail(f"--run-id: {err}") from None
+
+
+def setup_logging(level: str) -> None:
+    import logging
+
+    if level.upper() not in ("DEBUG", "INFO", "WARNING", "ERROR"):
+        raise fail(f"--log-level = {level!r}: use debug, info, warning or error")
+    logging.basicConfig(
+        level=level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s"
+    )
+
+
+ThreadsOpt = Annotated[
+    int,
+    typer.Option(
+        "--threads",
+        min=1,
+        help="torch CPU threads of this process. Keep threads × processes ≤ cores: oversubscribed"
+        " OpenMP threads slowed training ~45× in a measurement here.",
+    ),
+]
+
+
+def set_threads(n: int) -> None:
+    import torch
+
+    torch.set_num_threads(n)

@@ -94,7 +94,10 @@ def _format_error(model: type[BaseModel], err: ValidationError, source: str) -> 
     for e in err.errors():
         loc = ".".join(str(p) for p in e["loc"])
         msg = e["msg"].removeprefix("Value error, ")
-        parts.append(f"{loc} = {e.get('input')!r}: {msg}" if loc else msg)
+        if e["type"] == "missing":
+            parts.append(f"{loc}: missing (required)")
+        else:
+            parts.append(f"{loc} = {e.get('input')!r}: {msg}" if loc else msg)
     return f"{source}: invalid {model.__name__}: " + "; ".join(parts)
 
 
@@ -265,6 +268,11 @@ class DecentralizedConfig(StrictModel):
         description="Share of each batch from the UAV's own transitions (eq. 10 within each part);"
         " None = one buffer B_j = B ∪ own, as in the paper.",
     )  # fmt: skip
+    graph_guidance: bool = Field(
+        False,
+        description="Beyond the paper: keep the common stage's graph targets and graph behaviour"
+        " term (common.graph_targets / common.graph_bc) on the common rows of every batch.",
+    )
 
 
 class RunConfig(StrictModel):

@@ -295,6 +295,10 @@ class SwarmReplay:
         store_idx = np.where(local < self.n_common, local, self.own[rows, own])
         return Batch(self.store.get(store_idx), weight, local)
 
+    def common_rows(self, index: np.ndarray) -> np.ndarray:
+        """Store row of each sampled index that is a common transition, else −1."""
+        return np.where(index < self.n_common, index, -1)
+
     def update_priorities(self, index: np.ndarray, td_error: np.ndarray) -> None:
         """Set |δ| of the sampled transitions (K, B); re-rank agents whose ranks grew stale."""
         if not self.prioritized:
@@ -395,6 +399,13 @@ class MixedReplay:
         )
         return Batch(
             data, np.concatenate([a.weight, b.weight], 1), np.concatenate([a.index, b.index], 1)
+        )
+
+    def common_rows(self, index: np.ndarray) -> np.ndarray:
+        """Store row of each sampled index that is a common transition, else −1."""
+        s = self._split
+        return np.concatenate(
+            [self.common.common_rows(index[:, :s]), np.full_like(index[:, s:], -1)], axis=1
         )
 
     def update_priorities(self, index: np.ndarray, td_error: np.ndarray) -> None:

@@ -171,7 +171,9 @@ def _format_validation_error(err: ValidationError) -> str:
     for e in err.errors():
         loc = "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in e["loc"]).lstrip(".")
         msg = e["msg"].removeprefix("Value error, ")
-        if loc:
+        if e["type"] == "missing":
+            lines.append(f"{loc}: missing (required)")
+        elif loc:
             lines.append(f"{loc} = {_fmt(e.get('input'))}: {msg}")
         else:
             lines.append(msg)

@@ -57,3 +57,22 @@ class Batch(NamedTuple):
     data: Transitions
     weight: np.ndarray  # (K, B) float32 importance-sampling weights (1 for uniform replay)
     index: np.ndarray  # (K, B) int64 per-agent buffer indices, for the priority update
+
+
+class Guidance(NamedTuple):
+    """The graph's guidance for the common buffer's rows (NaN where it has none).
+
+    ``target``: the critic target of each row from the graph's Bellman backup; ``action``: the
+    graph's best action at the row's start vertex (actor space), for the behaviour term.
+    """
+
+    target: np.ndarray  # (N,) float32
+    action: np.ndarray  # (N, d+1) float32
+
+    def at(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(targets, actions) for store rows (K, B); rows < 0 (own transitions) get NaN."""
+        ok = (rows >= 0) & (rows < len(self.target))
+        safe = np.where(ok, rows, 0)
+        target = np.where(ok, self.target[safe], np.nan).astype(np.float32)
+        action = np.where(ok[..., None], self.action[safe], np.nan).astype(np.float32)
+        return target, action

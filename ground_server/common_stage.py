@@ -22,6 +22,7 @@ from common.config import RunConfig
 from common.env import Dynamics
 from common.replay import SwarmReplay
 from common.scenario import Scenario
+from common.types import Guidance
 from ground_server.graph_transitions import edge_transitions
 from ground_server.graph_values import edge_targets, graph_backup, greedy_edges
 from ground_server.rrg import RRG, kf_zeta
@@ -82,15 +83,8 @@ class CommonStage:
             losses, qs = [], []
             for _ in range(cs.updates_per_iteration):
                 batch = self.replay.sample(self.config.agent.batch_size, self.rng)
-                fixed = None
-                if cs.graph_targets and len(self.targets):
-                    idx = batch.index
-                    fixed = np.where(
-                        idx < len(self.targets),
-                        self.targets[np.minimum(idx, len(self.targets) - 1)],
-                        np.nan,
-                    )
-                st = self.agent.update(batch, fixed)
+                fixed, bc = self.graph_guidance(batch.index)
+                st = self.agent.update(batch, fixed, bc, cs.graph_bc)
                 self.replay.update_priorities(batch.index, st.td_error)
                 losses.append(float(st.critic_loss[0]))
                 qs.append(float(st.q_mean[0]))
@@ -134,6 +128,19 @@ class CommonStage:
             bc = np.where((known & (v < len(self.best_actions)))[..., None],
                           self.best_actions[np.minimum(v, len(self.best_actions) - 1)], np.nan)  # fmt: skip
         return fixed, bc
+
+    def guidance(self) -> Guidance:
+        """The graph's targets and best actions for every stored row (a fresh backup first)."""
+        if len(self.targets) < self.replay.store.size:
+            self.refresh_targets()
+        n = self.replay.store.size
+        action = np.full((n, self.scenario.dim + 1), np.nan, np.float32)
+        m = len(self._target_src)
+        if len(self.best_actions):
+            action[:m] = self.best_actions[self._target_src]
+        target = np.full(n, np.nan, np.float32)
+        target[: len(self.targets)] = self.targets
+        return Guidance(target, action)
 
     def refresh_targets(self) -> None:
         """Back up the graph (warm-started from the last values) and recompute edge targets."""

@@ -1,9 +1,4 @@
-"""``ground-server``: the ground server process.
-
-This release runs the common training stage (RRG + common agent) into a run folder, from
-which ``uav-node`` processes take the weights and the common buffer; serving them over Zenoh
-is the next step of the distributed system.
-"""
+"""``ground-server``: common stage, then map, weights and buffer served to the swarm over Zenoh."""
 
 from __future__ import annotations
 
@@ -14,42 +9,105 @@ import typer
 
 from common.cli_options import (
     ConfigOpt,
+    ConnectOpt,
+    LogLevelOpt,
+    RunIdOpt,
     ScenarioOpt,
     SetOpt,
+    ThreadsOpt,
     console,
     fail,
-    get_config,
     get_scenario,
+    keys_for,
+    set_threads,
+    setup_logging,
 )
-from ground_server.common_stage import CheckpointMismatch, run_common_stage
+from common.config import ConfigError
+from common.transport import DEFAULT_LISTEN, StopFlag, ZenohOptions, stop_on_signals
+from common.variants import variant_config
+from ground_server.common_stage import CheckpointMismatch
+from ground_server.server import GroundServer, ServerOptions
 
 app = typer.Typer(add_completion=False)
 
 
 @app.command()
 def main(
+    variant: Annotated[
+        str,
+        typer.Option(
+            help="Table I preset: rvsddpg, rvsddpg-fd, rvsddpg-star, ddpg-vs, ddpg-fs-0.6, ddpg-fs-2."
+        ),
+    ] = "rvsddpg",
     scenario: ScenarioOpt = "default-2d",
-    out: Annotated[Path, typer.Option("--out", "-o", help="Folder of the common stage.")] = Path(
-        "runs/server"
-    ),
+    out: Annotated[
+        Path, typer.Option("--out", "-o", help="Server folder: common stage, logs, results.")
+    ] = Path("runs/server"),
     config: ConfigOpt = None,
     set_: SetOpt = None,
+    run_id: RunIdOpt = "default",
+    listen: Annotated[
+        list[str] | None,
+        typer.Option(
+            help=f"Endpoint of the embedded Zenoh router (repeatable; default {DEFAULT_LISTEN})."
+        ),
+    ] = None,
+    connect: ConnectOpt = None,
+    chunk_rows: Annotated[
+        int, typer.Option(min=1, help="Transitions per common-buffer chunk on the wire.")
+    ] = 65_536,
+    stop_nodes: Annotated[
+        bool, typer.Option(help="On SIGINT/SIGTERM, also send the nodes a stop command.")
+    ] = True,
+    linger: Annotated[
+        float, typer.Option(min=0, help="Seconds to keep serving after the last evaluation.")
+    ] = 2.0,
     fresh: Annotated[
-        bool, typer.Option(help="Ignore a checkpoint in --out and start over.")
+        bool, typer.Option(help="Ignore the common-stage checkpoint in --out and start over.")
     ] = False,
+    threads: ThreadsOpt = 1,
+    log_level: LogLevelOpt = "info",
 ) -> None:
-    """Run (or resume) the common training stage and leave weights + buffer in --out."""
+    """Run the common stage (or resume it), serve the swarm, collect its evaluation.
+
+    By default the server embeds a Zenoh router listening on --listen; with --connect it joins
+    an existing router as a client instead. Results: OUT/eval.json (FORMATS.md), OUT/summary.md,
+    OUT/metrics.jsonl (every metric received), OUT/final/<node>/ (the nodes' final weights).
+    """
+    setup_logging(log_level)
+    set_threads(threads)
     sc = get_scenario(scenario)
-    cfg = get_config(config, set_)
     try:
-        stage = run_common_stage(sc, cfg, out, fresh=fresh)
+        cfg = variant_config(variant, config, set_)
+    except ConfigError as err:
+        raise fail(str(err)) from None
+    zopts = (
+        ZenohOptions(mode="client", connect=connect)
+        if connect
+        else ZenohOptions(mode="router", listen=listen or [DEFAULT_LISTEN])
+    )
+    opts = ServerOptions(out=out, keys=keys_for(run_id), zenoh=zopts, chunk_rows=chunk_rows,
+                         fresh=fresh, stop_nodes_on_exit=stop_nodes, linger_s=linger)  # fmt: skip
+    stop = StopFlag()
+    stop_on_signals(stop)
+    try:
+        ev = GroundServer(sc, cfg, opts).run(stop)
     except CheckpointMismatch as err:
         raise fail(str(err)) from None
+    if ev is None:
+        console.print(f"stopped ({stop.reason or 'no evaluation received'})")
+        return
+    s = ev.summary
     console.print(
-        f"common stage: {stage.rrg.n:,} vertices, {stage.replay.store.size:,} transitions → {out}"
+        f"{len(ev.uavs)} UAVs evaluated: completeness {s.completeness:.2f}, "
+        f"mean return {s.mean_return:.2f} → {out / 'eval.json'}"
     )
 
 
 def run() -> None:
     """Console-script entry point."""
     app()
+
+
+if __name__ == "__main__":
+    run()

@@ -32,11 +32,17 @@ def build_swarm(
             scenario, config, out / "common", fresh, on_iteration=on_iteration
         )
         agent, store = common.agent, common.replay.store
+        guidance = common.guidance() if config.decentralized.graph_guidance else None
     else:
-        agent, store = EnsembleDDPG(1, d, d + 1, config.agent, seed=config.seed), None
+        agent, store, guidance = (
+            EnsembleDDPG(1, d, d + 1, config.agent, seed=config.seed),
+            None,
+            None,
+        )
     swarm = agent.replicate(n, seed=config.seed)
     starts = scenario.start_points[:, None, :]
-    return DecentralizedStage(scenario, config, swarm, starts, common=store, seed=config.seed + 1)
+    return DecentralizedStage(scenario, config, swarm, starts, common=store, seed=config.seed + 1,
+                              guidance=guidance)  # fmt: skip
 
 
 def run_training(

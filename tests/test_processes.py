@@ -1,35 +1,181 @@
-"""The ground-server and uav-node commands as real processes (file hand-over, tiny budgets)."""
+"""The distributed system as real processes on loopback: ground server + UAV nodes over Zenoh."""
 
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
+import signal
 from pathlib import Path
 
+import numpy as np
+import pytest
+
 from common.eval_file import read_eval_file
+from common.transport import ZenohOptions, open_session
+from tests.swarm import TINY, Swarm, wait_until
 
-TINY = ["--set", "common.iterations=200", "--set", "common.warmup_transitions=100",
-        "--set", "agent.hidden=[16, 16]", "--set", "agent.batch_size=32"]  # fmt: skip
-
-
-def run(*args: str, timeout: float = 240) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-c", args[0], *args[1:]], capture_output=True, text=True,
-                          timeout=timeout)  # fmt: skip
+pytestmark = pytest.mark.timeout(300)
 
 
-def test_server_then_node_train_and_evaluate(tmp_path: Path) -> None:
-    server, node = tmp_path / "server", tmp_path / "node"
-    res = run("from ground_server.main import run; run()", "--out", str(server), *TINY)
-    assert res.returncode == 0, res.stderr
-    assert json.loads((server / "checkpoint.json").read_text())["iteration"] == 200
-    res = run("from uav_node.main import run; run()", "--server", str(server), "--uav-ids", "3-4,7",
-              "--out", str(node), "--set", "decentralized.episodes=3", "--set", "env.max_steps=10")  # fmt: skip
-    assert res.returncode == 0, res.stderr
-    ev = read_eval_file(node / "eval.json")
-    assert [u.id for u in ev.uavs] == [3, 4, 7]
-    assert len((node / "train.jsonl").read_text().splitlines()) == 3
-    bad = run("from uav_node.main import run; run()", "--server", str(server), "--uav-ids", "98-120",
-              "--out", str(node))  # fmt: skip
-    assert bad.returncode == 2
-    assert "'98-120' is outside 0-99" in bad.stderr
+@pytest.fixture
+def swarm(tmp_path: Path):
+    s = Swarm(tmp_path)
+    yield s
+    s.stop_all()
+
+
+def metric_lines(server: Path) -> list[dict]:
+    path = server / "metrics.jsonl"
+    return [json.loads(x) for x in path.read_text().splitlines()] if path.exists() else []
+
+
+def episodes_of(server: Path, node: str) -> list[int]:
+    return [m["episode"] for m in metric_lines(server) if m["node"] == node]
+
+
+def test_nodes_before_server_then_all_finish(swarm: Swarm) -> None:
+    nodes = [swarm.node(str(i), f"n{i}") for i in range(3)]
+    wait_until(lambda: all("connecting" in n.text() for n in nodes), 60, "nodes waiting")
+    assert all(n.running for n in nodes)  # no router yet: they wait instead of failing
+    server = swarm.server(TINY)
+    assert server.wait(180) == 0, server.text()[-3000:]
+    for n in nodes:
+        assert n.wait(60) == 0, n.text()[-3000:]
+    out = swarm.tmp / "server"
+    ev = read_eval_file(out / "eval.json")
+    assert [u.id for u in ev.uavs] == [0, 1, 2]
+    assert sorted(episodes_of(out, "n1")) == list(range(1, 7))
+    assert len(metric_lines(out)) == 18
+    assert "| 3 / 3 |" in (out / "summary.md").read_text()
+    assert sorted(p.name for p in (out / "final").iterdir()) == ["n0", "n1", "n2"]
+
+
+LONG = [*TINY, "decentralized.episodes=400", "decentralized.updates_per_episode=4"]
+
+
+def test_killed_node_resumes_from_its_checkpoint(swarm: Swarm) -> None:
+    server = swarm.server(LONG)
+    a, b = swarm.node("0", "na"), swarm.node("1-2", "nb")
+    out = swarm.tmp / "server"
+    with swarm.observer() as obs:
+        wait_until(lambda: obs.update().alive_nodes() == ["na", "nb"], 120, "both nodes alive")
+        wait_until(lambda: len(episodes_of(out, "nb")) >= 8, 120, "nb's first episodes")
+        b.signal(signal.SIGKILL)
+        b.wait(10)
+        wait_until(lambda: obs.update().alive_nodes() == ["na"], 30, "nb leaving the swarm view")
+        before = len(episodes_of(out, "nb"))
+        b2 = swarm.node("1-2", "nb")
+        wait_until(lambda: "nb" in obs.update().alive_nodes(), 60, "nb back in the swarm view")
+    assert server.wait(240) == 0, server.text()[-3000:]
+    assert b2.wait(60) == 0 and a.wait(60) == 0
+    eps = episodes_of(out, "nb")
+    after = eps[before:]
+    assert eps.count(1) == 1  # never started over
+    assert after[0] > 1 and after[0] <= eps[before - 1] + 1
+    assert eps[-1] == 400
+    assert [u.id for u in read_eval_file(out / "eval.json").uavs] == [0, 1, 2]
+
+
+def test_nodes_survive_a_server_kill_and_rejoin(swarm: Swarm) -> None:
+    server = swarm.server(LONG)
+    nodes = [swarm.node("0", "na"), swarm.node("1-2", "nb")]
+    out = swarm.tmp / "server"
+    wait_until(lambda: len(metric_lines(out)) >= 4, 120, "first metrics at the server")
+    server.signal(signal.SIGKILL)
+    server.wait(10)
+    logs = [swarm.tmp / n / "train.jsonl" for n in ("na", "nb")]
+    counts = [len(p.read_text().splitlines()) for p in logs]
+    wait_until(
+        lambda: all(len(p.read_text().splitlines()) > c + 3 for p, c in zip(logs, counts, strict=True)),
+        60, "the nodes training on without the server",
+    )  # fmt: skip
+    assert all(n.running for n in nodes)
+    seen = len(metric_lines(out))
+    server2 = swarm.server(LONG, name="server2")
+    wait_until(lambda: len(metric_lines(out)) > seen, 60, "the restarted server receiving metrics")
+    assert server2.wait(240) == 0, server2.text()[-3000:]
+    assert "node na joined" in server2.text() and "node nb joined" in server2.text()
+    assert [u.id for u in read_eval_file(out / "eval.json").uavs] == [0, 1, 2]
+    for n in nodes:
+        assert n.wait(60) == 0
+
+
+def hostile_payloads(swarm: Swarm) -> list[bytes]:
+    """Random bytes, wrong versions, foreign runs, huge or NaN arrays (all must be dropped)."""
+    import msgpack
+
+    from common.messages import Array, StageMsg, WeightsMsg, encode
+
+    rng = np.random.default_rng(0)
+    run = swarm.keys.prefix
+    nan = np.full((4, 4), np.nan, np.float32)
+    arr = Array.of(nan).model_dump()
+    return [
+        rng.bytes(1000), b"", b"\xc1", msgpack.packb([1, 2, 3]),
+        msgpack.packb({"kind": "stage", "v": 99, "run": run, "stage": "done"}),
+        encode(StageMsg(run="rvsdrl/other", stage="done", evaluated=[0, 1, 2])),
+        msgpack.packb({"kind": "weights", "v": 1, "run": run, "version": 7,
+                       "state": {"actor": {"w": {"__array__": arr}}}}),
+        msgpack.packb({"kind": "buffer_chunk", "v": 1, "run": run, "version": 1, "index": 0,
+                       "start": 0, "fields": {"obs": {"dtype": "float32", "shape": [10**9, 2],
+                                                      "data": b"1234"}}}),
+        msgpack.packb({"kind": "metrics", "v": 1, "run": run, "node": "x", "uav_ids": [0],
+                       "episode": 1, "returns": [float("nan")], "completeness": [1.0],
+                       "updates": 0, "env_steps": 0, "wall_s": 0.0}),
+        msgpack.packb({"kind": "eval", "v": 1, "run": run, "node": "x",
+                       "evaluation": {"uavs": [{"id": 99}]}}),
+        msgpack.packb({"kind": "control", "v": 1, "run": "rvsdrl/other", "command": "stop"}),
+        encode(WeightsMsg(run="rvsdrl/other", version=1, state={})),
+    ]  # fmt: skip
+
+
+def test_hostile_messages_are_dropped_and_change_nothing(swarm: Swarm, tmp_path: Path) -> None:
+    """A node hosting all 3 UAVs, flooded with garbage, ends as the single-process run does."""
+    import torch
+
+    from common.config import RunConfig, build_config
+    from common.scenario import load_scenario
+    from rvsdrl.train import run_training
+
+    cfg = [*TINY, "common.graph_targets=true", "common.graph_bc=1", "decentralized.graph_guidance=true",
+           "decentralized.episodes=30"]  # fmt: skip
+    server = swarm.server(cfg)
+    node = swarm.node("0-2", "nall")
+    k = swarm.keys
+    topics = [k.map, k.stage, k.weights, k.buffer_info, k.buffer_chunk, k.control,
+              k.metrics("nall"), k.status("nall"), k.evaluation("nall"), k.final_weights("nall"),
+              k.metrics("ghost"), k.evaluation("ghost")]  # fmt: skip
+    with swarm.observer() as obs:
+        wait_until(lambda: obs.update().alive_nodes() == ["nall"], 120, "the node alive")
+        with open_session(ZenohOptions(mode="client", connect=[swarm.endpoint])) as s:
+            s.put(k.metrics("nall"), b"\x00" * (65 * 2**20))  # over MAX_MESSAGE_BYTES
+            for _ in range(3):
+                for key in topics:
+                    for payload in hostile_payloads(swarm):
+                        s.put(key, payload)
+                list(s.get(f"{k.buffer_chunk}?i=oops", timeout=1.0))
+                list(s.get(f"{k.buffer_chunk}?i=-5", timeout=1.0))
+
+        def counted() -> bool:
+            snap = obs.update(0.1).snapshot()
+            node_drops = sum(snap["nodes"].get("nall", {}).get("dropped", {}).values())
+            return sum(snap["server_dropped"].values()) > 20 and node_drops > 5
+
+        wait_until(counted, 60, "the drops counted by the server and by the node")
+    assert server.wait(240) == 0, server.text()[-3000:]
+    assert node.wait(60) == 0, node.text()[-3000:]
+    assert server.running is False and "Traceback" not in server.text() + node.text()
+    out = swarm.tmp / "server"
+    assert {m["node"] for m in metric_lines(out)} == {"nall"}
+    distributed = read_eval_file(out / "eval.json")
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as the node process
+    try:
+        rc = build_config(RunConfig, overrides=cfg)
+        _, single = run_training(load_scenario(str(swarm.scenario)), rc, tmp_path / "single")
+    finally:
+        torch.set_num_threads(threads)
+    assert [u.outcome for u in distributed.uavs] == [u.outcome for u in single.uavs]
+    for a, b in zip(distributed.uavs, single.uavs, strict=True):
+        np.testing.assert_allclose(a.path, b.path, rtol=1e-6, atol=1e-6)
+        assert a.return_ == pytest.approx(b.return_, rel=1e-6, abs=1e-6)

@@ -22,7 +22,7 @@ from common.env import normalize_states
 from common.evaluation import Rollout, fly
 from common.replay import MixedReplay, SwarmReplay, TransitionStore
 from common.scenario import Scenario
-from common.types import Outcome, Transitions
+from common.types import Guidance, Outcome, Transitions
 
 
 class DecentralizedStage:
@@ -36,8 +36,11 @@ class DecentralizedStage:
         starts: np.ndarray,
         common: TransitionStore | None = None,
         seed: int = 0,
+        guidance: Guidance | None = None,
     ) -> None:
         self.scenario, self.config, self.agent = scenario, config, agent
+        use = config.decentralized.graph_guidance and common is not None
+        self.guidance = guidance if use else None
         self.starts = np.asarray(starts, np.float64)  # (K, M, d)
         k, m, d = self.starts.shape
         rc = config.replay
@@ -83,7 +86,7 @@ class DecentralizedStage:
         if self.replay.size.min() >= dc.warmup_transitions:
             for _ in range(dc.updates_per_episode):
                 batch = self.replay.sample(self.config.agent.batch_size, self.rng)
-                st = self.agent.update(batch)
+                st = self.agent.update(batch, *self._guide(batch))
                 self.replay.update_priorities(batch.index, st.td_error)
                 losses.append(st.critic_loss)
                 self.updates += 1
@@ -91,6 +94,14 @@ class DecentralizedStage:
         m = self.metrics(roll, losses)
         m |= {"rollout_s": round(t1 - t0, 4), "update_s": round(time.perf_counter() - t1, 4)}
         return m
+
+    def _guide(self, batch) -> tuple:
+        """Graph targets / behaviour actions for the batch's common rows (decentralized.graph_guidance)."""
+        if self.guidance is None:
+            return None, None, 0.0
+        cs = self.config.common
+        target, action = self.guidance.at(self.replay.common_rows(batch.index))
+        return (target if cs.graph_targets else None), action, cs.graph_bc
 
     # ------------------------------------------------------------ persistence
     def _replays(self) -> dict[str, SwarmReplay]:
@@ -163,8 +174,12 @@ def run_decentralized_stage(
     stage: DecentralizedStage, out: Path, fresh: bool = False,
     on_episode: Callable[[dict[str, Any]], None] | None = None,
     checkpoint_every: int = 10, stop_after: int | None = None,
+    should_stop: Callable[[], bool] | None = None,
 ) -> DecentralizedStage:  # fmt: skip
-    """Run (or resume from ``out/decentralized``) the episodes, logging to ``out/train.jsonl``."""
+    """Run (or resume from ``out/decentralized``) the episodes, logging to ``out/train.jsonl``.
+
+    ``should_stop`` is asked after every episode; a stop checkpoints the episodes done so far.
+    """
     out.mkdir(parents=True, exist_ok=True)
     if not fresh:
         stage.restore(out / "decentralized")
@@ -183,7 +198,10 @@ def run_decentralized_stage(
             f.write(json.dumps(m) + "\n")
             if on_episode:
                 on_episode(m)
-            if stage.episodes % checkpoint_every == 0 or stage.episodes == total:
+            stopping = should_stop is not None and should_stop()
+            if stage.episodes % checkpoint_every == 0 or stage.episodes == total or stopping:
                 f.flush()
                 stage.save(out / "decentralized")
+            if stopping:
+                break
     return stage

@@ -1,0 +1,302 @@
+"""The wire contract: versioned pydantic messages, msgpack-encoded, arrays as raw bytes.
+
+Every message carries ``v`` (``SCHEMA_VERSION``), its ``kind`` and the ``run`` it belongs to.
+``decode(raw, Kind, run)`` returns a validated message or raises ``WireError`` with the reason;
+receivers drop such a message with a log line and count it (``common.transport.Inbox``). Arrays
+travel as ``{dtype, shape, data}`` (C order, little-endian); nothing is ever unpickled.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, ClassVar, Literal, TypeVar
+
+import msgpack
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from common.types import Guidance, Transitions
+
+SCHEMA_VERSION = 1
+MAX_MESSAGE_BYTES = 64 * 2**20  # a buffer chunk or a swarm's weights stays far below this
+MAX_ARRAY_ELEMENTS = 16 * 2**20
+DTYPES = ("float32", "float64", "int64", "int32", "uint8", "bool")
+STAGES = ("starting", "common", "serving", "done", "stopped")
+
+
+class WireError(ValueError):
+    """A message that must be dropped; the text says why."""
+
+
+class Array(BaseModel):
+    """A numpy array as raw little-endian bytes."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    dtype: Literal[DTYPES]  # type: ignore[valid-type]
+    shape: list[int] = Field(max_length=8)
+    data: bytes
+
+    @model_validator(mode="after")
+    def _size(self) -> Array:
+        if any(n < 0 for n in self.shape):
+            raise ValueError(f"shape = {self.shape}: negative dimension")
+        count = math.prod(self.shape)
+        if count > MAX_ARRAY_ELEMENTS:
+            raise ValueError(f"shape = {self.shape}: {count} elements > {MAX_ARRAY_ELEMENTS}")
+        if len(self.data) != count * np.dtype(self.dtype).itemsize:
+            raise ValueError(
+                f"data: {len(self.data)} bytes do not hold {self.shape} of {self.dtype}"
+            )
+        return self
+
+    @classmethod
+    def of(cls, a: np.ndarray | torch.Tensor) -> Array:
+        if isinstance(a, torch.Tensor):
+            a = a.detach().cpu().numpy()
+        a = np.ascontiguousarray(a)
+        return cls(
+            dtype=str(a.dtype),
+            shape=list(a.shape),
+            data=a.astype(a.dtype.newbyteorder("<")).tobytes(),
+        )
+
+    def numpy(self) -> np.ndarray:
+        return (
+            np.frombuffer(self.data, np.dtype(self.dtype).newbyteorder("<"))
+            .reshape(self.shape)
+            .astype(self.dtype)
+        )
+
+    def finite(self) -> bool:
+        return self.dtype not in ("float32", "float64") or bool(np.isfinite(self.numpy()).all())
+
+
+# ------------------------------------------------------------------ state trees
+def tree_to_wire(tree: Any) -> Any:
+    """A nested state dict (tensors, arrays, numbers, lists) → msgpack-able with Array leaves."""
+    if isinstance(tree, torch.Tensor | np.ndarray):
+        return {"__array__": Array.of(tree).model_dump()}
+    if isinstance(tree, dict):
+        return {k: tree_to_wire(v) for k, v in tree.items()}
+    if isinstance(tree, list | tuple):
+        return [tree_to_wire(v) for v in tree]
+    return tree
+
+
+def tree_from_wire(tree: Any, depth: int = 0) -> Any:
+    """Inverse of ``tree_to_wire``; leaves come back as torch tensors. Rejects non-finite floats."""
+    if depth > 16:
+        raise ValueError("state tree nested deeper than 16")
+    if isinstance(tree, dict):
+        if set(tree) == {"__array__"}:
+            arr = Array.model_validate(tree["__array__"])
+            if not arr.finite():
+                raise ValueError(f"array {arr.shape} holds NaN or inf")
+            return torch.from_numpy(arr.numpy().copy())
+        return {k: tree_from_wire(v, depth + 1) for k, v in tree.items()}
+    if isinstance(tree, list):
+        return [tree_from_wire(v, depth + 1) for v in tree]
+    if isinstance(tree, float) and not math.isfinite(tree):
+        raise ValueError("state tree holds a non-finite number")
+    return tree
+
+
+# --------------------------------------------------------------------- messages
+class Message(BaseModel):
+    """Base of every message: schema version, kind, run id."""
+
+    model_config = ConfigDict(extra="forbid")
+    kind: ClassVar[str]
+    v: int = SCHEMA_VERSION
+    run: str
+    sender: str = ""
+
+    @field_validator("v")
+    @classmethod
+    def _version(cls, v: int) -> int:
+        if v != SCHEMA_VERSION:
+            raise ValueError(f"schema version {v}, this build speaks {SCHEMA_VERSION}")
+        return v
+
+
+class MapMsg(Message):
+    """The scenario (FORMATS.md) and the run config, as the server runs them."""
+
+    kind: ClassVar[str] = "map"
+    scenario: dict[str, Any]
+    config: dict[str, Any]
+
+
+class StageMsg(Message):
+    """Where the server is. ``evaluated``: UAV ids whose evaluation the server holds."""
+
+    kind: ClassVar[str] = "stage"
+    stage: Literal[STAGES]  # type: ignore[valid-type]
+    progress: float = Field(0.0, ge=0, le=1)
+    weights_version: int = Field(0, ge=0)
+    n_uavs: int = Field(0, ge=0)
+    evaluated: list[int] = []
+    dropped: dict[str, int] = {}  # the server's dropped messages by reason
+
+
+class WeightsMsg(Message):
+    """The common agent's full state (weights, targets, optimisers), with a version."""
+
+    kind: ClassVar[str] = "weights"
+    version: int = Field(ge=1)
+    state: dict[str, Any]
+
+    @field_validator("state")
+    @classmethod
+    def _tree(cls, state: dict[str, Any]) -> dict[str, Any]:
+        tree_from_wire(state)  # validates every array and rejects NaN weights
+        return state
+
+    def torch_state(self) -> dict[str, Any]:
+        return tree_from_wire(self.state)
+
+
+TRANSITION_FIELDS = Transitions._fields
+GUIDANCE_FIELDS = tuple(f"guide_{f}" for f in Guidance._fields)  # NaN where the graph has none
+CHUNK_FIELDS = TRANSITION_FIELDS + GUIDANCE_FIELDS
+
+
+class BufferInfoMsg(Message):
+    kind: ClassVar[str] = "buffer_info"
+    version: int = Field(ge=1)
+    size: int = Field(ge=0)
+    chunk_rows: int = Field(ge=1)
+
+    @property
+    def n_chunks(self) -> int:
+        return -(-self.size // self.chunk_rows)
+
+
+class BufferChunkMsg(Message):
+    """Rows ``[start, start + n)`` of the common buffer, one array per transition field."""
+
+    kind: ClassVar[str] = "buffer_chunk"
+    version: int = Field(ge=1)
+    index: int = Field(ge=0)
+    start: int = Field(ge=0)
+    fields: dict[str, Array]
+
+    @model_validator(mode="after")
+    def _fields(self) -> BufferChunkMsg:
+        if set(self.fields) != set(CHUNK_FIELDS):
+            raise ValueError(f"fields = {sorted(self.fields)}: need {list(CHUNK_FIELDS)}")
+        rows = {a.shape[0] if a.shape else -1 for a in self.fields.values()}
+        if len(rows) != 1:
+            raise ValueError("fields of different lengths")
+        if not all(self.fields[f].finite() for f in TRANSITION_FIELDS):
+            raise ValueError("a transition field holds NaN or inf")
+        return self
+
+    def transitions(self) -> Transitions:
+        return Transitions(*(self.fields[f].numpy() for f in TRANSITION_FIELDS))
+
+    def guidance(self) -> Guidance:
+        return Guidance(*(self.fields[f].numpy() for f in GUIDANCE_FIELDS))
+
+    def rows(self) -> int:
+        return self.fields["reward"].shape[0]
+
+
+class ControlMsg(Message):
+    kind: ClassVar[str] = "control"
+    command: Literal["stop"]
+    reason: str = ""
+
+
+class MetricsMsg(Message):
+    """One decentralized episode of a node's UAVs (lists aligned with ``uav_ids``)."""
+
+    kind: ClassVar[str] = "metrics"
+    node: str
+    uav_ids: list[int]
+    episode: int = Field(ge=0)
+    returns: list[float]
+    completeness: list[float]
+    updates: int = Field(ge=0)
+    env_steps: int = Field(ge=0)
+    wall_s: float = Field(ge=0)
+
+    @model_validator(mode="after")
+    def _aligned(self) -> MetricsMsg:
+        n = len(self.uav_ids)
+        if len(self.returns) != n or len(self.completeness) != n:
+            raise ValueError(f"returns/completeness must have {n} entries (one per UAV)")
+        if not all(math.isfinite(x) for x in [*self.returns, *self.completeness]):
+            raise ValueError("non-finite metric")
+        return self
+
+
+class StatusMsg(Message):
+    """A node's state and the messages it dropped, by reason."""
+
+    kind: ClassVar[str] = "status"
+    node: str
+    uav_ids: list[int]
+    state: Literal["waiting", "fetching", "training", "evaluating", "done"]
+    episode: int = Field(0, ge=0)
+    episodes: int = Field(0, ge=0)
+    dropped: dict[str, int] = {}
+
+
+class EvalMsg(Message):
+    """A node's evaluation: the FORMATS.md evaluation file of its UAVs."""
+
+    kind: ClassVar[str] = "eval"
+    node: str
+    evaluation: dict[str, Any]
+
+
+class FinalWeightsMsg(Message):
+    """A node's trained actors and critics (one ensemble member per UAV id)."""
+
+    kind: ClassVar[str] = "final_weights"
+    node: str
+    uav_ids: list[int]
+    state: dict[str, Any]
+
+    @field_validator("state")
+    @classmethod
+    def _tree(cls, state: dict[str, Any]) -> dict[str, Any]:
+        tree_from_wire(state)
+        return state
+
+
+# ------------------------------------------------------------------ encoding
+def encode(msg: Message) -> bytes:
+    """msgpack of ``{kind, **fields}``."""
+    return msgpack.packb({"kind": msg.kind, **msg.model_dump()}, use_bin_type=True)
+
+
+M = TypeVar("M", bound=Message)
+
+
+def decode(raw: bytes, model: type[M], run: str | None = None) -> M:
+    """Validate ``raw`` as a ``model`` message of ``run``; ``WireError`` says why not."""
+    if len(raw) > MAX_MESSAGE_BYTES:
+        raise WireError(f"oversized: {len(raw)} bytes > {MAX_MESSAGE_BYTES}")
+    try:
+        obj = msgpack.unpackb(raw, raw=False, strict_map_key=False)
+    except Exception as err:  # msgpack raises several unrelated types on garbage
+        raise WireError(f"not msgpack: {type(err).__name__}") from None
+    if not isinstance(obj, dict):
+        raise WireError(f"not a message object: {type(obj).__name__}")
+    kind = obj.pop("kind", None)
+    if kind != model.kind:
+        raise WireError(f"kind = {kind!r}, expected {model.kind!r}")
+    try:
+        msg = model.model_validate(obj)
+    except (ValidationError, ValueError) as err:
+        first = (
+            err.errors()[0] if isinstance(err, ValidationError) else {"loc": (), "msg": str(err)}
+        )
+        loc = ".".join(str(p) for p in first["loc"])
+        raise WireError(f"invalid {kind}: {loc}: {first['msg']}") from None
+    if run is not None and msg.run != run:
+        raise WireError(f"foreign run {msg.run!r} (this is {run!r})")
+    return msg

@@ -1,0 +1,214 @@
+"""Zenoh sessions and receiving: config building, an inbox that never blocks the session.
+
+Zenoh traps this module exists for (``shared/ZENOH.md``): a slow callback stalls the whole
+session, so callbacks only decode and enqueue (bounded, oldest dropped and counted); a process
+that exits with an open session holding callbacks hangs, so sessions are closed on every path
+(``open_session`` is a context manager and ``stop_on_signals`` turns SIGINT/SIGTERM into a flag).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import signal
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Any
+
+import zenoh
+
+from common.messages import Message, WireError, decode
+
+log = logging.getLogger("rvsdrl.transport")
+
+DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+
+
+@dataclass
+class ZenohOptions:
+    """Where a process meets the swarm. Router: ``listen``; client: ``connect``."""
+
+    mode: str = "client"  # router | peer | client
+    listen: list[str] = field(default_factory=list)
+    connect: list[str] = field(default_factory=list)
+    wait_for_router: bool = True  # client: block until the router is up instead of failing
+    lease_ms: int | None = None  # how soon a frozen process is declared gone
+    extra: dict[str, Any] = field(default_factory=dict)  # any other Zenoh config key → value
+
+    def config(self) -> zenoh.Config:
+        conf = zenoh.Config()
+        conf.insert_json5("mode", json.dumps(self.mode))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("scouting/delay", "0")
+        if self.listen:
+            conf.insert_json5("listen/endpoints", json.dumps(self.listen))
+        if self.connect:
+            conf.insert_json5("connect/endpoints", json.dumps(self.connect))
+            if self.wait_for_router:
+                conf.insert_json5("connect/timeout_ms", "-1")
+        if self.lease_ms is not None:
+            conf.insert_json5("transport/link/tx/lease", str(self.lease_ms))
+        for key, value in self.extra.items():
+            conf.insert_json5(key, json.dumps(value))
+        return conf
+
+
+@contextmanager
+def open_session(options: ZenohOptions) -> Iterator[zenoh.Session]:
+    """A Zenoh session closed on every exit path."""
+    zenoh.init_log_from_env_or("error")
+    session = zenoh.open(options.config())
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+class StopFlag:
+    """Set by SIGINT / SIGTERM (or by hand); main loops poll it."""
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        self.reason = ""
+
+    def set(self, reason: str) -> None:
+        self.reason = self.reason or reason
+        self.event.set()
+
+    def __bool__(self) -> bool:
+        return self.event.is_set()
+
+    def wait(self, seconds: float) -> bool:
+        return self.event.wait(seconds)
+
+
+def stop_on_signals(flag: StopFlag) -> None:
+    """Route SIGINT and SIGTERM to ``flag`` (main thread only)."""
+
+    def handler(signum: int, _frame: Any) -> None:
+        flag.set(signal.Signals(signum).name)
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+
+
+@dataclass
+class Received:
+    """A decoded, validated message."""
+
+    key: str
+    msg: Message
+
+
+@dataclass
+class Presence:
+    """A liveliness token appeared (alive) or went away."""
+
+    key: str
+    alive: bool
+
+
+class Inbox:
+    """Decoded messages of many subscriptions in one bounded queue; drops are counted by reason."""
+
+    def __init__(self, run: str, maxsize: int = 100_000) -> None:
+        self.run = run
+        self.queue: queue.Queue[Received | Presence] = queue.Queue(maxsize)
+        self.dropped: Counter[str] = Counter()
+        self.received: Counter[str] = Counter()
+        self._lock = threading.Lock()
+
+    def drop(self, key: str, reason: str) -> None:
+        with self._lock:
+            self.dropped[reason.split(":")[0]] += 1
+        log.warning("dropped a message on %s: %s", key, reason)
+
+    def handler(self, model: type[Message]) -> Callable[[zenoh.Sample], None]:
+        """A subscriber callback: decode, validate, enqueue (never raises, never blocks)."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            key = str(sample.key_expr)
+            try:
+                msg = decode(sample.payload.to_bytes(), model, self.run)
+            except WireError as err:
+                self.drop(key, str(err))
+                return
+            try:
+                self.queue.put_nowait(Received(key, msg))
+            except queue.Full:
+                self.drop(key, "inbox full")
+                return
+            with self._lock:
+                self.received[model.kind] += 1
+
+        return on_sample
+
+    def subscribe(self, session: zenoh.Session, key: str, model: type[Message]):
+        return session.declare_subscriber(key, self.handler(model))
+
+    def watch_liveliness(self, session: zenoh.Session, key: str):
+        """Enqueue a ``Presence`` per token change under ``key`` (current tokens first)."""
+
+        def on_token(sample: zenoh.Sample) -> None:
+            alive = sample.kind == zenoh.SampleKind.PUT
+            self.queue.put(Presence(str(sample.key_expr), alive))  # never dropped: rare, vital
+
+        return session.liveliness().declare_subscriber(key, on_token, history=True)
+
+    def get(self, timeout: float) -> Received | Presence | None:
+        try:
+            return self.queue.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
+    def drain(self) -> Iterator[Received | Presence]:
+        while True:
+            try:
+                yield self.queue.get_nowait()
+            except queue.Empty:
+                return
+
+    def counters(self) -> dict[str, int]:
+        with self._lock:
+            return dict(self.dropped)
+
+
+def query(
+    session: zenoh.Session, selector: str, model: type[Message], run: str,
+    timeout: float = 5.0, inbox: Inbox | None = None,
+) -> list[Message]:  # fmt: skip
+    """``get`` and decode every reply; bad replies are dropped (and counted in ``inbox``)."""
+    out = []
+    for reply in session.get(selector, timeout=timeout):
+        if reply.ok is None:
+            continue
+        key = str(reply.ok.key_expr)
+        try:
+            out.append(decode(reply.ok.payload.to_bytes(), model, run))
+        except WireError as err:
+            if inbox is not None:
+                inbox.drop(key, str(err))
+            else:
+                log.warning("dropped a reply on %s: %s", key, err)
+    return out
+
+
+def query_until(
+    session: zenoh.Session, selector: str, model: type[Message], run: str,
+    stop: StopFlag, deadline: float | None = None, inbox: Inbox | None = None,
+    accept: Callable[[Message], bool] = lambda m: True,
+) -> Message | None:  # fmt: skip
+    """Repeat a query until an accepted reply arrives (None on stop or past ``deadline``)."""
+    delay = 0.05
+    while not stop and (deadline is None or time.monotonic() < deadline):
+        for msg in query(session, selector, model, run, timeout=2.0, inbox=inbox):
+            if accept(msg):
+                return msg
+        stop.wait(delay)
+        delay = min(delay * 2, 1.0)
+    return None

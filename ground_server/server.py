@@ -1,0 +1,351 @@
+"""The ground server over Zenoh: common stage, then serving map, weights and buffer to the swarm.
+
+Topics are those of ``common.keys.Keys``. Queryables answer late joiners (map, stage, weights,
+buffer chunks) from the first second on; the common stage runs in the main thread meanwhile.
+Then the server keeps a swarm view from liveliness and metrics, logs every metric to
+``metrics.jsonl``, and collects the nodes' evaluations (pushed, and pulled by query for the
+missing ones, so that a restarted server recovers them) into ``eval.json`` and ``summary.md``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from common.agent import EnsembleDDPG
+from common.checkpoint import save_checkpoint
+from common.config import RunConfig
+from common.eval_file import EvalFile, EvalUAV, summarize, write_eval_file
+from common.keys import Keys
+from common.messages import (
+    CHUNK_FIELDS,
+    Array,
+    BufferChunkMsg,
+    BufferInfoMsg,
+    ControlMsg,
+    EvalMsg,
+    FinalWeightsMsg,
+    MapMsg,
+    MetricsMsg,
+    StageMsg,
+    StatusMsg,
+    WeightsMsg,
+    encode,
+    tree_from_wire,
+    tree_to_wire,
+)
+from common.replay import TransitionStore
+from common.scenario import Scenario, save_scenario
+from common.swarm_view import SwarmView
+from common.transport import (
+    Inbox,
+    Presence,
+    Received,
+    StopFlag,
+    ZenohOptions,
+    open_session,
+    query,
+)
+from common.types import Guidance
+from ground_server.common_stage import run_common_stage
+
+log = logging.getLogger("rvsdrl.server")
+
+METRICS_LOG = "metrics.jsonl"
+BLOCK = zenoh.CongestionControl.BLOCK
+
+
+class Stopped(Exception):
+    """Raised inside the common stage when the server is asked to stop."""
+
+
+@dataclass
+class ServerOptions:
+    out: Path
+    keys: Keys
+    zenoh: ZenohOptions
+    chunk_rows: int = 65_536
+    fresh: bool = False
+    stop_nodes_on_exit: bool = True  # SIGINT: tell the nodes to stop too (SIGKILL cannot)
+    status_every_s: float = 1.0
+    linger_s: float = 2.0  # after the last evaluation, keep answering for this long
+
+
+class GroundServer:
+    """One run's server: state behind the queryables plus the collection of results."""
+
+    def __init__(self, scenario: Scenario, config: RunConfig, options: ServerOptions) -> None:
+        self.scenario, self.config, self.opt = scenario, config, options
+        self.run_id = options.keys.prefix
+        self.keys = options.keys
+        self.n_uavs = len(scenario.starts)
+        self.view = SwarmView()
+        self.inbox = Inbox(self.run_id)
+        self.stage = "starting"
+        self.progress = 0.0
+        self.weights_version = 0
+        self._weights: bytes | None = None
+        self._store: TransitionStore | None = None
+        self._chunks: dict[int, bytes] = {}
+        self._lock = threading.Lock()
+        self.evals: dict[int, EvalUAV] = {}
+        self.metrics_seen = 0
+        self.session: zenoh.Session | None = None
+
+    # ---------------------------------------------------------------- messages
+    def _msg(self, cls, **fields) -> bytes:
+        return encode(cls(run=self.run_id, sender="server", **fields))
+
+    def stage_msg(self) -> bytes:
+        return self._msg(
+            StageMsg, stage=self.stage, progress=self.progress,
+            weights_version=self.weights_version, n_uavs=self.n_uavs,
+            evaluated=sorted(self.evals), dropped=self.inbox.counters(),
+        )  # fmt: skip
+
+    def _on_query(self, handler: Callable[[zenoh.Query], bytes | None]):
+        def on_query(q: zenoh.Query) -> None:
+            try:
+                payload = handler(q)
+            except Exception:  # a bad selector must not kill the queryable
+                log.exception("query %s failed", q.selector)
+                return
+            if payload is not None:
+                q.reply(q.key_expr, payload)
+
+        return on_query
+
+    def _answer_chunk(self, q: zenoh.Query) -> bytes | None:
+        try:
+            i = int(q.parameters.get("i") or "")
+        except ValueError:
+            self.inbox.drop(str(q.key_expr), f"bad chunk selector {q.parameters}")
+            return None
+        with self._lock:
+            if self._store is None or not 0 <= i * self.opt.chunk_rows < max(self._store.size, 1):
+                return None
+            if i not in self._chunks:
+                lo = i * self.opt.chunk_rows
+                hi = min(lo + self.opt.chunk_rows, self._store.size)
+                rows = np.arange(lo, hi)
+                data = list(self._store.get(rows)) + list(self._guidance.at(rows))
+                fields = {f: Array.of(a) for f, a in zip(CHUNK_FIELDS, data, strict=True)}
+                self._chunks[i] = self._msg(
+                    BufferChunkMsg, version=self.weights_version, index=i, start=lo, fields=fields
+                )
+            return self._chunks[i]
+
+    def _answer_buffer_info(self, _q: zenoh.Query) -> bytes | None:
+        if self._store is None:
+            return None
+        return self._msg(BufferInfoMsg, version=self.weights_version, size=self._store.size,
+                         chunk_rows=self.opt.chunk_rows)  # fmt: skip
+
+    def declare(self, session: zenoh.Session) -> list[Any]:
+        """Queryables, subscribers and the server's liveliness token."""
+        k, ib = self.keys, self.inbox
+        map_msg = self._msg(
+            MapMsg, scenario=self.scenario.model_dump(mode="json"),
+            config=self.config.model_dump(mode="json"),
+        )  # fmt: skip
+
+        return [
+            session.liveliness().declare_token(k.alive_server),
+            session.declare_queryable(k.map, self._on_query(lambda q: map_msg)),
+            session.declare_queryable(k.stage, self._on_query(lambda q: self.stage_msg())),
+            session.declare_queryable(k.weights, self._on_query(lambda q: self._weights)),
+            session.declare_queryable(k.buffer_info, self._on_query(self._answer_buffer_info)),
+            session.declare_queryable(k.buffer_chunk, self._on_query(self._answer_chunk)),
+            ib.subscribe(session, k.metrics(), MetricsMsg),
+            ib.subscribe(session, k.status(), StatusMsg),
+            ib.subscribe(session, k.evaluation(), EvalMsg),
+            ib.subscribe(session, k.final_weights(), FinalWeightsMsg),
+            ib.watch_liveliness(session, k.alive_node()),
+        ]
+
+    # ------------------------------------------------------------------ stages
+    def publish_stage(self) -> None:
+        if self.session is not None:
+            self.session.put(self.keys.stage, self.stage_msg(), congestion_control=BLOCK)
+
+    def common_stage(self, stop: StopFlag) -> tuple[EnsembleDDPG, TransitionStore, Guidance]:
+        """Run (or resume) the common stage; a random common agent if it is disabled."""
+        cfg, sc = self.config, self.scenario
+        d = sc.dim
+        if not cfg.common.enabled:
+            none = Guidance(np.zeros(0, np.float32), np.zeros((0, d + 1), np.float32))
+            return (
+                EnsembleDDPG(1, d, d + 1, cfg.agent, seed=cfg.seed),
+                TransitionStore(d, d + 1),
+                none,
+            )
+        self.stage = "common"
+        last = [0.0]
+
+        def on_iteration(m: dict[str, Any]) -> None:
+            self.progress = m["iteration"] / cfg.common.iterations
+            self.pump()
+            now = time.monotonic()
+            if now - last[0] > self.opt.status_every_s:
+                last[0] = now
+                self.publish_stage()
+            if stop:
+                raise Stopped
+
+        stage = run_common_stage(sc, cfg, self.opt.out / "common", self.opt.fresh,
+                                 on_iteration=on_iteration)  # fmt: skip
+        return stage.agent, stage.replay.store, stage.guidance()
+
+    def serve(self, agent: EnsembleDDPG, store: TransitionStore, guidance: Guidance) -> None:
+        with self._lock:
+            self._store, self._guidance = store, guidance
+            self._chunks.clear()
+            self.weights_version += 1
+            self._weights = self._msg(
+                WeightsMsg, version=self.weights_version, state=tree_to_wire(agent.state_dict())
+            )
+            self.stage, self.progress = "serving", 1.0
+        self.session.put(self.keys.weights, self._weights, congestion_control=BLOCK)
+        self.publish_stage()
+        log.info("serving weights v%d and %d transitions", self.weights_version, store.size)
+
+    # ---------------------------------------------------------------- results
+    def pump(self) -> None:
+        """Fold every waiting message into the swarm view, the metrics log and the results."""
+        for item in self.inbox.drain():
+            self.handle(item)
+
+    def handle(self, item: Received | Presence) -> None:
+        if isinstance(item, Presence):
+            node = self.keys.node_of(item.key)
+            if node:
+                self.view.set_alive(node, item.alive)
+                log.info("node %s %s", node, "joined" if item.alive else "left")
+            return
+        msg = item.msg
+        self.view.apply(msg)
+        if isinstance(msg, MetricsMsg):
+            self.metrics_seen += 1
+            self._metrics_file.write(msg.model_dump_json() + "\n")
+        elif isinstance(msg, EvalMsg):
+            self._take_eval(msg)
+        elif isinstance(msg, FinalWeightsMsg):
+            save_checkpoint(self.opt.out / "final" / msg.node, {"agent": tree_from_wire(msg.state)},
+                            {"node": msg.node, "uav_ids": msg.uav_ids})  # fmt: skip
+
+    def _take_eval(self, msg: EvalMsg) -> None:
+        try:
+            ev = EvalFile.model_validate(msg.evaluation)
+        except ValueError as err:
+            self.inbox.drop(self.keys.evaluation(msg.node), f"invalid evaluation: {err}")
+            return
+        bad = [u.id for u in ev.uavs if u.id >= self.n_uavs]
+        if bad:
+            self.inbox.drop(self.keys.evaluation(msg.node), f"evaluation of unknown UAVs {bad}")
+            return
+        for u in ev.uavs:
+            self.evals[u.id] = u
+
+    def pull_missing_evals(self) -> None:
+        """Ask every node for its evaluation (covers those published while we were away)."""
+        for msg in query(self.session, self.keys.evaluation(), EvalMsg, self.run_id, timeout=1.0,
+                         inbox=self.inbox):  # fmt: skip
+            self.view.apply(msg)
+            self._take_eval(msg)
+
+    def write_results(self) -> EvalFile | None:
+        if not self.evals:
+            return None
+        uavs = [self.evals[i] for i in sorted(self.evals)]
+        ev = EvalFile(scenario=self.scenario.name or "scenario", variant=self.config.variant,
+                      uavs=uavs, summary=summarize(uavs))  # fmt: skip
+        write_eval_file(ev, self.opt.out / "eval.json")
+        (self.opt.out / "summary.md").write_text(summary_table(ev, self.n_uavs))
+        return ev
+
+    # -------------------------------------------------------------------- main
+    def run(self, stop: StopFlag) -> EvalFile | None:
+        out = self.opt.out
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "config.json").write_text(self.config.model_dump_json(indent=1))
+        save_scenario(self.scenario, out / "scenario.json")
+        log.info(
+            "connecting to %s as %s",
+            self.opt.zenoh.connect or self.opt.zenoh.listen,
+            self.opt.zenoh.mode,
+        )
+        with open_session(self.opt.zenoh) as session, (out / METRICS_LOG).open("a") as mf:
+            self.session, self._metrics_file = session, mf
+            handles = self.declare(session)
+            try:
+                self.serve(*self.common_stage(stop))
+                last_status = last_pull = 0.0
+                done_at = None
+                while not stop:
+                    item = self.inbox.get(timeout=0.2)
+                    if item is not None:
+                        self.handle(item)
+                    self.pump()
+                    now = time.monotonic()
+                    if now - last_pull > 2.0 and len(self.evals) < self.n_uavs:
+                        last_pull = now
+                        self.pull_missing_evals()
+                    if now - last_status > self.opt.status_every_s:
+                        last_status = now
+                        mf.flush()
+                        self.publish_stage()
+                    if len(self.evals) == self.n_uavs:
+                        if done_at is None:
+                            self.write_results()
+                            self.stage = "done"
+                            self.publish_stage()
+                            done_at = now
+                        elif now - done_at > self.opt.linger_s:
+                            break
+            except Stopped:
+                pass
+            finally:
+                if stop:
+                    self.stage = "stopped"
+                    self.publish_stage()
+                    if self.opt.stop_nodes_on_exit:
+                        session.put(self.keys.control, self._msg(
+                            ControlMsg, command="stop", reason=stop.reason or "server stopped"
+                        ), congestion_control=BLOCK)  # fmt: skip
+                self.pump()
+                mf.flush()
+                for h in handles:
+                    h.undeclare()
+            return self.write_results()
+
+
+def summary_table(ev: EvalFile, n_uavs: int) -> str:
+    """A Markdown summary of the swarm's evaluation."""
+    s = ev.summary
+    feasible = "—" if s.mean_length_feasible is None else f"{s.mean_length_feasible:.3f}"
+    lines = [
+        f"# {ev.variant} on {ev.scenario}",
+        "",
+        "| UAVs evaluated | completeness | mean return | mean feasible length |",
+        "|---|---|---|---|",
+        f"| {len(ev.uavs)} / {n_uavs} | {s.completeness:.3f} | {s.mean_return:.2f} | {feasible} |",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def read_metrics(out: Path) -> list[dict[str, Any]]:
+    """The metrics log of a server folder."""
+    path = out / METRICS_LOG
+    if not path.exists():
+        return []
+    return [json.loads(x) for x in path.read_text().splitlines() if x.strip()]

@@ -1,0 +1,316 @@
+"""A UAV node over Zenoh: fetch map, weights and buffer; train its UAVs; report; evaluate.
+
+The node may start before the server (it waits for the router, then queries until the server
+answers). What it fetched is cached in ``OUT/fetched`` and its training is checkpointed in
+``OUT/decentralized``, so a node restarted after a kill resumes without the server. After
+training it publishes its evaluation and final weights, answers queries for them (a server
+restarted later pulls them), and exits once the server's stage lists its UAVs as evaluated
+(or after ``linger_s``, or on a stop command).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from common.agent import EnsembleDDPG
+from common.checkpoint import load_checkpoint, save_checkpoint
+from common.config import RunConfig, build_config
+from common.eval_file import eval_file_from_rollout, write_eval_file
+from common.evaluation import fly
+from common.keys import Keys, check_chunk
+from common.messages import (
+    GUIDANCE_FIELDS,
+    TRANSITION_FIELDS,
+    BufferChunkMsg,
+    BufferInfoMsg,
+    ControlMsg,
+    EvalMsg,
+    FinalWeightsMsg,
+    MapMsg,
+    MetricsMsg,
+    StageMsg,
+    StatusMsg,
+    WeightsMsg,
+    encode,
+    tree_to_wire,
+)
+from common.replay import TransitionStore
+from common.scenario import Scenario
+from common.transport import Inbox, StopFlag, ZenohOptions, open_session, query, query_until
+from common.types import Guidance
+from uav_node.decentralized import DecentralizedStage, run_decentralized_stage
+
+log = logging.getLogger("rvsdrl.node")
+BLOCK = zenoh.CongestionControl.BLOCK
+FETCHED = "fetched"
+
+
+class NodeStopped(Exception):
+    """The node was asked to stop (signal or the server's stop command)."""
+
+
+def parse_ids(spec: str, n: int | None = None) -> list[int]:
+    """``0-24,30,40-41`` → sorted UAV ids (each < n when n is given)."""
+    ids: set[int] = set()
+    for part in filter(None, spec.replace(" ", "").split(",")):
+        lo, _, hi = part.partition("-")
+        try:
+            a, b = int(lo), int(hi or lo)
+        except ValueError:
+            raise ValueError(
+                f"--uav-ids = {spec!r}: {part!r} is not an id or a range a-b"
+            ) from None
+        if a > b or a < 0 or (n is not None and b >= n):
+            bound = "" if n is None else f" 0-{n - 1}"
+            raise ValueError(f"--uav-ids = {spec!r}: {part!r} is outside{bound or ' the ids'}")
+        ids.update(range(a, b + 1))
+    if not ids:
+        raise ValueError(f"--uav-ids = {spec!r} names no UAV")
+    return sorted(ids)
+
+
+@dataclass
+class NodeOptions:
+    node_id: str
+    uav_ids: list[int]
+    out: Path
+    keys: Keys
+    zenoh: ZenohOptions
+    overrides: list[str] | None = None  # applied over the server's config (e.g. episodes)
+    status_every_s: float = 1.0
+    linger_s: float = 600.0
+    checkpoint_every: int = 10
+
+
+@dataclass
+class Fetched:
+    scenario: Scenario
+    config: RunConfig
+    agent_state: dict[str, Any]
+    store: TransitionStore | None = None
+    guidance: Guidance | None = None
+
+
+def stage_seed(config: RunConfig, uav_ids: list[int]) -> int:
+    """The decentralized stage's RNG seed: the same rule as the single-process ``rvsdrl train``."""
+    return config.seed + 1 + uav_ids[0]
+
+
+class UavNode:
+    def __init__(self, options: NodeOptions) -> None:
+        check_chunk(options.node_id, "--node-id")
+        self.opt = options
+        self.keys = options.keys
+        self.run_id = options.keys.prefix
+        self.inbox = Inbox(self.run_id)
+        self.state = "waiting"
+        self.stage: DecentralizedStage | None = None
+        self.episodes_total = 0
+        self.server_stage: StageMsg | None = None
+        self._eval_msg: bytes | None = None
+        self._weights_msg: bytes | None = None
+        self._lock = threading.Lock()
+
+    # ------------------------------------------------------------------ wire
+    def _msg(self, cls, **fields) -> bytes:
+        return encode(cls(run=self.run_id, sender=self.opt.node_id, **fields))
+
+    def status_msg(self) -> bytes:
+        st = self.stage
+        return self._msg(
+            StatusMsg, node=self.opt.node_id, uav_ids=self.opt.uav_ids, state=self.state,
+            episode=st.episodes if st else 0, episodes=self.episodes_total,
+            dropped=self.inbox.counters(),
+        )  # fmt: skip
+
+    def _reply(self, attr: str):
+        def on_query(q: zenoh.Query) -> None:
+            payload = getattr(self, attr)
+            if payload is not None:
+                q.reply(q.key_expr, payload)
+
+        return on_query
+
+    def poll(self, stop: StopFlag) -> None:
+        """Apply waiting messages (server stage, stop command); publish status now and then."""
+        for item in self.inbox.drain():
+            msg = getattr(item, "msg", None)
+            if isinstance(msg, StageMsg):
+                self.server_stage = msg
+            elif isinstance(msg, ControlMsg) and msg.command == "stop":
+                stop.set(f"server: {msg.reason or 'stop'}")
+        now = time.monotonic()
+        if now - self._last_status > self.opt.status_every_s:
+            self._last_status = now
+            self.session.put(self.keys.status(self.opt.node_id), self.status_msg())
+
+    # ----------------------------------------------------------------- fetch
+    def fetch(self, stop: StopFlag) -> Fetched:
+        """Map, weights and common buffer: from the local cache, else from the server."""
+        cached = load_checkpoint(self.opt.out / FETCHED)
+        if cached is not None:
+            state, meta = cached
+            f = self._fetched(meta["scenario"], meta["config"], state["agent"])
+            f.store = TransitionStore.from_state_dict(
+                {k: state[k].numpy() for k in TRANSITION_FIELDS}
+            )
+            f.guidance = Guidance(*(state[k].numpy() for k in GUIDANCE_FIELDS))
+            log.info("using the cached map, weights and buffer in %s", self.opt.out / FETCHED)
+            return f
+        self.state = "fetching"
+        s, ib, run = self.session, self.inbox, self.run_id
+        m = query_until(s, self.keys.map, MapMsg, run, stop, inbox=ib)
+        serving = query_until(s, self.keys.stage, StageMsg, run, stop, inbox=ib,
+                              accept=lambda x: x.weights_version >= 1)  # fmt: skip
+        if m is None or serving is None:
+            raise NodeStopped
+        version = serving.weights_version
+        w = query_until(s, self.keys.weights, WeightsMsg, run, stop, inbox=ib,
+                        accept=lambda x: x.version == version)  # fmt: skip
+        info = query_until(s, self.keys.buffer_info, BufferInfoMsg, run, stop, inbox=ib,
+                           accept=lambda x: x.version == version)  # fmt: skip
+        if w is None or info is None:
+            raise NodeStopped
+        f = self._fetched(m.scenario, m.config, w.torch_state())
+        d = f.scenario.dim
+        f.store = TransitionStore(d, d + 1, max(info.size, 1))
+        targets, actions = [np.zeros(0, np.float32)], [np.zeros((0, d + 1), np.float32)]
+        for i in range(info.n_chunks):
+            chunk = query_until(s, f"{self.keys.buffer_chunk}?i={i}", BufferChunkMsg, run, stop,
+                                inbox=ib, accept=lambda x, i=i: x.version == version and x.index == i)  # fmt: skip
+            if chunk is None:
+                raise NodeStopped
+            if chunk.start != f.store.size:
+                raise RuntimeError(f"buffer chunk {i} starts at {chunk.start}, have {f.store.size}")
+            f.store.append(chunk.transitions())
+            g = chunk.guidance()
+            targets.append(g.target)
+            actions.append(g.action)
+            self.poll(stop)
+        f.guidance = Guidance(np.concatenate(targets), np.concatenate(actions))
+        cache = {"agent": f.agent_state, **f.store.state_dict(),
+                 **dict(zip(GUIDANCE_FIELDS, f.guidance, strict=True))}  # fmt: skip
+        save_checkpoint(self.opt.out / FETCHED, cache,
+                        {"scenario": m.scenario, "config": m.config, "weights_version": version})  # fmt: skip
+        log.info("fetched weights v%d and %d transitions", version, f.store.size)
+        return f
+
+    def _fetched(self, scenario: dict, config: dict, agent_state: dict) -> Fetched:
+        sc = Scenario.model_validate(scenario)
+        cfg = build_config(RunConfig, overrides=self.opt.overrides, base=config)
+        parse_ids(",".join(map(str, self.opt.uav_ids)), len(sc.starts))  # ids must exist
+        return Fetched(sc, cfg, agent_state)
+
+    # ------------------------------------------------------------------ train
+    def build_stage(self, f: Fetched) -> DecentralizedStage:
+        d, ids = f.scenario.dim, self.opt.uav_ids
+        common = EnsembleDDPG(1, d, d + 1, f.config.agent, seed=f.config.seed)
+        common.load_state_dict(f.agent_state)
+        starts = f.scenario.start_points[ids][:, None, :]
+        store = (
+            f.store if f.config.common.enabled and f.store is not None and f.store.size else None
+        )
+        swarm = common.replicate(len(ids), seed=f.config.seed)
+        return DecentralizedStage(f.scenario, f.config, swarm, starts, store,
+                                  seed=stage_seed(f.config, ids), guidance=f.guidance)  # fmt: skip
+
+    def train(self, stop: StopFlag) -> None:
+        self.state = "training"
+        pub = self.session.declare_publisher(self.keys.metrics(self.opt.node_id),
+                                             congestion_control=BLOCK)  # fmt: skip
+
+        def on_episode(m: dict[str, Any]) -> None:
+            pub.put(self._msg(
+                MetricsMsg, node=self.opt.node_id, uav_ids=self.opt.uav_ids, episode=m["episode"],
+                returns=m["return"], completeness=m["completeness"], updates=m["updates"],
+                env_steps=m["env_steps"], wall_s=m["wall_s"],
+            ))  # fmt: skip
+            self.poll(stop)
+
+        try:
+            run_decentralized_stage(self.stage, self.opt.out, on_episode=on_episode,
+                                    checkpoint_every=self.opt.checkpoint_every,
+                                    should_stop=lambda: bool(stop))  # fmt: skip
+        finally:
+            pub.undeclare()
+
+    def evaluate(self) -> None:
+        self.state = "evaluating"
+        st, f = self.stage, self.stage.config
+        roll = fly(st.scenario, f.env, st.agent, st.starts)
+        ev = eval_file_from_rollout(roll, st.starts.reshape(-1, st.scenario.dim),
+                                    st.scenario.name or "scenario", f.variant, self.opt.uav_ids)  # fmt: skip
+        write_eval_file(ev, self.opt.out / "eval.json")
+        actors = {
+            "actor": st.agent.state_dict()["actor"],
+            "critics": st.agent.state_dict()["critics"],
+        }
+        self._eval_msg = self._msg(EvalMsg, node=self.opt.node_id,
+                                   evaluation=ev.model_dump(by_alias=True))  # fmt: skip
+        self._weights_msg = self._msg(FinalWeightsMsg, node=self.opt.node_id,
+                                      uav_ids=self.opt.uav_ids, state=tree_to_wire(actors))  # fmt: skip
+        self.session.put(
+            self.keys.evaluation(self.opt.node_id), self._eval_msg, congestion_control=BLOCK
+        )
+        self.session.put(self.keys.final_weights(self.opt.node_id), self._weights_msg,
+                         congestion_control=BLOCK)  # fmt: skip
+        self.state = "done"
+
+    def acknowledged(self) -> bool:
+        st = self.server_stage
+        return st is not None and set(self.opt.uav_ids) <= set(st.evaluated)
+
+    # ------------------------------------------------------------------- main
+    def run(self, stop: StopFlag) -> int:
+        """The node's life; returns the number of episodes trained. Closes its session."""
+        k, node = self.keys, self.opt.node_id
+        self._last_status = 0.0
+        log.info(
+            "connecting to %s as %s",
+            self.opt.zenoh.connect or self.opt.zenoh.listen,
+            self.opt.zenoh.mode,
+        )
+        with open_session(self.opt.zenoh) as session:
+            self.session = session
+            handles = [
+                session.liveliness().declare_token(k.alive_node(node)),
+                self.inbox.subscribe(session, k.stage, StageMsg),
+                self.inbox.subscribe(session, k.control, ControlMsg),
+                session.declare_queryable(k.evaluation(node), self._reply("_eval_msg")),
+                session.declare_queryable(k.final_weights(node), self._reply("_weights_msg")),
+            ]
+            try:
+                fetched = self.fetch(stop)
+                self.stage = self.build_stage(fetched)
+                self.episodes_total = self.stage.config.decentralized.episodes
+                self.train(stop)
+                if not stop:
+                    self.evaluate()
+                deadline = time.monotonic() + self.opt.linger_s
+                while not stop and not self.acknowledged() and time.monotonic() < deadline:
+                    self.poll(stop)
+                    if self.server_stage is None or not self.acknowledged():
+                        # the stage is published every second; ask too, in case we missed it
+                        got = query(
+                            session, k.stage, StageMsg, self.run_id, timeout=1.0, inbox=self.inbox
+                        )
+                        if got:
+                            self.server_stage = got[0]
+                    stop.wait(0.2)
+            except NodeStopped:
+                pass
+            finally:
+                if self.stage is not None and self.stage.episodes:
+                    self.stage.save(self.opt.out / "decentralized")
+                session.put(k.status(node), self.status_msg())
+                for h in handles:
+                    h.undeclare()
+        return self.stage.episodes if self.stage else 0
