@@ -30,7 +30,7 @@ case "$cmd" in
   setup) setup ;;
   demo)
     setup
-    exec "$VENV/bin/rvsdrl" demo "$@"
+    exec "$VENV/bin/rvsdrl" launch --out runs/demo "$@"
     ;;
   test)
     setup

@@ -66,6 +66,7 @@ def main() -> None:
     ap.add_argument("--minutes", type=float, default=5.0)
     ap.add_argument("--set", action="append", default=[], help="RunConfig override (repeatable).")
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--skip-scratch", action="store_true", help="Skip the no-RRG baseline.")
     args = ap.parse_args()
     cfg = build_config(RunConfig, overrides=[f"common.iterations={args.iterations}", *args.set])
     sc = default_2d()
@@ -98,9 +99,12 @@ def main() -> None:
         sc, cfg, stage.agent, stage.replay.store, args.minutes, 1, guidance
     )
     print(json.dumps({"online_after_rrg": report["online_after_rrg"]}, indent=1), flush=True)
-    scratch = EnsembleDDPG(1, sc.dim, sc.dim + 1, cfg.agent, seed=cfg.seed + 7)
-    report["online_from_scratch"] = online(sc, cfg, scratch, None, args.minutes, 2)
-    print(json.dumps({"online_from_scratch": report["online_from_scratch"]}, indent=1), flush=True)
+    if not args.skip_scratch:
+        scratch = EnsembleDDPG(1, sc.dim, sc.dim + 1, cfg.agent, seed=cfg.seed + 7)
+        report["online_from_scratch"] = online(sc, cfg, scratch, None, args.minutes, 2)
+        print(
+            json.dumps({"online_from_scratch": report["online_from_scratch"]}, indent=1), flush=True
+        )
     (out / "learning.json").write_text(json.dumps(report, indent=1))
     print(f"wrote {out / 'learning.json'}")
 

@@ -113,3 +113,13 @@ def set_threads(n: int) -> None:
     import torch
 
     torch.set_num_threads(n)
+
+
+ZenohConfigOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--zenoh-config",
+        help="Zenoh JSON5 config file (TLS, user/password, access control; see deploy/)."
+        " Mode and endpoints given here on the command line win over it.",
+    ),
+]

@@ -36,12 +36,13 @@ class ZenohOptions:
     mode: str = "client"  # router | peer | client
     listen: list[str] = field(default_factory=list)
     connect: list[str] = field(default_factory=list)
-    wait_for_router: bool = True  # client: block until the router is up instead of failing
+    connect_timeout_ms: int = -1  # client: how long to wait for the router; −1 = until it is up
     lease_ms: int | None = None  # how soon a frozen process is declared gone
     extra: dict[str, Any] = field(default_factory=dict)  # any other Zenoh config key → value
+    config_file: str | None = None  # a Zenoh JSON5 config (TLS, auth, ...); the fields above win
 
     def config(self) -> zenoh.Config:
-        conf = zenoh.Config()
+        conf = zenoh.Config.from_file(self.config_file) if self.config_file else zenoh.Config()
         conf.insert_json5("mode", json.dumps(self.mode))
         conf.insert_json5("scouting/multicast/enabled", "false")
         conf.insert_json5("scouting/delay", "0")
@@ -49,8 +50,7 @@ class ZenohOptions:
             conf.insert_json5("listen/endpoints", json.dumps(self.listen))
         if self.connect:
             conf.insert_json5("connect/endpoints", json.dumps(self.connect))
-            if self.wait_for_router:
-                conf.insert_json5("connect/timeout_ms", "-1")
+            conf.insert_json5("connect/timeout_ms", str(self.connect_timeout_ms))
         if self.lease_ms is not None:
             conf.insert_json5("transport/link/tx/lease", str(self.lease_ms))
         for key, value in self.extra.items():
@@ -58,11 +58,16 @@ class ZenohOptions:
         return conf
 
 
+def zenoh_open(options: ZenohOptions) -> zenoh.Session:
+    """Open a session (use it as a context manager: ``with zenoh_open(o) as s``, closes it)."""
+    zenoh.init_log_from_env_or("error")
+    return zenoh.open(options.config())
+
+
 @contextmanager
 def open_session(options: ZenohOptions) -> Iterator[zenoh.Session]:
     """A Zenoh session closed on every exit path."""
-    zenoh.init_log_from_env_or("error")
-    session = zenoh.open(options.config())
+    session = zenoh_open(options)
     try:
         yield session
     finally:

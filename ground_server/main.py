@@ -15,6 +15,7 @@ from common.cli_options import (
     ScenarioOpt,
     SetOpt,
     ThreadsOpt,
+    ZenohConfigOpt,
     console,
     fail,
     get_scenario,
@@ -65,6 +66,7 @@ def main(
     fresh: Annotated[
         bool, typer.Option(help="Ignore the common-stage checkpoint in --out and start over.")
     ] = False,
+    zenoh_config: ZenohConfigOpt = None,
     threads: ThreadsOpt = 1,
     log_level: LogLevelOpt = "info",
 ) -> None:
@@ -76,15 +78,16 @@ def main(
     """
     setup_logging(log_level)
     set_threads(threads)
+    zconf = str(zenoh_config) if zenoh_config else None
     sc = get_scenario(scenario)
     try:
         cfg = variant_config(variant, config, set_)
     except ConfigError as err:
         raise fail(str(err)) from None
     zopts = (
-        ZenohOptions(mode="client", connect=connect)
+        ZenohOptions(mode="client", connect=connect, config_file=zconf)
         if connect
-        else ZenohOptions(mode="router", listen=listen or [DEFAULT_LISTEN])
+        else ZenohOptions(mode="router", listen=listen or [DEFAULT_LISTEN], config_file=zconf)
     )
     opts = ServerOptions(out=out, keys=keys_for(run_id), zenoh=zopts, chunk_rows=chunk_rows,
                          fresh=fresh, stop_nodes_on_exit=stop_nodes, linger_s=linger)  # fmt: skip

@@ -270,6 +270,9 @@ class GroundServer:
                       uavs=uavs, summary=summarize(uavs))  # fmt: skip
         write_eval_file(ev, self.opt.out / "eval.json")
         (self.opt.out / "summary.md").write_text(summary_table(ev, self.n_uavs))
+        self._metrics_file.flush()
+        write_swarm_curve(self.opt.out)
+        assemble_swarm(self.opt.out, self.n_uavs)
         return ev
 
     # -------------------------------------------------------------------- main
@@ -349,3 +352,55 @@ def read_metrics(out: Path) -> list[dict[str, Any]]:
     if not path.exists():
         return []
     return [json.loads(x) for x in path.read_text().splitlines() if x.strip()]
+
+
+def write_swarm_curve(out: Path) -> Path:
+    """``train.jsonl`` of the swarm (as ``rvsdrl train`` writes it) from every node's metrics.
+
+    A node restarted after a kill repeats the episodes after its last checkpoint; the last
+    report of each (UAV, episode) wins, as in the node's own resumed log.
+    """
+    per_episode: dict[int, dict[int, tuple[float, float]]] = {}
+    for m in read_metrics(out):
+        for uid, r, c in zip(m["uav_ids"], m["returns"], m["completeness"], strict=True):
+            per_episode.setdefault(m["episode"], {})[uid] = (r, c)
+    path = out / "train.jsonl"
+    with path.open("w") as f:
+        for ep in sorted(per_episode):
+            rc = np.array(list(per_episode[ep].values()))
+            f.write(json.dumps({"episode": ep, "swarm_return": float(rc[:, 0].mean()),
+                                "swarm_completeness": float(rc[:, 1].mean()),
+                                "uavs": len(rc)}) + "\n")  # fmt: skip
+    return path
+
+
+def assemble_swarm(out: Path, n_uavs: int) -> Path | None:
+    """Stack the nodes' final networks in UAV order into ``OUT/swarm`` (for the report)."""
+    import torch
+
+    from common.checkpoint import load_checkpoint
+
+    members: dict[int, tuple[dict, int]] = {}
+    final = out / "final"
+    for folder in sorted(final.iterdir()) if final.is_dir() else []:
+        found = load_checkpoint(folder)
+        if found is not None:
+            state, meta = found
+            for j, uid in enumerate(meta["uav_ids"]):
+                members[uid] = (state["agent"], j)
+    if sorted(members) != list(range(n_uavs)):
+        return None
+
+    def stack(path: tuple[str, ...]) -> torch.Tensor:
+        parts = []
+        for uid in range(n_uavs):
+            tree, j = members[uid]
+            for key in path:
+                tree = tree[key]
+            parts.append(tree[j : j + 1])
+        return torch.cat(parts)
+
+    first = members[0][0]
+    agent = {net: {name: stack((net, name)) for name in first[net]} for net in first}
+    save_checkpoint(out / "swarm", {"agent": agent}, {"stage": "swarm", "agents": n_uavs})
+    return out / "swarm"

@@ -11,6 +11,7 @@ from rich.table import Table
 
 from common.cli_options import (
     ConfigOpt,
+    RunIdOpt,
     ScenarioArg,
     ScenarioOpt,
     SetOpt,
@@ -18,6 +19,7 @@ from common.cli_options import (
     fail,
     get_config,
     get_scenario,
+    keys_for,
 )
 from common.config import ConfigError, EnvConfig, RunConfig
 from common.scenario import Scenario, save_scenario
@@ -315,31 +317,101 @@ def report(
     console.print((out / "table.md").read_text())
 
 
-DEMO_BUDGET = [
-    "common.iterations=3000", "common.checkpoint_every=1000", "decentralized.episodes=20",
-    "decentralized.updates_per_episode=20",
-]  # fmt: skip
+@app.command()
+def monitor(
+    connect: Annotated[
+        list[str] | None, typer.Option(help="Zenoh router endpoint (repeatable).")
+    ] = None,
+    run_id: RunIdOpt = "default",
+    once: Annotated[bool, typer.Option(help="Print one snapshot and exit.")] = False,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="With --once: the snapshot as JSON (for scripts).")
+    ] = False,
+    wait: Annotated[
+        float, typer.Option(min=0.1, help="With --once: seconds to listen before printing.")
+    ] = 2.0,
+) -> None:
+    """Live table of a running swarm: stage, UAVs alive, per-UAV episode/return/completeness."""
+    from common.transport import DEFAULT_LISTEN, StopFlag, stop_on_signals
+    from rvsdrl.monitor import run_monitor
+
+    stop = StopFlag()
+    stop_on_signals(stop)
+    try:
+        run_monitor(keys_for(run_id), connect or [DEFAULT_LISTEN], once, as_json, wait, stop=stop)
+    except Exception as err:  # zenoh raises its own error type when no router answers
+        raise fail(f"cannot watch the swarm: {err}") from None
 
 
 @app.command()
-def demo(
-    out: Annotated[
-        Path, typer.Option("--out", "-o", help="Folder for runs, pictures and table.")
-    ] = Path("runs/demo"),
+def launch(
     scenario: ScenarioOpt = "default-2d",
+    out: Annotated[
+        Path,
+        typer.Option("--out", "-o", help="Folder: server/, nodes/, logs/, eval.json, report/."),
+    ] = Path("runs/launch"),
+    uavs: Annotated[
+        int | None,
+        typer.Option(min=1, help="Fly the first N starts of the scenario (default: all of them)."),
+    ] = None,
+    procs: Annotated[int, typer.Option(min=1, help="UAV node processes (UAVs split evenly).")] = 4,
+    variant: VariantOpt = "rvsddpg",
+    preset: Annotated[
+        str,
+        typer.Option(
+            help="Budget: small (a few minutes on 2 cores) or paper (the config defaults)."
+        ),
+    ] = "small",
+    seed: Annotated[int | None, typer.Option(help="Seed of the run (default 0).")] = None,
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
+    port: Annotated[
+        int | None,
+        typer.Option(help="Port of the server's router on 127.0.0.1 (default: a free one)."),
+    ] = None,
+    run_id: Annotated[str | None, typer.Option(help="Run id (default launch-<port>).")] = None,
+    live: Annotated[bool, typer.Option(help="Show the live monitor while it runs.")] = True,
+    timeout: Annotated[
+        float | None, typer.Option(min=1, help="Stop everything after this many seconds.")
+    ] = None,
+    rrt_budget: Annotated[
+        float, typer.Option(min=0.01, help="OMPL RRT* seconds per start for the report's table.")
+    ] = 0.2,
 ) -> None:
-    """The main job (small budget): draw the map, train a 100-UAV swarm, evaluate, report.
+    """The main job: a ground server (embedded router) and UAV node processes on this machine.
 
-    Runs the common stage (RRG + common agent) and the decentralized stage of rvsddpg at a
-    budget of a couple of minutes, then writes eval.json, the pictures and a Table II.
+    Shows the live monitor, then writes OUT/eval.json (FORMATS.md), prints the result table and
+    draws the report pictures (learning curves, value map with paths, RRG) into OUT/report.
     """
-    scenario_check(scenario)
-    scenario_show(scenario, out / "scenario.png")
-    rollout(scenario=scenario, out=out / "random", policy="random", seed=0, config=None, set_=None)
-    run = out / "rvsddpg"
-    train(variant="rvsddpg", scenario=scenario, out=run, seed=None, device="cpu", config=None,
-          set_=DEMO_BUDGET, fresh=False)  # fmt: skip
-    report(runs=[run], out=out / "report", rrt_budget=0.2)
+    from common.transport import StopFlag, stop_on_signals
+    from rvsdrl.launch import PRESETS, LaunchPlan, report_launch
+    from rvsdrl.launch import launch as run_launch
+
+    if preset not in PRESETS:
+        raise fail(f"--preset = {preset!r}: use one of {', '.join(PRESETS)}")
+    sc = get_scenario(scenario)
+    if uavs is not None:
+        if uavs > len(sc.starts):
+            raise fail(f"--uavs = {uavs}: the scenario has {len(sc.starts)} starts")
+        sc = sc.model_copy(update={"starts": sc.starts[:uavs]})
+    overrides = [*PRESETS[preset], *(set_ or []), *([f"seed={seed}"] if seed is not None else [])]
+    get_variant_config(variant, config, overrides)  # a bad config fails here, before any process
+    stop = StopFlag()
+    stop_on_signals(stop)
+    plan = LaunchPlan(sc, out, procs, variant, overrides, config, port, run_id, live, timeout)
+    try:
+        ev = run_launch(plan, stop)
+    except RuntimeError as err:
+        raise fail(str(err)) from None
+    if ev is None:
+        raise fail(
+            f"no evaluation ({stop.reason or 'the server ended without one'}); logs in {out / 'logs'}"
+        )
+    print_eval(ev)
+    console.print(f"wrote {out / 'eval.json'}")
+    for path in report_launch(out, rrt_budget):
+        console.print(f"wrote {path}")
+    console.print((out / "report" / "table.md").read_text())
 
 
 def main() -> None:

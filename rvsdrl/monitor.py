@@ -56,7 +56,7 @@ def run_monitor(
 ) -> dict[str, Any]:  # fmt: skip
     """Watch the swarm until ``stop`` (or for ``wait`` seconds with ``once``); last snapshot."""
     stop = stop or StopFlag()
-    opts = ZenohOptions(mode="client", connect=connect, wait_for_router=False)
+    opts = ZenohOptions(mode="client", connect=connect, connect_timeout_ms=5000)
     with open_session(opts) as session:
         obs = SwarmObserver(session, keys)
         try:

@@ -82,14 +82,19 @@ def load_swarm_agent(run: Path) -> tuple[RunConfig, EnsembleDDPG]:
     if not cfg_file.is_file():
         raise FileNotFoundError(f"{run}: not a training run (no config.json)")
     config = RunConfig.model_validate_json(cfg_file.read_text())
-    found = load_checkpoint(run / "decentralized")
+    # a training run's checkpoint, or the networks a ground server assembled from its nodes
+    found = load_checkpoint(run / "decentralized") or load_checkpoint(run / "swarm")
     if found is None:
         raise FileNotFoundError(f"{run}: no decentralized-stage checkpoint yet")
     state, meta = found
     actor_w = state["agent"]["actor"]["weights.0"]
     agent = EnsembleDDPG(meta["agents"], actor_w.shape[1], state["agent"]["actor"][
         f"weights.{len(config.agent.hidden)}"].shape[2], config.agent)  # fmt: skip
-    agent.load_state_dict(state["agent"])
+    if "actor_opt" in state["agent"]:
+        agent.load_state_dict(state["agent"])
+    else:
+        agent.actor.load_state_dict(state["agent"]["actor"])
+        agent.critics.load_state_dict(state["agent"]["critics"])
     return config, agent
 
 

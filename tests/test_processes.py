@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -65,6 +67,16 @@ def test_killed_node_resumes_from_its_checkpoint(swarm: Swarm) -> None:
         before = len(episodes_of(out, "nb"))
         b2 = swarm.node("1-2", "nb")
         wait_until(lambda: "nb" in obs.update().alive_nodes(), 60, "nb back in the swarm view")
+        mon = subprocess.run(
+            [sys.executable, "-m", "rvsdrl.cli", "monitor", "--once", "--json", "--connect",
+             swarm.endpoint, "--run-id", swarm.run_id, "--wait", "2"],
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+        assert mon.returncode == 0, mon.stderr
+        snap = json.loads(mon.stdout)
+        assert snap["server_alive"] and snap["stage"] == "serving" and snap["n_uavs"] == 3
+        assert snap["nodes_alive"] == ["na", "nb"]
+        assert {u["uav_id"] for u in snap["uavs"]} == {0, 1, 2}
     assert server.wait(240) == 0, server.text()[-3000:]
     assert b2.wait(60) == 0 and a.wait(60) == 0
     eps = episodes_of(out, "nb")
@@ -179,3 +191,28 @@ def test_hostile_messages_are_dropped_and_change_nothing(swarm: Swarm, tmp_path:
     for a, b in zip(distributed.uavs, single.uavs, strict=True):
         np.testing.assert_allclose(a.path, b.path, rtol=1e-6, atol=1e-6)
         assert a.return_ == pytest.approx(b.return_, rel=1e-6, abs=1e-6)
+
+
+def test_launch_runs_the_swarm_and_draws_the_report(tmp_path: Path) -> None:
+    from tests.swarm import TINY_SCENARIO, sets
+
+    scenario = tmp_path / "scenario.json"
+    scenario.write_text(TINY_SCENARIO)
+    out = tmp_path / "launch"
+    res = subprocess.run(
+        [sys.executable, "-m", "rvsdrl.cli", "launch", "-s", str(scenario), "--procs", "2",
+         "--out", str(out), "--no-live", "--timeout", "200", "--rrt-budget", "0.05", *sets(TINY)],
+        capture_output=True, text=True, timeout=280,
+    )  # fmt: skip
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    ev = read_eval_file(out / "eval.json")
+    assert [u.id for u in ev.uavs] == [0, 1, 2]
+    report = out / "report"
+    for name in ("learning_curves.png", "value_map_server.png", "rrg_server.png", "table.md"):
+        assert (report / name).stat().st_size > 0, name
+    assert "completeness" in res.stdout
+    assert sorted(p.name for p in (out / "logs").iterdir()) == [
+        "node-0.log",
+        "node-1.log",
+        "server.log",
+    ]

@@ -13,6 +13,7 @@ from common.cli_options import (
     RunIdOpt,
     SetOpt,
     ThreadsOpt,
+    ZenohConfigOpt,
     console,
     fail,
     keys_for,
@@ -54,6 +55,7 @@ def main(
     lease_ms: Annotated[
         int, typer.Option(min=500, help="Zenoh lease: how soon a frozen node is declared gone.")
     ] = 10_000,
+    zenoh_config: ZenohConfigOpt = None,
     threads: ThreadsOpt = 1,
     log_level: LogLevelOpt = "info",
 ) -> None:
@@ -64,6 +66,7 @@ def main(
     """
     setup_logging(log_level)
     set_threads(threads)
+    zconf = str(zenoh_config) if zenoh_config else None
     try:
         ids = parse_ids(uav_ids)
     except ValueError as err:
@@ -71,7 +74,8 @@ def main(
     name = node_id or f"node-{ids[0]}"
     opts = NodeOptions(
         node_id=name, uav_ids=ids, out=out or Path("runs") / name, keys=keys_for(run_id),
-        zenoh=ZenohOptions(mode="client", connect=connect or [DEFAULT_LISTEN], lease_ms=lease_ms),
+        zenoh=ZenohOptions(mode="client", connect=connect or [DEFAULT_LISTEN], lease_ms=lease_ms,
+                           config_file=zconf),
         overrides=set_, linger_s=linger, checkpoint_every=checkpoint_every,
     )  # fmt: skip
     stop = StopFlag()

@@ -1,0 +1,259 @@
+"""Transport benchmark (issue 5): weights to 100 UAVs in 4 processes; server metrics ingestion.
+
+    python bench/transport.py [--procs 4] [--uavs 100] [--rounds 20] [--messages 5000]
+
+1. Weights: the bench process embeds the router (as the ground server does) and publishes the
+   common agent's full state (WeightsMsg); each of ``--procs`` node processes decodes it and
+   loads it into its ensemble of ``uavs/procs`` agents (``replicate``), then acknowledges.
+   Time = publication → last acknowledgement (same clock). Baseline in the same run: one
+   message per UAV (100 point-to-point publications, each decoded and loaded by one agent).
+2. Metrics: ``--procs`` publisher processes send MetricsMsg (25 UAVs each) as fast as they can
+   (``CongestionControl.BLOCK``); the ground server's own receive path (Inbox → swarm view →
+   metrics.jsonl) ingests them. Reported: messages/s and how many were lost (sequence numbers).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import zenoh
+
+from common.agent import EnsembleDDPG
+from common.config import AgentConfig, RunConfig
+from common.default_scenarios import default_2d
+from common.keys import Keys
+from common.messages import MetricsMsg, WeightsMsg, decode, encode, tree_to_wire
+from common.transport import StopFlag, ZenohOptions, open_session
+
+RUN = "rvsdrl/bench"
+BLOCK = zenoh.CongestionControl.BLOCK
+
+
+def endpoint_options(endpoint: str, mode: str) -> ZenohOptions:
+    if mode == "router":
+        return ZenohOptions(mode="router", listen=[endpoint])
+    return ZenohOptions(mode="client", connect=[endpoint])
+
+
+# ------------------------------------------------------------------ child roles
+def weights_receiver(endpoint: str, ident: int, k: int, per_uav: bool) -> None:
+    """Decode every weights message into a K-agent ensemble and acknowledge it."""
+    import torch
+
+    torch.set_num_threads(1)
+    keys = Keys(RUN)
+    stop = StopFlag()
+    with open_session(endpoint_options(endpoint, "client")) as s:
+        ack = s.declare_publisher(f"{RUN}/bench/ack", congestion_control=BLOCK)
+
+        def on_weights(sample: zenoh.Sample) -> None:
+            msg = decode(sample.payload.to_bytes(), WeightsMsg, RUN)
+            state = msg.torch_state()
+            if per_uav:  # baseline: this message is for one UAV
+                agent = EnsembleDDPG(1, 2, 3, AgentConfig())
+                agent.load_state_dict(state)
+            else:
+                common = EnsembleDDPG(1, 2, 3, AgentConfig())
+                common.load_state_dict(state)
+                common.replicate(k)
+            ack.put(msgpack.packb({"id": ident, "version": msg.version, "t": time.time(),
+                                   "key": str(sample.key_expr)}))  # fmt: skip
+
+        key = f"{keys.weights}/{ident}/*" if per_uav else keys.weights
+        sub = s.declare_subscriber(key, on_weights)
+        token = s.liveliness().declare_token(f"{RUN}/bench/ready/{ident}")
+        ctl = s.declare_subscriber(f"{RUN}/bench/quit", lambda _s: stop.set("quit"))
+        stop.wait(600)
+        for h in (sub, token, ctl, ack):
+            h.undeclare()
+
+
+def metrics_sender(endpoint: str, ident: int, count: int, uavs: int) -> None:
+    """Publish ``count`` metrics messages as fast as the session takes them."""
+    keys = Keys(RUN)
+    node = f"bench{ident}"
+    ids = list(range(ident * uavs, (ident + 1) * uavs))
+    with open_session(endpoint_options(endpoint, "client")) as s:
+        pub = s.declare_publisher(keys.metrics(node), congestion_control=BLOCK)
+        go = StopFlag()
+        sub = s.declare_subscriber(f"{RUN}/bench/go", lambda _s: go.set("go"))
+        token = s.liveliness().declare_token(f"{RUN}/bench/ready/{ident}")
+        go.wait(120)
+        for i in range(1, count + 1):
+            pub.put(encode(MetricsMsg(run=RUN, sender=node, node=node, uav_ids=ids, episode=i,
+                                      returns=[1.0] * uavs, completeness=[0.5] * uavs,
+                                      updates=i, env_steps=i, wall_s=0.0)))  # fmt: skip
+        time.sleep(0.5)  # let the last samples leave the socket before the session closes
+        for h in (pub, sub, token):
+            h.undeclare()
+
+
+# ------------------------------------------------------------------ the bench
+def spawn(role: str, endpoint: str, ident: int, *extra: str) -> subprocess.Popen:
+    args = [
+        sys.executable,
+        __file__,
+        "--role",
+        role,
+        "--endpoint",
+        endpoint,
+        "--id",
+        str(ident),
+        *extra,
+    ]
+    return subprocess.Popen(args)
+
+
+def wait_ready(session: zenoh.Session, n: int, timeout: float = 120) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        replies = list(session.liveliness().get(f"{RUN}/bench/ready/*", timeout=1.0))
+        if len({str(r.ok.key_expr) for r in replies if r.ok}) >= n:
+            time.sleep(0.5)  # subscriptions declared with the token reach the router too
+            return
+        time.sleep(0.1)
+    raise RuntimeError("children did not come up")
+
+
+def bench_weights(endpoint: str, procs: int, uavs: int, rounds: int) -> dict:
+    keys = Keys(RUN)
+    agent = EnsembleDDPG(1, 2, 3, AgentConfig())
+    payload_size = 0
+    results = {}
+    with open_session(endpoint_options(endpoint, "router")) as s:
+        for mode in ("swarm", "per_uav"):
+            per_uav = mode == "per_uav"
+            k = uavs // procs
+            kids = [spawn("weights", endpoint, i, "--k", str(k), *(["--per-uav"] if per_uav else []))
+                    for i in range(procs)]  # fmt: skip
+            acks: list[dict] = []
+            sub = s.declare_subscriber(f"{RUN}/bench/ack",
+                                       lambda smp, acks=acks: acks.append(msgpack.unpackb(smp.payload.to_bytes())))  # fmt: skip
+            wait_ready(s, procs)
+            times = []
+            for r in range(1, rounds + 1):
+                acks.clear()
+                raw = encode(WeightsMsg(run=RUN, version=r, state=tree_to_wire(agent.state_dict())))
+                payload_size = len(raw)
+                t0 = time.time()
+                if per_uav:
+                    for uid in range(uavs):
+                        s.put(f"{keys.weights}/{uid // k}/{uid}", raw, congestion_control=BLOCK)
+                else:
+                    s.put(keys.weights, raw, congestion_control=BLOCK)
+                need = uavs if per_uav else procs
+                end = time.monotonic() + 30
+                while len([a for a in acks if a["version"] == r]) < need and time.monotonic() < end:
+                    time.sleep(0.0005)
+                got = [a for a in acks if a["version"] == r]
+                if len(got) < need:
+                    raise RuntimeError(f"{mode}: round {r} got {len(got)}/{need} acks")
+                times.append(max(a["t"] for a in got) - t0)
+            s.put(f"{RUN}/bench/quit", b"1")
+            for p in kids:
+                p.wait(30)
+            sub.undeclare()
+            results[mode] = {"median_ms": 1e3 * float(np.median(times)),
+                             "max_ms": 1e3 * float(np.max(times))}  # fmt: skip
+    results["payload_bytes"] = payload_size
+    return results
+
+
+def bench_metrics(endpoint: str, procs: int, count: int, uavs_per: int) -> dict:
+    from ground_server.server import GroundServer, ServerOptions
+
+    sc = default_2d()
+    with tempfile.TemporaryDirectory() as tmp:
+        opts = ServerOptions(
+            out=Path(tmp), keys=Keys(RUN), zenoh=endpoint_options(endpoint, "router")
+        )
+        server = GroundServer(sc, RunConfig(), opts)
+        with open_session(opts.zenoh) as s, (Path(tmp) / "metrics.jsonl").open("w") as mf:
+            server.session, server._metrics_file = s, mf
+            handles = server.declare(s)
+            kids = [spawn("metrics", endpoint, i, "--count", str(count), "--uavs", str(uavs_per))
+                    for i in range(procs)]  # fmt: skip
+            wait_ready(s, procs)
+            s.put(f"{RUN}/bench/go", b"1")
+            t0 = time.perf_counter()
+            total = procs * count
+            end = time.monotonic() + 120
+            while server.metrics_seen < total and time.monotonic() < end:
+                item = server.inbox.get(0.2)
+                if item is not None:
+                    server.handle(item)
+                server.pump()
+                if all(p.poll() is not None for p in kids) and server.inbox.queue.empty():
+                    time.sleep(0.3)
+                    server.pump()
+                    break
+            wall = time.perf_counter() - t0
+            for p in kids:
+                p.wait(30)
+            for h in handles:
+                h.undeclare()
+            mf.flush()
+            lines = (Path(tmp) / "metrics.jsonl").read_text().splitlines()
+    seen: dict[str, set[int]] = {}
+    for line in lines:
+        m = json.loads(line)
+        seen.setdefault(m["node"], set()).add(m["episode"])
+    lost = total - sum(len(v) for v in seen.values())
+    return {"messages": total, "received": server.metrics_seen, "lost": lost,
+            "dropped": server.inbox.counters(), "wall_s": wall,
+            "messages_per_s": server.metrics_seen / wall}  # fmt: skip
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--procs", type=int, default=4)
+    ap.add_argument("--uavs", type=int, default=100)
+    ap.add_argument("--rounds", type=int, default=20)
+    ap.add_argument("--messages", type=int, default=5000, help="metrics messages per process")
+    ap.add_argument("--role", default="bench", help=argparse.SUPPRESS)
+    ap.add_argument("--endpoint", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--id", type=int, default=0, help=argparse.SUPPRESS)
+    ap.add_argument("--k", type=int, default=25, help=argparse.SUPPRESS)
+    ap.add_argument("--per-uav", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--count", type=int, default=0, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.role == "weights":
+        return weights_receiver(args.endpoint, args.id, args.k, args.per_uav)
+    if args.role == "metrics":
+        return metrics_sender(args.endpoint, args.id, args.count, args.uavs)
+    import socket
+
+    with socket.socket() as sk:
+        sk.bind(("127.0.0.1", 0))
+        port = sk.getsockname()[1]
+    endpoint = f"tcp/127.0.0.1:{port}"
+    w = bench_weights(endpoint, args.procs, args.uavs, args.rounds)
+    sw, pu = w["swarm"], w["per_uav"]
+    print(
+        f"weights ({w['payload_bytes']:,} B, full agent state) to {args.uavs} UAVs in {args.procs} processes:"
+    )
+    print(f"  one publication per swarm : median {sw['median_ms']:.1f} ms, max {sw['max_ms']:.1f} ms "
+          f"(target ≤ 100 ms)")  # fmt: skip
+    print(f"  one message per UAV (base): median {pu['median_ms']:.1f} ms, max {pu['max_ms']:.1f} ms "
+          f"→ {pu['median_ms'] / sw['median_ms']:.1f}× slower")  # fmt: skip
+    with socket.socket() as sk:
+        sk.bind(("127.0.0.1", 0))
+        port = sk.getsockname()[1]
+    m = bench_metrics(f"tcp/127.0.0.1:{port}", args.procs, args.messages, args.uavs // args.procs)
+    print(
+        f"metrics ingestion by the server path (Inbox → view → metrics.jsonl), {args.procs} senders:"
+    )
+    print(f"  {m['received']:,}/{m['messages']:,} received, {m['lost']} lost, dropped {m['dropped']}, "
+          f"{m['messages_per_s']:,.0f} messages/s (target ≥ 5,000 with zero loss)")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,176 @@
+"""``rvsdrl launch``: a ground server and UAV node processes on this machine, with the monitor.
+
+Processes are spawned (``subprocess``, never ``fork``: a forked Zenoh session hangs), each with
+its own log under ``OUT/logs``. The launcher watches the swarm through a client session of its
+own, stops every child by PID on Ctrl-C or on error, and at the end copies the server's
+``eval.json`` to ``OUT/eval.json`` and draws the report pictures.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from common.eval_file import EvalFile, read_eval_file
+from common.keys import Keys
+from common.scenario import Scenario, save_scenario
+from common.swarm_view import SwarmObserver
+from common.transport import StopFlag, ZenohOptions, zenoh_open
+
+# Budgets of the presets (``--preset``); "paper" is the config defaults (the paper's setting).
+PRESETS: dict[str, list[str]] = {
+    "small": [
+        "common.iterations=3000", "common.checkpoint_every=1000", "decentralized.episodes=20",
+        "decentralized.updates_per_episode=20",
+    ],
+    "paper": [],
+}  # fmt: skip
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def split_ids(n: int, procs: int) -> list[list[int]]:
+    """UAV ids 0..n-1 in ``procs`` contiguous, nearly equal groups."""
+    procs = max(1, min(procs, n))
+    base, extra = divmod(n, procs)
+    groups, lo = [], 0
+    for i in range(procs):
+        hi = lo + base + (i < extra)
+        groups.append(list(range(lo, hi)))
+        lo = hi
+    return groups
+
+
+@dataclass
+class LaunchPlan:
+    scenario: Scenario
+    out: Path
+    procs: int
+    variant: str = "rvsddpg"
+    overrides: list[str] = field(default_factory=list)
+    config: Path | None = None
+    port: int | None = None
+    run_id: str | None = None
+    monitor: bool = True
+    timeout_s: float | None = None
+
+
+class Children:
+    """Started processes, stopped by PID (SIGINT first, SIGKILL after a grace period)."""
+
+    def __init__(self) -> None:
+        self.procs: dict[str, subprocess.Popen] = {}
+        self._files = []
+
+    def start(self, name: str, args: list[str], log: Path) -> subprocess.Popen:
+        log.parent.mkdir(parents=True, exist_ok=True)
+        f = log.open("w")
+        self._files.append(f)
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        p = subprocess.Popen([sys.executable, *args], stdout=f, stderr=subprocess.STDOUT,
+                             env=env, start_new_session=True)  # fmt: skip
+        self.procs[name] = p
+        return p
+
+    def stop(self, grace_s: float = 10.0) -> None:
+        for p in self.procs.values():
+            if p.poll() is None:
+                os.kill(p.pid, signal.SIGINT)
+        end = time.monotonic() + grace_s
+        for p in self.procs.values():
+            try:
+                p.wait(max(0.1, end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                os.kill(p.pid, signal.SIGKILL)
+                p.wait(5)
+        for f in self._files:
+            f.close()
+
+
+def launch(plan: LaunchPlan, stop: StopFlag) -> EvalFile | None:
+    """Run the swarm to its end (or ``stop``); the evaluation the server collected."""
+    from rich.console import Console
+    from rich.live import Live
+
+    from rvsdrl.monitor import render
+
+    out = plan.out
+    out.mkdir(parents=True, exist_ok=True)
+    scenario_file = out / "scenario.json"
+    save_scenario(plan.scenario, scenario_file)
+    port = plan.port or free_port()
+    run_id = plan.run_id or f"launch-{port}"
+    endpoint = f"tcp/127.0.0.1:{port}"
+    sets = [x for o in plan.overrides for x in ("--set", o)]
+    if plan.config is not None:
+        sets = ["--config", str(plan.config), *sets]
+    common = ["--run-id", run_id, "--threads", "1"]
+    kids = Children()
+    console = Console()
+    server_dir = out / "server"
+    try:
+        server = kids.start("server", ["-m", "ground_server.main", "-s", str(scenario_file),
+                                       "-o", str(server_dir), "--variant", plan.variant,
+                                       "--listen", endpoint, *common, *sets], out / "logs" / "server.log")  # fmt: skip
+        for i, ids in enumerate(split_ids(len(plan.scenario.starts), plan.procs)):
+            name = f"node-{i}"
+            spec = f"{ids[0]}-{ids[-1]}"
+            kids.start(name, ["-m", "uav_node.main", "--uav-ids", spec, "--node-id", name,
+                              "-o", str(out / "nodes" / name), "--connect", endpoint, *common],
+                       out / "logs" / f"{name}.log")  # fmt: skip
+        deadline = None if plan.timeout_s is None else time.monotonic() + plan.timeout_s
+        while True:  # the server's router comes up within seconds, unless the server failed
+            if server.poll() is not None:
+                raise RuntimeError(
+                    f"the ground server exited at start; see {out / 'logs' / 'server.log'}"
+                )
+            try:
+                session = zenoh_open(
+                    ZenohOptions(mode="client", connect=[endpoint], connect_timeout_ms=1000)
+                )
+                break
+            except Exception:  # zenoh.ZError: no router yet
+                if stop:
+                    return None
+        with session:
+            obs = SwarmObserver(session, Keys(f"rvsdrl/{run_id}"))
+            try:
+                with Live(render(obs.view.snapshot()), console=console, refresh_per_second=4,
+                          transient=False, auto_refresh=plan.monitor) as live:  # fmt: skip
+                    while server.poll() is None and not stop:
+                        if deadline is not None and time.monotonic() > deadline:
+                            stop.set("launch timeout")
+                            break
+                        obs.update(0.25)
+                        if plan.monitor:
+                            live.update(render(obs.view.snapshot()))
+                        dead = [n for n, p in kids.procs.items() if p.poll() not in (None, 0)]
+                        if dead:
+                            raise RuntimeError(f"{', '.join(dead)} failed; see {out / 'logs'}")
+                    live.update(render(obs.update(0.1).snapshot()))
+            finally:
+                obs.close()
+    finally:
+        kids.stop()
+    if not (server_dir / "eval.json").is_file():
+        return None
+    shutil.copy(server_dir / "eval.json", out / "eval.json")
+    return read_eval_file(out / "eval.json")
+
+
+def report_launch(out: Path, rrt_budget: float = 0.2) -> list[Path]:
+    """The report pictures of a finished launch (the server folder is a run folder)."""
+    from rvsdrl.report import make_report
+
+    return make_report([out / "server"], out / "report", rrt_budget)

@@ -1,0 +1,88 @@
+"""Graph guidance (beyond the paper): its flags reach the updates they switch."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from common.agent import EnsembleDDPG
+from common.config import AgentConfig
+from common.default_scenarios import default_2d
+from common.replay import MixedReplay, SwarmReplay, TransitionStore
+from common.types import Guidance, Transitions
+from ground_server.common_stage import run_common_stage
+from tests.test_agent import random_batch
+from tests.test_common_stage import small_config
+from uav_node.decentralized import DecentralizedStage
+
+
+def test_behaviour_term_pulls_the_actor_to_the_given_actions(rng) -> None:
+    agent = EnsembleDDPG(2, 2, 3, AgentConfig(hidden=[16, 16]), seed=0)
+    target = np.array([0.5, -0.3, 0.8], np.float32)
+    for _ in range(400):
+        batch = random_batch(rng, 2, 64)
+        bc = np.broadcast_to(target, (2, 64, 3)).copy()
+        bc[1] = np.nan  # agent 1 has no guidance: it must not move towards the target
+        agent.update(batch, bc_actions=bc, bc_weight=50.0)
+    obs = rng.uniform(-1, 1, (2, 100, 2)).astype(np.float32)
+    act = agent.act(obs)
+    assert np.abs(act[0] - target).max() < 0.1
+    assert np.abs(act[1] - target).max() > 0.2
+
+
+def test_guidance_rows_map_common_indices_only() -> None:
+    g = Guidance(np.arange(4, dtype=np.float32), np.arange(12, dtype=np.float32).reshape(4, 3))
+    target, action = g.at(np.array([[0, 3, -1, 7]]))
+    assert target[0, :2].tolist() == [0, 3] and np.isnan(target[0, 2:]).all()
+    assert action[0, 1].tolist() == [9, 10, 11] and np.isnan(action[0, 2:]).all()
+    store = TransitionStore(2, 3)
+    store.append(Transitions(np.zeros((5, 2), np.float32), np.zeros((5, 3), np.float32),
+                             np.zeros(5, np.float32), np.zeros((5, 2), np.float32),
+                             np.ones(5, np.float32), np.zeros(5, bool)))  # fmt: skip
+    rep = SwarmReplay(2, 3, 1, common=store)
+    assert rep.common_rows(np.array([[1, 4, 5, 9]])).tolist() == [[1, 4, -1, -1]]
+    mixed = MixedReplay(rep, SwarmReplay(2, 3, 1), 0.5)
+    mixed._split = 2  # the first two columns of a batch come from the common part
+    assert mixed.common_rows(np.array([[1, 4, 0, 1]])).tolist() == [[1, 4, -1, -1]]
+
+
+def test_graph_bc_reaches_the_common_stage_actor(tmp_path: Path) -> None:
+    """With a strong graph behaviour term the actor copies the graph's best actions."""
+    cfg = small_config("common.graph_targets=true", "common.graph_backup_every=20",
+                       "common.graph_bc=50", "common.iterations=200")  # fmt: skip
+    stage = run_common_stage(default_2d(10), cfg, tmp_path)
+    g = stage.guidance()
+    ok = np.isfinite(g.action[:, 0])
+    obs = stage.replay.store.view().obs[ok][None]
+    err = np.abs(stage.agent.act(obs)[0] - g.action[ok]).mean()
+    plain = run_common_stage(default_2d(10), small_config("common.iterations=200"), tmp_path / "p")
+    err_plain = np.abs(plain.agent.act(obs)[0] - g.action[ok]).mean()
+    assert err < 0.5 * err_plain
+
+
+def test_decentralized_graph_guidance_fixes_common_targets(tmp_path: Path) -> None:
+    sc = default_2d(2)
+    cfg = small_config("common.graph_targets=true", "common.graph_bc=1", "decentralized.graph_guidance=true",
+                       "decentralized.warmup_transitions=1", "decentralized.updates_per_episode=40")  # fmt: skip
+    stage = run_common_stage(sc, cfg, tmp_path)
+    store = stage.replay.store
+    const = Guidance(
+        np.full(store.size, 7.0, np.float32), np.full((store.size, 3), np.nan, np.float32)
+    )
+    agent = stage.agent.replicate(2, seed=0)
+    dec = DecentralizedStage(
+        sc, cfg, agent, sc.start_points[:, None, :], store, seed=1, guidance=const
+    )
+    for _ in range(15):
+        dec.episode()
+    sa = torch.cat([torch.as_tensor(np.broadcast_to(store.view().obs[:500], (2, 500, 2)).copy()),
+                    torch.as_tensor(np.broadcast_to(store.view().action[:500], (2, 500, 3)).copy())], -1)  # fmt: skip
+    with torch.no_grad():
+        q = agent.critics[0](sa).numpy()
+    assert abs(np.median(q) - 7.0) < 2.0  # the fixed targets won over the bootstrapped ones
+    off = small_config("common.graph_targets=true")
+    plain = DecentralizedStage(sc, off, stage.agent.replicate(2), sc.start_points[:, None, :], store,
+                               guidance=const)  # fmt: skip
+    assert plain.guidance is None  # decentralized.graph_guidance=false switches it off
