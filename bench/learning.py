@@ -44,6 +44,20 @@ def evaluate(agent, sc, cfg) -> tuple[float, float]:
     return roll.completeness, float(roll.step_lengths.mean())
 
 
+def length_ratio(agent, sc, cfg) -> float | None:
+    """Mean over goal-reaching starts of greedy path length / exact shortest path (2-D discs)."""
+    from common.types import Outcome
+    from rvsdrl.reference import exact_shortest_2d
+
+    roll = fly(sc, cfg.env, agent, sc.start_points[None])
+    ratios = []
+    for j in np.flatnonzero(roll.outcome == Outcome.GOAL):
+        ref = exact_shortest_2d(sc, sc.start_points[j])
+        if ref is not None:
+            ratios.append(roll.lengths[j] / ref.length)
+    return float(np.mean(ratios)) if ratios else None
+
+
 def online(sc, cfg: RunConfig, agent, common, minutes: float, seed: int, guidance=None) -> dict:
     stage = DecentralizedStage(
         sc, cfg, agent, sc.start_points[None], common=common, seed=seed, guidance=guidance
@@ -56,8 +70,15 @@ def online(sc, cfg: RunConfig, agent, common, minutes: float, seed: int, guidanc
             best = max(best, c)
             history.append((round(time.perf_counter() - t0), c))
     final, step = evaluate(stage.agent, sc, cfg)
-    return {"final": final, "best": best, "episodes": stage.episodes, "updates": stage.updates,
+    return {"final": final, "best": best, "length_over_optimum": length_ratio(stage.agent, sc, cfg), "episodes": stage.episodes, "updates": stage.updates,
             "env_steps": stage.env_steps, "mean_step": step, "history": history}  # fmt: skip
+
+
+def scratch_run(sc, cfg: RunConfig, minutes: float, report: dict) -> None:
+    """The same online training from random weights, with no RRG stage."""
+    scratch = EnsembleDDPG(1, sc.dim, sc.dim + 1, cfg.agent, seed=cfg.seed + 7)
+    report["online_from_scratch"] = online(sc, cfg, scratch, None, minutes, 2)
+    print(json.dumps({"online_from_scratch": report["online_from_scratch"]}, indent=1), flush=True)
 
 
 def main() -> None:
@@ -67,10 +88,17 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], help="RunConfig override (repeatable).")
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--skip-scratch", action="store_true", help="Skip the no-RRG baseline.")
+    ap.add_argument("--only-scratch", action="store_true", help="Only the no-RRG baseline.")
     args = ap.parse_args()
     cfg = build_config(RunConfig, overrides=[f"common.iterations={args.iterations}", *args.set])
     sc = default_2d()
     out = args.out or Path(tempfile.mkdtemp(prefix="rvsdrl-learning-"))
+    out.mkdir(parents=True, exist_ok=True)
+    report: dict = {}
+    if args.only_scratch:
+        scratch_run(sc, cfg, args.minutes, report)
+        (out / "learning.json").write_text(json.dumps(report, indent=1))
+        return
     t0 = time.perf_counter()
     stage = run_common_stage(sc, cfg, out, fresh=True)
     common_s = time.perf_counter() - t0
@@ -79,7 +107,7 @@ def main() -> None:
     near = [stage.rrg.nearest(p) for p in sc.start_points]
     obs = normalize_states(sc, sc.start_points).astype(np.float32)[None]
     v_critic = stage.agent.value(obs)[0]
-    report = {
+    report |= {
         "common": {
             "iterations": stage.iteration,
             "vertices": stage.rrg.n,
@@ -88,6 +116,7 @@ def main() -> None:
             "collision_share": stage.collisions / max(stage.replay.store.size, 1),
             "wall_s": round(common_s, 1),
             "greedy_completeness": comp,
+            "length_over_optimum": length_ratio(stage.agent, sc, cfg),
             "mean_step_chosen": step,
             "critic_value_at_starts": float(v_critic.mean()),
             "graph_value_at_starts": float(v_graph[near].mean()),

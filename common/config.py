@@ -196,7 +196,7 @@ class AgentConfig(StrictModel):
         0.0, ge=0, description="TD3+BC behaviour term weight in the actor loss (0 = plain DDPG)."
     )
     length_bonus: float = Field(
-        0.0, ge=0,
+        0.1, ge=0,
         description="Beyond the paper: actor-only bonus per unit of the step-length output. In the"
         " SCMDP a step of length → 0 is ε-optimal in every direction (Q(s, ℓ→0, d) → V(s)), so the"
         " return cannot prefer fewer steps; this breaks the tie without touching reward or return.",
@@ -227,7 +227,7 @@ class CommonStageConfig(StrictModel):
 
     enabled: bool = Field(True, description="Run the RRG common stage (False: DDPG from scratch).")
     iterations: int = Field(20_000, ge=1, description="N_inc: RRG iterations (one vertex each).")
-    updates_per_iteration: int = Field(1, ge=0, description="Agent updates after each iteration.")
+    updates_per_iteration: int = Field(2, ge=0, description="Agent updates after each iteration.")
     warmup_transitions: int = Field(
         2_000, ge=0, description="Transitions collected before the first update."
     )
@@ -243,13 +243,14 @@ class CommonStageConfig(StrictModel):
     )
     checkpoint_every: int = Field(2_000, ge=1, description="Iterations between checkpoints.")
     graph_targets: bool = Field(
-        False,
+        True,
         description="Beyond the paper: critic targets of graph transitions from a Bellman backup"
-        " over the graph itself (refreshed every graph_backup_every iterations).",
+        " over the graph itself (refreshed every graph_backup_every iterations). False = the"
+        " paper's bootstrapped targets (its common agent then reached 0 of 100 starts here).",
     )
     graph_backup_every: int = Field(500, ge=1, description="Iterations between graph backups.")
     graph_bc: float = Field(
-        0.0, ge=0,
+        1.0, ge=0,
         description="Beyond the paper: weight of an actor term pulling μ(s) towards the graph's"
         " own best action at the transition's start vertex (needs graph_targets).",
     )  # fmt: skip
@@ -264,12 +265,12 @@ class DecentralizedConfig(StrictModel):
         256, ge=1, description="Own + common transitions before updates."
     )
     own_fraction: float | None = Field(
-        None, ge=0, le=1,
+        0.5, ge=0, le=1,
         description="Share of each batch from the UAV's own transitions (eq. 10 within each part);"
         " None = one buffer B_j = B ∪ own, as in the paper.",
     )  # fmt: skip
     graph_guidance: bool = Field(
-        False,
+        True,
         description="Beyond the paper: keep the common stage's graph targets and graph behaviour"
         " term (common.graph_targets / common.graph_bc) on the common rows of every batch.",
     )

@@ -65,7 +65,8 @@ def test_graph_bc_reaches_the_common_stage_actor(tmp_path: Path) -> None:
 def test_decentralized_graph_guidance_fixes_common_targets(tmp_path: Path) -> None:
     sc = default_2d(2)
     cfg = small_config("common.graph_targets=true", "common.graph_bc=1", "decentralized.graph_guidance=true",
-                       "decentralized.warmup_transitions=1", "decentralized.updates_per_episode=40")  # fmt: skip
+                       "decentralized.warmup_transitions=1", "decentralized.updates_per_episode=40",
+                       "decentralized.own_fraction=none")  # fmt: skip
     stage = run_common_stage(sc, cfg, tmp_path)
     store = stage.replay.store
     const = Guidance(
@@ -82,7 +83,7 @@ def test_decentralized_graph_guidance_fixes_common_targets(tmp_path: Path) -> No
     with torch.no_grad():
         q = agent.critics[0](sa).numpy()
     assert abs(np.median(q) - 7.0) < 2.0  # the fixed targets won over the bootstrapped ones
-    off = small_config("common.graph_targets=true")
+    off = small_config("decentralized.graph_guidance=false")
     plain = DecentralizedStage(sc, off, stage.agent.replicate(2), sc.start_points[:, None, :], store,
                                guidance=const)  # fmt: skip
     assert plain.guidance is None  # decentralized.graph_guidance=false switches it off

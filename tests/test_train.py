@@ -10,6 +10,7 @@ import pytest
 
 from common.config import ConfigError
 from common.eval_file import read_eval_file
+from common.replay import MixedReplay
 from common.scenario import Scenario
 from common.variants import VARIANTS, variant_config
 from rvsdrl.train import evaluate_run, run_training
@@ -35,9 +36,17 @@ def test_each_variant_runs_and_its_flags_reach_the_code(variant: str, tmp_path: 
     assert ev is not None
     assert ev.variant == variant
     assert len(ev.uavs) == 3
-    own = stage.replay.store.view()
-    n_common = stage.replay.n_common
-    rows = slice(n_common, None)
+    rep = stage.replay
+    if isinstance(rep, MixedReplay):  # decentralized.own_fraction: own rows in a store of their own
+        own, n_common, rows, prioritized = (
+            rep.own.store.view(),
+            rep.common.n_common,
+            slice(None),
+            rep.common.prioritized,
+        )
+    else:
+        own, n_common, prioritized = rep.store.view(), rep.n_common, rep.prioritized
+        rows = slice(n_common, None)
     discounts = own.discount[rows]
     terminal = own.terminal[rows]
     if cfg.env.discount_mode.value == "fixed":
@@ -51,7 +60,7 @@ def test_each_variant_runs_and_its_flags_reach_the_code(variant: str, tmp_path: 
         )  # [-1,1] → 6 units
         np.testing.assert_allclose(step, cfg.env.fixed_step, rtol=1e-4)
     assert (n_common > 0) == cfg.common.enabled
-    assert stage.replay.prioritized == cfg.replay.prioritized
+    assert prioritized == cfg.replay.prioritized
 
 
 def test_unknown_variant_is_refused() -> None:
