@@ -86,13 +86,15 @@ def metrics_sender(endpoint: str, ident: int, count: int, uavs: int) -> None:
         go = StopFlag()
         sub = s.declare_subscriber(f"{RUN}/bench/go", lambda _s: go.set("go"))
         token = s.liveliness().declare_token(f"{RUN}/bench/ready/{ident}")
+        quit_ = StopFlag()
+        q = s.declare_subscriber(f"{RUN}/bench/quit", lambda _s: quit_.set("quit"))
         go.wait(120)
         for i in range(1, count + 1):
             pub.put(encode(MetricsMsg(run=RUN, sender=node, node=node, uav_ids=ids, episode=i,
                                       returns=[1.0] * uavs, completeness=[0.5] * uavs,
                                       updates=i, env_steps=i, wall_s=0.0)))  # fmt: skip
-        time.sleep(0.5)  # let the last samples leave the socket before the session closes
-        for h in (pub, sub, token):
+        quit_.wait(120)  # close only when the server has counted: closing may drop queued samples
+        for h in (pub, sub, token, q):
             h.undeclare()
 
 
@@ -139,9 +141,11 @@ def bench_weights(endpoint: str, procs: int, uavs: int, rounds: int) -> dict:
                                        lambda smp, acks=acks: acks.append(msgpack.unpackb(smp.payload.to_bytes())))  # fmt: skip
             wait_ready(s, procs)
             times = []
-            for r in range(1, rounds + 1):
+            for r in range(0, rounds + 1):  # round 0 warms the receivers up (first decode, torch)
                 acks.clear()
-                raw = encode(WeightsMsg(run=RUN, version=r, state=tree_to_wire(agent.state_dict())))
+                raw = encode(
+                    WeightsMsg(run=RUN, version=r + 1, state=tree_to_wire(agent.state_dict()))
+                )
                 payload_size = len(raw)
                 t0 = time.time()
                 if per_uav:
@@ -151,12 +155,16 @@ def bench_weights(endpoint: str, procs: int, uavs: int, rounds: int) -> dict:
                     s.put(keys.weights, raw, congestion_control=BLOCK)
                 need = uavs if per_uav else procs
                 end = time.monotonic() + 30
-                while len([a for a in acks if a["version"] == r]) < need and time.monotonic() < end:
+                while (
+                    len([a for a in acks if a["version"] == r + 1]) < need
+                    and time.monotonic() < end
+                ):
                     time.sleep(0.0005)
-                got = [a for a in acks if a["version"] == r]
+                got = [a for a in acks if a["version"] == r + 1]
                 if len(got) < need:
                     raise RuntimeError(f"{mode}: round {r} got {len(got)}/{need} acks")
-                times.append(max(a["t"] for a in got) - t0)
+                if r > 0:
+                    times.append(max(a["t"] for a in got) - t0)
             s.put(f"{RUN}/bench/quit", b"1")
             for p in kids:
                 p.wait(30)
@@ -185,17 +193,16 @@ def bench_metrics(endpoint: str, procs: int, count: int, uavs_per: int) -> dict:
             s.put(f"{RUN}/bench/go", b"1")
             t0 = time.perf_counter()
             total = procs * count
-            end = time.monotonic() + 120
-            while server.metrics_seen < total and time.monotonic() < end:
+            last, t_last = 0, time.monotonic()
+            while server.metrics_seen < total and time.monotonic() - t_last < 10:
                 item = server.inbox.get(0.2)
                 if item is not None:
                     server.handle(item)
                 server.pump()
-                if all(p.poll() is not None for p in kids) and server.inbox.queue.empty():
-                    time.sleep(0.3)
-                    server.pump()
-                    break
+                if server.metrics_seen > last:  # give up only after 10 s without a message
+                    last, t_last = server.metrics_seen, time.monotonic()
             wall = time.perf_counter() - t0
+            s.put(f"{RUN}/bench/quit", b"1")
             for p in kids:
                 p.wait(30)
             for h in handles:
@@ -240,6 +247,7 @@ def main() -> None:
     print(
         f"weights ({w['payload_bytes']:,} B, full agent state) to {args.uavs} UAVs in {args.procs} processes:"
     )
+    print(f"  (after one warm-up round; {args.rounds} rounds; publication → last loaded ensemble)")
     print(f"  one publication per swarm : median {sw['median_ms']:.1f} ms, max {sw['max_ms']:.1f} ms "
           f"(target ≤ 100 ms)")  # fmt: skip
     print(f"  one message per UAV (base): median {pu['median_ms']:.1f} ms, max {pu['max_ms']:.1f} ms "

@@ -252,7 +252,8 @@ class CommonStageConfig(StrictModel):
     graph_bc: float = Field(
         1.0, ge=0,
         description="Beyond the paper: weight of an actor term pulling μ(s) towards the graph's"
-        " own best action at the transition's start vertex (needs graph_targets).",
+        " own best action at the transition's start vertex; with it the actor's Q term is"
+        " divided by its mean |Q| (as in TD3+BC). 0 = the paper's plain DDPG actor.",
     )  # fmt: skip
 
 
@@ -267,7 +268,7 @@ class DecentralizedConfig(StrictModel):
     own_fraction: float | None = Field(
         0.5, ge=0, le=1,
         description="Share of each batch from the UAV's own transitions (eq. 10 within each part);"
-        " None = one buffer B_j = B ∪ own, as in the paper.",
+        " None = one buffer B_j = B ∪ own, as the paper reads.",
     )  # fmt: skip
     graph_guidance: bool = Field(
         True,

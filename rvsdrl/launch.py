@@ -27,7 +27,7 @@ from common.transport import StopFlag, ZenohOptions, zenoh_open
 # Budgets of the presets (``--preset``); "paper" is the config defaults (the paper's setting).
 PRESETS: dict[str, list[str]] = {
     "small": [
-        "common.iterations=3000", "common.checkpoint_every=1000", "decentralized.episodes=20",
+        "common.iterations=8000", "common.checkpoint_every=2000", "decentralized.episodes=30",
         "decentralized.updates_per_episode=20",
     ],
     "paper": [],
