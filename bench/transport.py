@@ -236,12 +236,9 @@ def main() -> None:
         return weights_receiver(args.endpoint, args.id, args.k, args.per_uav)
     if args.role == "metrics":
         return metrics_sender(args.endpoint, args.id, args.count, args.uavs)
-    import socket
+    from rvsdrl.launch import free_port
 
-    with socket.socket() as sk:
-        sk.bind(("127.0.0.1", 0))
-        port = sk.getsockname()[1]
-    endpoint = f"tcp/127.0.0.1:{port}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     w = bench_weights(endpoint, args.procs, args.uavs, args.rounds)
     sw, pu = w["swarm"], w["per_uav"]
     print(
@@ -252,10 +249,9 @@ def main() -> None:
           f"(target ≤ 100 ms)")  # fmt: skip
     print(f"  one message per UAV (base): median {pu['median_ms']:.1f} ms, max {pu['max_ms']:.1f} ms "
           f"→ {pu['median_ms'] / sw['median_ms']:.1f}× slower")  # fmt: skip
-    with socket.socket() as sk:
-        sk.bind(("127.0.0.1", 0))
-        port = sk.getsockname()[1]
-    m = bench_metrics(f"tcp/127.0.0.1:{port}", args.procs, args.messages, args.uavs // args.procs)
+    m = bench_metrics(
+        f"tcp/127.0.0.1:{free_port()}", args.procs, args.messages, args.uavs // args.procs
+    )
     print(
         f"metrics ingestion by the server path (Inbox → view → metrics.jsonl), {args.procs} senders:"
     )

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -15,6 +14,7 @@ from pathlib import Path
 from common.keys import Keys
 from common.swarm_view import SwarmObserver
 from common.transport import ZenohOptions, open_session
+from rvsdrl.launch import free_port
 
 TINY_SCENARIO = """{"name": "tiny", "dim": 2, "bounds": [[0, 4], [0, 4]],
  "obstacles": [{"center": [2, 2], "radius": 0.5}], "goal": {"center": [3.5, 3.5], "radius": 0.4},
@@ -30,12 +30,6 @@ TINY = [
 
 def sets(overrides: list[str]) -> list[str]:
     return [x for o in overrides for x in ("--set", o)]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def wait_until(cond: Callable[[], object], timeout: float, what: str, every: float = 0.05):
