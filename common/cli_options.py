@@ -123,3 +123,21 @@ ZenohConfigOpt = Annotated[
         " Mode and endpoints given here on the command line win over it.",
     ),
 ]
+
+
+VariantOpt = Annotated[
+    str,
+    typer.Option(
+        help="Table I preset: rvsddpg, rvsddpg-fd, rvsddpg-star, ddpg-vs, ddpg-fs-0.6, ddpg-fs-2."
+    ),
+]
+
+
+def get_variant_config(variant: str, path: Path | None, overrides: list[str] | None) -> RunConfig:
+    """The variant's preset, then the file, then ``--set`` overrides (a clear error if invalid)."""
+    from common.variants import variant_config
+
+    try:
+        return variant_config(variant, path, overrides)
+    except ConfigError as err:
+        raise fail(str(err)) from None

@@ -15,17 +15,17 @@ from common.cli_options import (
     ScenarioOpt,
     SetOpt,
     ThreadsOpt,
+    VariantOpt,
     ZenohConfigOpt,
     console,
     fail,
     get_scenario,
+    get_variant_config,
     keys_for,
     set_threads,
     setup_logging,
 )
-from common.config import ConfigError
 from common.transport import DEFAULT_LISTEN, StopFlag, ZenohOptions, stop_on_signals
-from common.variants import variant_config
 from ground_server.common_stage import CheckpointMismatch
 from ground_server.server import GroundServer, ServerOptions
 
@@ -34,12 +34,7 @@ app = typer.Typer(add_completion=False)
 
 @app.command()
 def main(
-    variant: Annotated[
-        str,
-        typer.Option(
-            help="Table I preset: rvsddpg, rvsddpg-fd, rvsddpg-star, ddpg-vs, ddpg-fs-0.6, ddpg-fs-2."
-        ),
-    ] = "rvsddpg",
+    variant: VariantOpt = "rvsddpg",
     scenario: ScenarioOpt = "default-2d",
     out: Annotated[
         Path, typer.Option("--out", "-o", help="Server folder: common stage, logs, results.")
@@ -80,10 +75,7 @@ def main(
     set_threads(threads)
     zconf = str(zenoh_config) if zenoh_config else None
     sc = get_scenario(scenario)
-    try:
-        cfg = variant_config(variant, config, set_)
-    except ConfigError as err:
-        raise fail(str(err)) from None
+    cfg = get_variant_config(variant, config, set_)
     zopts = (
         ZenohOptions(mode="client", connect=connect, config_file=zconf)
         if connect

@@ -15,13 +15,15 @@ from common.cli_options import (
     ScenarioArg,
     ScenarioOpt,
     SetOpt,
+    VariantOpt,
     console,
     fail,
     get_config,
     get_scenario,
+    get_variant_config,
     keys_for,
 )
-from common.config import ConfigError, EnvConfig, RunConfig
+from common.config import EnvConfig
 from common.scenario import Scenario, save_scenario
 
 app = typer.Typer(
@@ -179,23 +181,6 @@ def train_common(
         f"common stage done: {stage.rrg.n:,} vertices, {stage.replay.store.size:,} transitions "
         f"({stage.collisions:,} collisions), {stage.updates:,} updates → {out}"
     )
-
-
-VariantOpt = Annotated[
-    str,
-    typer.Option(
-        help="Table I preset: rvsddpg, rvsddpg-fd, rvsddpg-star, ddpg-vs, ddpg-fs-0.6, ddpg-fs-2."
-    ),
-]
-
-
-def get_variant_config(variant: str, path: Path | None, overrides: list[str] | None) -> RunConfig:
-    from common.variants import variant_config
-
-    try:
-        return variant_config(variant, path, overrides)
-    except ConfigError as err:
-        raise fail(str(err)) from None
 
 
 @app.command()
