@@ -47,7 +47,7 @@ class StackedMLP(nn.Module):
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
             x = torch.baddbmm(b, x, w)
             if i < last:
-                x = torch.relu(x)
+                x = x.relu_()  # in place: baddbmm's backward does not need its output
         return x
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -79,8 +79,11 @@ class EnsembleDDPG:
         ).to(self.device)
         self.actor_target = copy.deepcopy(self.actor)
         self.critic_targets = copy.deepcopy(self.critics)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr)
-        self.critic_opt = torch.optim.Adam(self.critics.parameters(), lr=config.critic_lr)
+        # fused: one kernel per step for all stacked tensors (the same arithmetic as foreach)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr, fused=True)
+        self.critic_opt = torch.optim.Adam(
+            self.critics.parameters(), lr=config.critic_lr, fused=True
+        )
         self.noise_gen = torch.Generator(device=self.device).manual_seed(seed + 1)
         self.updates = 0
 
@@ -135,7 +138,9 @@ class EnsembleDDPG:
                 )
                 next_act = (next_act + noise).clamp(-1.0, 1.0)
             nxt_in = torch.cat([nxt, next_act], -1)
-            q_next = torch.stack([c(nxt_in).squeeze(-1) for c in self.critic_targets]).min(0).values
+            q_next = self.critic_targets[0](nxt_in).squeeze(-1)
+            for c in self.critic_targets[1:]:
+                q_next = torch.minimum(q_next, c(nxt_in).squeeze(-1))
             y = rew + (~term).float() * disc * q_next
             if targets is not None:
                 fixed = self._tensor(targets)
@@ -151,6 +156,7 @@ class EnsembleDDPG:
         actor_loss = torch.full((self.k,), float("nan"))
         self.updates += 1
         if self.updates % cfg.actor_delay == 0:
+            self._freeze_critics(True)  # the actor loss needs dQ/da only, not the critic's grads
             pre = self.actor.preactivation(obs)
             pi = torch.tanh(pre)
             q_pi = self.critics[0](torch.cat([obs, pi], -1)).squeeze(-1)
@@ -175,6 +181,7 @@ class EnsembleDDPG:
                 loss_k = loss_k + cfg.action_reg * (pre**2).mean((1, 2))
             self.actor_opt.zero_grad(set_to_none=True)
             loss_k.sum().backward()
+            self._freeze_critics(False)
             self.actor_opt.step()
             actor_loss = loss_k.detach()
             self._polyak()
@@ -182,6 +189,10 @@ class EnsembleDDPG:
             per_agent.detach().cpu().numpy(), actor_loss.cpu().numpy(),
             qs[0].detach().mean(1).cpu().numpy(), td.detach().cpu().numpy(),
         )  # fmt: skip
+
+    def _freeze_critics(self, frozen: bool) -> None:
+        for p in self.critics.parameters():
+            p.requires_grad_(not frozen)
 
     @torch.no_grad()
     def _polyak(self) -> None:
@@ -215,9 +226,12 @@ class EnsembleDDPG:
         self.noise_gen.set_state(state["noise_gen"])
         self.updates = int(state["updates"])
 
-    def replicate(self, k: int, seed: int = 0) -> EnsembleDDPG:
-        """A K-agent ensemble whose every member is a copy of agent 0 (Agent_j ← Agent_com)."""
-        new = EnsembleDDPG(k, self.obs_dim, self.act_dim, self.config, seed)
+    def replicate(self, k: int, seed: int = 0, config: AgentConfig | None = None) -> EnsembleDDPG:
+        """A K-agent ensemble whose every member is a copy of agent 0 (Agent_j ← Agent_com).
+
+        ``config`` (default: this agent's) may change hyper-parameters, not the network shape.
+        """
+        new = EnsembleDDPG(k, self.obs_dim, self.act_dim, config or self.config, seed)
         new.load_state_dict(_tile_state(self.state_dict(), self.k, k))
         return new
 

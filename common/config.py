@@ -275,6 +275,22 @@ class DecentralizedConfig(StrictModel):
         description="Beyond the paper: keep the common stage's graph targets and graph behaviour"
         " term (common.graph_targets / common.graph_bc) on the common rows of every batch.",
     )
+    own_targets: str = Field(
+        "graph", pattern="^(bootstrap|graph)$",
+        description="Critic targets of the UAV's own transitions: 'bootstrap' = the paper's"
+        " r + γ·Q'(s', μ'(s')); 'graph' (beyond the paper, needs graph_guidance) ="
+        " r + γ·V_G(s'), V_G = one straight step from s' into the RRG then the graph's best path"
+        " (common/graph_lookahead.py). Bootstrapped short steps carry the critic's over-estimate"
+        " back with discount → 1: the step length collapsed to Δs_min here.",
+    )  # fmt: skip
+    own_bc: bool = Field(
+        False,
+        description="Beyond the paper: the behaviour term (weight common.graph_bc) also on own"
+        " rows, towards the graph's best step from the row's state (needs own_targets = 'graph').",
+    )
+    lookahead_neighbours: int = Field(
+        16, ge=1, description="Graph vertices nearest to s' tried by own_targets = 'graph'."
+    )
 
 
 class RunConfig(StrictModel):

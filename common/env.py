@@ -23,6 +23,11 @@ def normalize_states(scenario: Scenario, states: np.ndarray) -> np.ndarray:
     return 2.0 * (states - scenario.low) / (scenario.high - scenario.low) - 1.0
 
 
+def world_states(scenario: Scenario, obs: np.ndarray) -> np.ndarray:
+    """[-1, 1]^d → world positions (the inverse of ``normalize_states``)."""
+    return scenario.low + (np.asarray(obs, np.float64) + 1.0) * 0.5 * (scenario.high - scenario.low)
+
+
 class Dynamics:
     """Action mapping (DESIGN.md §2, eq. 4–5) and the swept, rewarded step."""
 

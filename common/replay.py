@@ -299,6 +299,12 @@ class SwarmReplay:
         """Store row of each sampled index that is a common transition, else −1."""
         return np.where(index < self.n_common, index, -1)
 
+    def own_rows(self, index: np.ndarray) -> np.ndarray:
+        """Position among the rows added after the common ones (``add`` order), else −1."""
+        rows = np.arange(self.k)[:, None]
+        own = np.clip(index - self.n_common, 0, None)
+        return np.where(index < self.n_common, -1, self.own[rows, own] - self.n_common)
+
     def update_priorities(self, index: np.ndarray, td_error: np.ndarray) -> None:
         """Set |δ| of the sampled transitions (K, B); re-rank agents whose ranks grew stale."""
         if not self.prioritized:
@@ -406,6 +412,13 @@ class MixedReplay:
         s = self._split
         return np.concatenate(
             [self.common.common_rows(index[:, :s]), np.full_like(index[:, s:], -1)], axis=1
+        )
+
+    def own_rows(self, index: np.ndarray) -> np.ndarray:
+        """Position of each sampled own transition in ``add`` order, else −1."""
+        s = self._split
+        return np.concatenate(
+            [np.full_like(index[:, :s], -1), self.own.own_rows(index[:, s:])], axis=1
         )
 
     def update_priorities(self, index: np.ndarray, td_error: np.ndarray) -> None:

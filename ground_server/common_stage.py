@@ -163,7 +163,7 @@ class CommonStage:
     # ------------------------------------------------------------ persistence
     def _identity(self) -> dict[str, Any]:
         return {
-            "config": self.config.model_dump(mode="json"),
+            "config": _common_part(self.config.model_dump(mode="json")),
             "scenario": self.scenario.model_dump(mode="json"),
         }
 
@@ -186,8 +186,11 @@ class CommonStage:
             return False
         state, meta = found
         for key, value in self._identity().items():
-            if meta.get(key) != value:
-                changed = ", ".join(_differences(meta.get(key), value)) or key
+            old = meta.get(key)
+            if key == "config" and isinstance(old, dict):
+                old = _common_part(old)
+            if old != value:
+                changed = ", ".join(_differences(old, value)) or key
                 raise CheckpointMismatch(
                     f"{folder}: the checkpoint was made with another {key} ({changed}); "
                     "use another --out folder or --fresh to start over"
@@ -204,6 +207,11 @@ class CommonStage:
         self.iteration, self.updates = meta["iteration"], meta["updates"]
         self.collisions, self.zeta = meta["collisions"], meta["zeta"]
         return True
+
+
+def _common_part(config: dict[str, Any]) -> dict[str, Any]:
+    """The config fields a common-stage checkpoint depends on (not the later stage's)."""
+    return {k: v for k, v in config.items() if k != "decentralized"}
 
 
 def _differences(old: Any, new: Any, path: str = "") -> list[str]:

@@ -14,12 +14,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from common.agent import EnsembleDDPG
 from common.checkpoint import load_checkpoint, save_checkpoint
 from common.config import RunConfig
-from common.env import normalize_states
+from common.env import normalize_states, world_states
 from common.evaluation import Rollout, fly
+from common.graph_lookahead import GraphLookahead
 from common.replay import MixedReplay, SwarmReplay, TransitionStore
 from common.scenario import Scenario
 from common.types import Guidance, Outcome, Transitions
@@ -57,6 +59,15 @@ class DecentralizedStage:
         else:
             self.replay = MixedReplay(replay(common), replay(None), own_fraction)
         self.owner = np.repeat(np.arange(k), m)
+        dc = config.decentralized
+        self.lookahead = (
+            GraphLookahead(scenario, config.env, common.view(), self.guidance,
+                           dc.lookahead_neighbours)
+            if dc.own_targets == "graph" and self.guidance is not None
+            else None
+        )  # fmt: skip
+        self.own_value = np.zeros(0, np.float32)  # V_G(s') of each own transition, add order
+        self.own_action = np.zeros((0, d + 1), np.float32)  # the graph's best action at s
         self.rng = np.random.default_rng(seed)
         self.episodes = 0
         self.updates = 0
@@ -74,6 +85,14 @@ class DecentralizedStage:
             (res.terminal | (step.truncated & self.config.env.timeout_terminal))[a],
         )  # fmt: skip
         self.replay.add(self.owner[a], t)
+        if self.lookahead is not None:
+            v = np.full(len(t.reward), np.nan, np.float32)
+            go_on = ~t.terminal
+            v[go_on] = self.lookahead(res.next_state[a][go_on])[0]
+            self.own_value = np.concatenate([self.own_value, v])
+            if self.config.decentralized.own_bc:
+                _, act_g = self.lookahead(world_states(self.scenario, obs[a]))
+                self.own_action = np.concatenate([self.own_action, act_g])
         self.env_steps += int(a.sum())
 
     def episode(self) -> dict[str, Any]:
@@ -96,12 +115,29 @@ class DecentralizedStage:
         return m
 
     def _guide(self, batch) -> tuple:
-        """Graph targets / behaviour actions for the batch's common rows (decentralized.graph_guidance)."""
+        """Graph targets / behaviour actions for the batch (decentralized.graph_guidance).
+
+        Common rows get the graph's targets and best actions; own rows, with
+        ``own_targets = 'graph'``, the target ``r + (1 − terminal)·γ·V_G(s')``.
+        """
         if self.guidance is None:
             return None, None, 0.0
         cs = self.config.common
         target, action = self.guidance.at(self.replay.common_rows(batch.index))
-        return (target if cs.graph_targets else None), action, cs.graph_bc
+        if not cs.graph_targets:
+            target = None
+        if self.lookahead is not None:
+            pos = self.replay.own_rows(batch.index)
+            mine = pos >= 0
+            safe = np.where(mine, pos, 0)
+            v = np.where(mine, self.own_value[safe], np.nan)
+            d = batch.data
+            own_y = np.where(d.terminal, d.reward, d.reward + d.discount * v)
+            own_y = np.where(mine, own_y, np.nan).astype(np.float32)
+            target = own_y if target is None else np.where(mine, own_y, target)
+            if self.config.decentralized.own_bc:
+                action = np.where(mine[..., None], self.own_action[safe], action)
+        return target, action, cs.graph_bc
 
     # ------------------------------------------------------------ persistence
     def _replays(self) -> dict[str, SwarmReplay]:
@@ -111,7 +147,10 @@ class DecentralizedStage:
 
     def save(self, folder: Path) -> None:
         """Checkpoint agents, own transitions, priorities and RNG (not the shared common rows)."""
-        state: dict[str, Any] = {"agent": self.agent.state_dict()}
+        state: dict[str, Any] = {
+            "agent": self.agent.state_dict(), "own_value": torch.from_numpy(self.own_value),
+            "own_action": torch.from_numpy(self.own_action),
+        }  # fmt: skip
         for name, rep in self._replays().items():
             state |= {f"{name}.{k}": v for k, v in rep.state_dict(include_common=False).items()}
         meta = {"stage": "decentralized", "episodes": self.episodes, "updates": self.updates,
@@ -130,6 +169,9 @@ class DecentralizedStage:
                 f"{folder}: checkpoint of {meta.get('agents')} agents, this stage has {self.starts.shape[0]}"
             )
         self.agent.load_state_dict(state["agent"])
+        if "own_value" in state:
+            self.own_value = state["own_value"].numpy().copy()
+            self.own_action = state["own_action"].numpy().copy()
         for name, rep in self._replays().items():
             part = {
                 k.removeprefix(f"{name}."): v.numpy()
