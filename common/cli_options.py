@@ -103,16 +103,19 @@ ThreadsOpt = Annotated[
     typer.Option(
         "--threads",
         min=1,
-        help="torch CPU threads of this process. Keep threads × processes ≤ cores: oversubscribed"
-        " OpenMP threads slowed training ~45× in a measurement here.",
+        help="CPU threads of this process (torch and the numba replay kernels). Keep"
+        " threads × processes ≤ cores: oversubscribed threads slowed training ~45× here.",
     ),
 ]
 
 
 def set_threads(n: int) -> None:
+    """Threads of torch and of the numba kernels (parallel replay sampling) of this process."""
+    import numba
     import torch
 
     torch.set_num_threads(n)
+    numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
 
 
 ZenohConfigOpt = Annotated[

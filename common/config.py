@@ -266,8 +266,9 @@ class DecentralizedConfig(StrictModel):
         256, ge=1, description="Own + common transitions before updates."
     )
     own_fraction: float | None = Field(
-        0.5, ge=0, le=1,
-        description="Share of each batch from the UAV's own transitions (eq. 10 within each part);"
+        0.25, ge=0, le=1,
+        description="Share of each batch from the UAV's own transitions (eq. 10 within each part;"
+        " 0.5 let the swarm's actors drift from the graph's guidance here);"
         " None = one buffer B_j = B ∪ own, as the paper reads.",
     )  # fmt: skip
     graph_guidance: bool = Field(

@@ -80,7 +80,26 @@ def default_3d(n_starts: int = 100) -> Scenario:
     return _build("default-3d", 3, _OBSTACLES_3D, _GOAL_3D, n_starts)
 
 
+def random_2d(seed: int, n_starts: int = 100) -> Scenario:
+    """A 2-D map of the default's kind drawn from ``seed``: 11 discs of radius 0.6–1.0 at least
+    0.3 apart (from each other and the walls), none on the start corner or the goal, the same
+    goal disc, 100 starts in the lower-left corner region."""
+    rng = np.random.default_rng(10_000 + seed)
+    goal_c, goal_r = np.array(_GOAL_2D[0]), _GOAL_2D[1]
+    obstacles: list[tuple[tuple[float, ...], float]] = []
+    while len(obstacles) < len(_OBSTACLES_2D):
+        r = round(float(rng.uniform(0.6, 1.0)), 2)
+        c = np.round(rng.uniform(r + 0.3, 10.0 - r - 0.3, size=2), 2)
+        apart = all(np.linalg.norm(c - np.array(oc)) >= r + orr + 0.3 for oc, orr in obstacles)
+        if apart and np.linalg.norm(c - goal_c) >= r + goal_r + 0.3 and not (c < 2.5).all():
+            obstacles.append((tuple(float(v) for v in c), r))
+    return _build(f"random-2d-{seed}", 2, obstacles, _GOAL_2D, n_starts)
+
+
 BUILTIN_SCENARIOS: dict[str, Callable[[], Scenario]] = {
     "default-2d": default_2d,
     "default-3d": default_3d,
+    # other maps of the same kind (the 2-D learning target is checked on these too)
+    "random-2d-1": lambda: random_2d(1),
+    "random-2d-2": lambda: random_2d(2),
 }

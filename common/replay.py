@@ -24,7 +24,7 @@ Agent ``k``'s buffer index ``i`` is the common transition ``i`` for ``i < n_comm
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from common.types import Batch, Transitions
 
@@ -71,6 +71,10 @@ class TransitionStore:
     def get(self, index: np.ndarray) -> Transitions:
         """Gather transitions at ``index`` (any shape)."""
         return Transitions(*(self._arrays[k][index] for k in _FIELDS))
+
+    def gather(self, index: np.ndarray) -> Transitions:
+        """``get`` for a (K, B) index, all fields in one parallel pass each."""
+        return Transitions(*(_gather_rows(self._arrays[k], index) for k in _FIELDS))
 
     def view(self) -> Transitions:
         """All stored transitions (views, no copy)."""
@@ -124,33 +128,54 @@ def _rerank(order, n_sorted, prio, stale, fresh, n_fresh, size):
 GUIDE_CELLS = 1 << 16
 
 
-@njit(cache=True)
-def _sample_ranks(cum, guide, size, n_fresh, fresh, order, u, beta):
-    """Stratified eq. 10 sampling for all agents: (local indices, IS weights) of shape (K, B).
+@njit(cache=True, parallel=True)
+def _sample_ranks(cum, guide, size, n_fresh, fresh, order, own, n_common, u, alpha, beta):
+    """Stratified eq. 10 sampling for all agents: (local indices, store rows, IS weights) (K, B).
 
     The rank of a draw t ∈ (0, C[n]] is the r with C[r] < t ≤ C[r+1]; ``guide`` (the first
     index of each of GUIDE_CELLS equal-mass cells of the whole table) narrows the binary search
-    to a few entries, whatever the buffer size.
+    to a few entries, whatever the buffer size. P(rank r) ∝ r^-α, so the IS weight
+    (N·P)^-β / max (N·P)^-β is (r/N)^(αβ). Agents run in parallel.
     """
     k_agents, batch = u.shape
     local = np.empty((k_agents, batch), np.int64)
+    rows = np.empty((k_agents, batch), np.int64)
     weight = np.empty((k_agents, batch), np.float32)
     cells = guide.shape[0] - 1
     scale = cells / cum[cum.shape[0] - 1]
-    for k in range(k_agents):
+    ab = alpha * beta
+    for k in prange(k_agents):
         n = size[k]
         total = cum[n]
         f = n_fresh[k]
-        w_max = (cum[n] - cum[n - 1]) ** -beta  # (n·P_min)^-β up to the common factor (n/total)^-β
         for j in range(batch):
             t = u[k, j] * total
             c = min(int(t * scale), cells - 1)
-            lo, hi = guide[c], min(guide[c + 1] + 1, n + 1)
-            r = lo + np.searchsorted(cum[lo:hi], t) - 1
-            r = min(max(r, 0), n - 1)
-            local[k, j] = fresh[k, f - 1 - r] if r < f else order[k, r - f]
-            weight[k, j] = (cum[r + 1] - cum[r]) ** -beta / w_max
-    return local, weight
+            lo, hi = guide[c], min(guide[c + 1] + 1, n + 1)  # first i ≥ lo with C[i] ≥ t
+            while lo < hi:
+                mid = (lo + hi) // 2
+                if cum[mid] < t:
+                    lo = mid + 1
+                else:
+                    hi = mid
+            r = min(max(lo - 1, 0), n - 1)
+            i = fresh[k, f - 1 - r] if r < f else order[k, r - f]
+            local[k, j] = i
+            rows[k, j] = i if i < n_common else own[k, i - n_common]
+            weight[k, j] = ((r + 1) / n) ** ab
+    return local, rows, weight
+
+
+@njit(cache=True, parallel=True)
+def _gather_rows(src, index):
+    """``src[index]`` for a 2-D index (K, B) and a 1-D or 2-D source, in parallel."""
+    k, b = index.shape
+    out = np.empty((k, b) + src.shape[1:], src.dtype)
+    flat_out = out.reshape(k * b, -1)
+    flat_src = src.reshape(src.shape[0], -1)
+    for q in prange(k * b):
+        flat_out[q] = flat_src[index[q // b, q % b]]
+    return out
 
 
 @njit(cache=True)
@@ -281,19 +306,20 @@ class SwarmReplay:
         k, n = self.k, self.size
         if (n == 0).any():
             raise ValueError("cannot sample: an agent's replay buffer is empty")
-        rows = np.arange(k)[:, None]
         if self.prioritized:
             u = (np.arange(batch_size) + rng.random((k, batch_size))) / batch_size
-            local, weight = _sample_ranks(
-                self._cum, self._guide, n, self.n_fresh, self.fresh, self.order, u, float(self.beta)
+            local, store_idx, weight = _sample_ranks(
+                self._cum, self._guide, n, self.n_fresh, self.fresh, self.order, self.own,
+                self.n_common, u, float(self.alpha), float(self.beta),
             )  # fmt: skip
         else:
             local = (rng.random((k, batch_size)) * n[:, None]).astype(np.int64)
             weight = np.ones((k, batch_size), np.float32)
+            rows = np.arange(k)[:, None]
+            own = np.clip(local - self.n_common, 0, None)
+            store_idx = np.where(local < self.n_common, local, self.own[rows, own])
         self.samples_drawn += 1
-        own = np.clip(local - self.n_common, 0, None)
-        store_idx = np.where(local < self.n_common, local, self.own[rows, own])
-        return Batch(self.store.get(store_idx), weight, local)
+        return Batch(self.store.gather(store_idx), weight, local)
 
     def common_rows(self, index: np.ndarray) -> np.ndarray:
         """Store row of each sampled index that is a common transition, else −1."""
