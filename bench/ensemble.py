@@ -64,6 +64,14 @@ def main() -> None:
         )
         print(f"hidden 2×{h}: ensemble {t_ens * 1e3:8.1f} ms, separate {t_sep * 1e3:8.1f} ms, "
               f"ratio {t_sep / t_ens:5.1f} ×   ({k / t_ens:,.0f} agent-updates/s)")  # fmt: skip
+        # A floor no implementation beats: an update has 10 products of (B × h)·(h × h) size
+        # (5 forward passes, the critic's backward, the actor's backward through critic and actor).
+        x, w = torch.randn(k, args.batch, h), torch.randn(k, h, h)
+        t_mm = timed(lambda x=x, w=w: torch.bmm(x, w), 20)
+        print(
+            f"   floor: its 10 h×h products alone take {10 * t_mm * 1e3:6.1f} ms (bmm), so "
+            f"no ensemble beats {t_sep / (10 * t_mm):4.1f} × against these separate agents here"
+        )
 
 
 if __name__ == "__main__":

@@ -265,6 +265,11 @@ class DecentralizedConfig(StrictModel):
     warmup_transitions: int = Field(
         256, ge=1, description="Own + common transitions before updates."
     )
+    checkpoint_every: int = Field(
+        25, ge=1,
+        description="Episodes between checkpoints (a 100-UAV checkpoint over the default map's"
+        " common buffer is ~1.7 GB: every agent's priorities of it).",
+    )  # fmt: skip
     own_fraction: float | None = Field(
         0.25, ge=0, le=1,
         description="Share of each batch from the UAV's own transitions (eq. 10 within each part;"

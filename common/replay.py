@@ -29,6 +29,7 @@ from numba import njit, prange
 from common.types import Batch, Transitions
 
 _FIELDS = Transitions._fields
+INDEX = np.int32  # buffer indices (< 2^31 transitions per agent)
 
 
 class TransitionStore:
@@ -74,7 +75,7 @@ class TransitionStore:
 
     def gather(self, index: np.ndarray) -> Transitions:
         """``get`` for a (K, B) index, all fields in one parallel pass each."""
-        return Transitions(*(_gather_rows(self._arrays[k], index) for k in _FIELDS))
+        return Transitions(*_gather(*(self._arrays[k] for k in _FIELDS), index))
 
     def view(self) -> Transitions:
         """All stored transitions (views, no copy)."""
@@ -125,6 +126,16 @@ def _rerank(order, n_sorted, prio, stale, fresh, n_fresh, size):
     return out
 
 
+@njit(cache=True, parallel=True)
+def _rerank_agents(agents, order, n_sorted, prio, stale, fresh, n_fresh, size):
+    """``_rerank`` of several agents, in parallel; resets their fresh and stale counts."""
+    for q in prange(len(agents)):
+        a = agents[q]
+        n_sorted[a] = _rerank(order[a], n_sorted[a], prio[a], stale[a], fresh[a], n_fresh[a],
+                              size[a])  # fmt: skip
+        n_fresh[a] = 0
+
+
 GUIDE_CELLS = 1 << 16
 
 
@@ -167,15 +178,25 @@ def _sample_ranks(cum, guide, size, n_fresh, fresh, order, own, n_common, u, alp
 
 
 @njit(cache=True, parallel=True)
-def _gather_rows(src, index):
-    """``src[index]`` for a 2-D index (K, B) and a 1-D or 2-D source, in parallel."""
+def _gather(obs, action, reward, next_obs, discount, terminal, index):
+    """All fields of the transitions at a (K, B) index, in one parallel pass."""
     k, b = index.shape
-    out = np.empty((k, b) + src.shape[1:], src.dtype)
-    flat_out = out.reshape(k * b, -1)
-    flat_src = src.reshape(src.shape[0], -1)
+    o = np.empty((k, b, obs.shape[1]), obs.dtype)
+    a = np.empty((k, b, action.shape[1]), action.dtype)
+    r = np.empty((k, b), reward.dtype)
+    n = np.empty((k, b, next_obs.shape[1]), next_obs.dtype)
+    g = np.empty((k, b), discount.dtype)
+    t = np.empty((k, b), terminal.dtype)
     for q in prange(k * b):
-        flat_out[q] = flat_src[index[q // b, q % b]]
-    return out
+        i, j = q // b, q % b
+        row = index[i, j]
+        o[i, j] = obs[row]
+        a[i, j] = action[row]
+        r[i, j] = reward[row]
+        n[i, j] = next_obs[row]
+        g[i, j] = discount[row]
+        t[i, j] = terminal[row]
+    return o, a, r, n, g, t
 
 
 @njit(cache=True)
@@ -211,13 +232,15 @@ class SwarmReplay:
         self.prioritized, self.alpha = prioritized, alpha
         self.beta0, self.beta_steps, self.rerank_fraction = beta0, beta_steps, rerank_fraction
         self.samples_drawn = 0
-        cap = max(2 * self.n_common, 1024)
+        # per agent and local index: 4 + 4 + 4 + 1 bytes (a 100-UAV swarm over 1.9 M common
+        # transitions holds 2.5 GB of them); room for 1024 own transitions before growing
+        cap = self.n_common + 1024
         self.size = np.full(n_agents, self.n_common, np.int64)
-        self.own = np.zeros((n_agents, max(cap - self.n_common, 16)), np.int64)  # local → store
+        self.own = np.zeros((n_agents, cap - self.n_common), INDEX)  # local → store row
         self.prio = np.full((n_agents, cap), np.inf, np.float32)  # |δ|, inf = never replayed
-        self.order = np.zeros((n_agents, cap), np.int64)
+        self.order = np.zeros((n_agents, cap), INDEX)
         self.n_sorted = np.zeros(n_agents, np.int64)
-        self.fresh = np.zeros((n_agents, cap), np.int64)
+        self.fresh = np.zeros((n_agents, cap), INDEX)
         self.n_fresh = np.zeros(n_agents, np.int64)
         self.stale = np.zeros((n_agents, cap), bool)
         self.n_stale = np.zeros(n_agents, np.int64)
@@ -241,7 +264,7 @@ class SwarmReplay:
         cap = self.prio.shape[1]
         if need <= cap:
             return
-        new_cap = max(2 * cap, need)
+        new_cap = max(cap + cap // 4, need)  # the common part may be most of it: grow by 1/4
 
         def widen(a: np.ndarray, fill) -> np.ndarray:
             out = np.full((self.k, new_cap), fill, a.dtype)
@@ -262,7 +285,7 @@ class SwarmReplay:
         self._grow_agents(int((self.size + counts).max()))
         own_need = int((self.size + counts).max()) - self.n_common
         if own_need > self.own.shape[1]:
-            own = np.zeros((self.k, max(2 * self.own.shape[1], own_need)), np.int64)
+            own = np.zeros((self.k, max(2 * self.own.shape[1], own_need)), INDEX)
             own[:, : self.own.shape[1]] = self.own
             self.own = own
         # position of each row among its agent's new rows, in order
@@ -281,7 +304,11 @@ class SwarmReplay:
     # ---------------------------------------------------------------- sample
     @property
     def beta(self) -> float:
-        return self.beta0 + (1.0 - self.beta0) * min(1.0, self.samples_drawn / self.beta_steps)
+        """β of the next batch (annealed linearly from β0 to 1 over ``beta_steps`` batches)."""
+        return self.beta_at(self.samples_drawn)
+
+    def beta_at(self, batches: int) -> float:
+        return self.beta0 + (1.0 - self.beta0) * min(1.0, batches / self.beta_steps)
 
     def probabilities(self, agent: int = 0) -> np.ndarray:
         """P(t) of eq. 10 for each local index of ``agent`` (uniform when not prioritized)."""
@@ -301,25 +328,30 @@ class SwarmReplay:
             [self.fresh[agent, :f][::-1], self.order[agent, : self.n_sorted[agent]]]
         )
 
-    def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
-        """B transitions per agent (stratified over ranks by eq. 10, or uniform)."""
+    def draw(
+        self, batch_size: int, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Which transitions a batch takes, per agent: (local indices, store rows, IS weights),
+        each (K, B); stratified over ranks by eq. 10, or uniform."""
         k, n = self.k, self.size
         if (n == 0).any():
             raise ValueError("cannot sample: an agent's replay buffer is empty")
+        self.samples_drawn += 1
         if self.prioritized:
             u = (np.arange(batch_size) + rng.random((k, batch_size))) / batch_size
-            local, store_idx, weight = _sample_ranks(
+            return _sample_ranks(
                 self._cum, self._guide, n, self.n_fresh, self.fresh, self.order, self.own,
-                self.n_common, u, float(self.alpha), float(self.beta),
+                self.n_common, u, float(self.alpha), float(self.beta_at(self.samples_drawn - 1)),
             )  # fmt: skip
-        else:
-            local = (rng.random((k, batch_size)) * n[:, None]).astype(np.int64)
-            weight = np.ones((k, batch_size), np.float32)
-            rows = np.arange(k)[:, None]
-            own = np.clip(local - self.n_common, 0, None)
-            store_idx = np.where(local < self.n_common, local, self.own[rows, own])
-        self.samples_drawn += 1
-        return Batch(self.store.gather(store_idx), weight, local)
+        local = (rng.random((k, batch_size)) * n[:, None]).astype(np.int64)
+        own = np.clip(local - self.n_common, 0, None)
+        rows = np.where(local < self.n_common, local, self.own[np.arange(k)[:, None], own])
+        return local, rows, np.ones((k, batch_size), np.float32)
+
+    def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
+        """B transitions per agent: ``draw`` and the gathered rows."""
+        local, rows, weight = self.draw(batch_size, rng)
+        return Batch(self.store.gather(rows), weight, local)
 
     def common_rows(self, index: np.ndarray) -> np.ndarray:
         """Store row of each sampled index that is a common transition, else −1."""
@@ -338,8 +370,11 @@ class SwarmReplay:
         _mark_stale(self.prio, self.stale, self.n_stale, np.ascontiguousarray(index, np.int64),
                     np.ascontiguousarray(td_error, np.float64))  # fmt: skip
         due = self.n_stale + self.n_fresh >= np.maximum(self.rerank_fraction * self.size, 1)
-        for a in np.flatnonzero(due):
-            self.rerank(int(a))
+        if due.any():
+            agents = np.flatnonzero(due)
+            _rerank_agents(agents, self.order, self.n_sorted, self.prio, self.stale, self.fresh,
+                           self.n_fresh, self.size)  # fmt: skip
+            self.n_stale[agents] = 0
 
     def rerank(self, agent: int) -> None:
         """Sort ``agent``'s ranks by current priorities (merge of stale/new into the rest)."""
@@ -360,7 +395,15 @@ class SwarmReplay:
         With ``include_common=False`` the shared common transitions are left out (the loader
         already holds them): only the rows appended after them are saved.
         """
-        state = {f"replay.{k}": getattr(self, k).copy() for k in self._STATE}
+        n = int(self.size.max())
+        width = {"own": n - self.n_common, "prio": n, "stale": n,
+                 "order": int(self.n_sorted.max()), "fresh": int(self.n_fresh.max())}  # fmt: skip
+        state = {
+            f"replay.{k}": (
+                getattr(self, k)[:, : width[k]] if k in width else getattr(self, k)
+            ).copy()
+            for k in self._STATE
+        }
         state["replay.meta"] = np.array([self.n_common, self.samples_drawn], np.int64)
         rows = self.store.state_dict()
         if include_common:
@@ -392,7 +435,18 @@ class SwarmReplay:
             setattr(self, k, np.array(state[f"replay.{k}"]))
         self.k = len(self.size)
         self.n_common, self.samples_drawn = (int(v) for v in state["replay.meta"])
-        self._grow_cum(self.prio.shape[1])
+        # the saved arrays are trimmed to what is used (older checkpoints: full width)
+        cap = max(int(self.size.max()) + 1024, self.prio.shape[1])
+
+        def pad(a: np.ndarray, width: int, fill) -> np.ndarray:
+            out = np.full((self.k, width), fill, a.dtype)
+            out[:, : a.shape[1]] = a
+            return out
+
+        self.prio, self.stale = pad(self.prio, cap, np.inf), pad(self.stale, cap, False)
+        self.order, self.fresh = pad(self.order, cap, 0), pad(self.fresh, cap, 0)
+        self.own = pad(self.own, cap - self.n_common, 0)
+        self._grow_cum(cap)
 
 
 class MixedReplay:

@@ -28,7 +28,7 @@ from common.transport import StopFlag, ZenohOptions, zenoh_open
 PRESETS: dict[str, list[str]] = {
     "small": [
         "common.iterations=8000", "common.checkpoint_every=2000", "decentralized.episodes=30",
-        "decentralized.updates_per_episode=20",
+        "decentralized.updates_per_episode=20", "decentralized.checkpoint_every=10",
     ],
     "paper": [],
 }  # fmt: skip

@@ -49,7 +49,7 @@ def run_training(
     scenario: Scenario, config: RunConfig, out: Path, fresh: bool = False,
     on_iteration: Callable[[dict[str, Any]], None] | None = None,
     on_episode: Callable[[dict[str, Any]], None] | None = None,
-    checkpoint_every: int = 10, stop_after: int | None = None,
+    checkpoint_every: int | None = None, stop_after: int | None = None,
 ) -> tuple[DecentralizedStage, EvalFile | None]:  # fmt: skip
     """Both stages (resumable), then the greedy evaluation written to ``out/eval.json``."""
     out.mkdir(parents=True, exist_ok=True)

@@ -39,7 +39,9 @@ def test_resumed_stage_is_bit_identical(tmp_path: Path) -> None:
         straight.agent.critics.parameters(), resumed.agent.critics.parameters(), strict=True
     ):
         assert torch.equal(a, b)
-    np.testing.assert_array_equal(straight.replay.prio, resumed.replay.prio)
+    n = int(straight.replay.size[0])
+    assert int(resumed.replay.size[0]) == n
+    np.testing.assert_array_equal(straight.replay.prio[:, :n], resumed.replay.prio[:, :n])
     la = (tmp_path / "a" / "common.jsonl").read_text().splitlines()
     lb = (tmp_path / "b" / "common.jsonl").read_text().splitlines()
     strip = lambda lines: [{k: v for k, v in json.loads(x).items() if k != "wall_s"} for x in lines]  # noqa: E731

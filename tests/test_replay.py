@@ -80,6 +80,26 @@ def test_new_transitions_go_to_the_top_and_priorities_rerank(rng) -> None:
     np.testing.assert_array_equal(rep.ranked(0), np.argsort(-new_td[0], kind="stable"))
 
 
+def test_due_agents_rerank_together_to_their_exact_order(rng) -> None:
+    """update_priorities re-ranks every due agent at once (in parallel): each ends in exact
+    descending |δ| order, and the sampled batch holds exactly the stored rows it names."""
+    k, n = 6, 300
+    store = TransitionStore(2, 3)
+    store.append(fake(n, rng))
+    rep = SwarmReplay(2, 3, n_agents=k, common=store, rerank_fraction=0.5)
+    rep.add(np.repeat(np.arange(k), 5), fake(5 * k, rng))
+    td = rng.exponential(size=(k, n + 5))
+    rep.update_priorities(np.tile(np.arange(n + 5), (k, 1)), td)  # all due
+    assert (rep.n_stale == 0).all() and (rep.n_fresh == 0).all()
+    for a in range(k):
+        np.testing.assert_array_equal(rep.ranked(a), np.argsort(-td[a], kind="stable"))
+    b = rep.sample(64, rng)
+    own = np.clip(b.index - n, 0, None)
+    rows = np.where(b.index < n, b.index, rep.own[np.arange(k)[:, None], own])
+    for got, want in zip(b.data, store.get(rows), strict=True):
+        np.testing.assert_array_equal(got, want)
+
+
 def test_agents_share_the_common_part_but_not_priorities_or_own_data(rng) -> None:
     store = TransitionStore(2, 3)
     common = fake(10, rng)

@@ -215,7 +215,7 @@ def _trim_log(path: Path, upto: int) -> None:
 def run_decentralized_stage(
     stage: DecentralizedStage, out: Path, fresh: bool = False,
     on_episode: Callable[[dict[str, Any]], None] | None = None,
-    checkpoint_every: int = 10, stop_after: int | None = None,
+    checkpoint_every: int | None = None, stop_after: int | None = None,
     should_stop: Callable[[], bool] | None = None,
 ) -> DecentralizedStage:  # fmt: skip
     """Run (or resume from ``out/decentralized``) the episodes, logging to ``out/train.jsonl``.
@@ -230,6 +230,7 @@ def run_decentralized_stage(
         log.unlink()
     _trim_log(log, stage.episodes)
     total = stage.config.decentralized.episodes
+    every = checkpoint_every or stage.config.decentralized.checkpoint_every
     if stop_after is not None:
         total = min(total, stop_after)
     t0 = time.perf_counter()
@@ -241,7 +242,7 @@ def run_decentralized_stage(
             if on_episode:
                 on_episode(m)
             stopping = should_stop is not None and should_stop()
-            if stage.episodes % checkpoint_every == 0 or stage.episodes == total or stopping:
+            if stage.episodes % every == 0 or stage.episodes == total or stopping:
                 f.flush()
                 stage.save(out / "decentralized")
             if stopping:

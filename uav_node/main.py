@@ -50,8 +50,12 @@ def main(
         typer.Option(min=0, help="Seconds to wait for the server to take the evaluation."),
     ] = 600.0,
     checkpoint_every: Annotated[
-        int, typer.Option(min=1, help="Episodes between local checkpoints.")
-    ] = 10,
+        int | None,
+        typer.Option(
+            min=1,
+            help="Episodes between local checkpoints (default: decentralized.checkpoint_every).",
+        ),
+    ] = None,
     lease_ms: Annotated[
         int, typer.Option(min=500, help="Zenoh lease: how soon a frozen node is declared gone.")
     ] = 10_000,

@@ -87,7 +87,7 @@ class NodeOptions:
     overrides: list[str] | None = None  # applied over the server's config (e.g. episodes)
     status_every_s: float = 1.0
     linger_s: float = 600.0
-    checkpoint_every: int = 10
+    checkpoint_every: int | None = None  # None: the config's decentralized.checkpoint_every
 
 
 @dataclass
