@@ -255,6 +255,13 @@ class CommonStageConfig(StrictModel):
         " own best action at the transition's start vertex; with it the actor's Q term is"
         " divided by its mean |Q| (as in TD3+BC). 0 = the paper's plain DDPG actor.",
     )  # fmt: skip
+    shortcut_hops: int = Field(
+        16, ge=0,
+        description="The graph's best action at a vertex is the longest straight step along its"
+        " greedy graph path (up to this many edges, ≤ Δs_max, collision-free, no value lost:"
+        " ground_server/graph_values.shortcut_actions); 0 = the single best edge (whose length"
+        " is the RRG's, a median of ~0.26 here, whatever the free space allows).",
+    )  # fmt: skip
 
 
 class DecentralizedConfig(StrictModel):

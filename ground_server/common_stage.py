@@ -24,7 +24,12 @@ from common.replay import SwarmReplay
 from common.scenario import Scenario
 from common.types import Guidance
 from ground_server.graph_transitions import edge_transitions
-from ground_server.graph_values import edge_targets, graph_backup, greedy_edges
+from ground_server.graph_values import (
+    edge_targets,
+    graph_backup,
+    greedy_edges,
+    shortcut_actions,
+)
 from ground_server.rrg import RRG, kf_zeta
 
 METRICS_FILE = "common.jsonl"
@@ -155,8 +160,13 @@ class CommonStage:
         )
         best = greedy_edges(self.vertex_values, self.edge_src, self.edge_dst, t.reward[:n],
                             t.discount[:n], t.terminal[:n], self.rrg.n)  # fmt: skip
-        actions = np.full((self.rrg.n, self.scenario.dim + 1), np.nan, np.float32)
-        actions[best >= 0] = t.action[best[best >= 0]]
+        hops = self.config.common.shortcut_hops
+        if hops > 0:
+            actions = shortcut_actions(self.dynamics, self.rrg.vertices, self.vertex_values,
+                                       best, self.edge_dst, hops)  # fmt: skip
+        else:
+            actions = np.full((self.rrg.n, self.scenario.dim + 1), np.nan, np.float32)
+            actions[best >= 0] = t.action[best[best >= 0]]
         self.best_actions = actions
         self._target_src = self.edge_src.copy()
 

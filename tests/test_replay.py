@@ -139,7 +139,12 @@ def test_state_dict_round_trip_is_lossless(rng) -> None:
     again = SwarmReplay(2, 3, n_agents=2, alpha=0.7, rerank_fraction=10.0)  # same settings
     again.load_state_dict(state)
     r1, r2 = np.random.default_rng(5), np.random.default_rng(5)
-    for _ in range(5):
+    assert rep.state_dict()["replay.prio"].shape[1] == 42  # saved trimmed to the used part
+    for step in range(5):
+        if step == 2:  # growing after the load (its arrays were trimmed) continues identically
+            more = fake(1500, rng)
+            rep.add(np.arange(1500) % 2, more)
+            again.add(np.arange(1500) % 2, more)
         b1, b2 = rep.sample(16, r1), again.sample(16, r2)
         for x, y in zip(b1.data, b2.data, strict=True):
             np.testing.assert_array_equal(x, y)
