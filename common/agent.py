@@ -115,13 +115,14 @@ class EnsembleDDPG:
 
     def update(
         self, batch: Batch, targets: np.ndarray | None = None, bc_actions: np.ndarray | None = None,
-        bc_weight: float = 0.0,
+        bc_weight: float = 0.0, train_actor: bool = True,
     ) -> UpdateStats:  # fmt: skip
         """One critic update (and actor + target update every ``actor_delay``) of all K agents.
 
         ``targets`` (K, B), optional: fixed critic targets replacing the bootstrapped ones
         where finite (the graph backup of the common stage). ``bc_actions`` (K, B, d+1),
         optional: actions the actor is pulled towards (weight ``bc_weight``) where finite.
+        ``train_actor=False``: critic only (actor and target networks left as they are).
         """
         cfg = self.config
         d = batch.data
@@ -155,7 +156,7 @@ class EnsembleDDPG:
 
         actor_loss = torch.full((self.k,), float("nan"))
         self.updates += 1
-        if self.updates % cfg.actor_delay == 0:
+        if train_actor and self.updates % cfg.actor_delay == 0:
             self._freeze_critics(True)  # the actor loss needs dQ/da only, not the critic's grads
             pre = self.actor.preactivation(obs)
             pi = torch.tanh(pre)

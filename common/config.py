@@ -296,6 +296,11 @@ class DecentralizedConfig(StrictModel):
         " (common/graph_lookahead.py). Bootstrapped short steps carry the critic's over-estimate"
         " back with discount → 1: the step length collapsed to Δs_min here.",
     )  # fmt: skip
+    actor_warmup_episodes: int = Field(
+        0, ge=0,
+        description="Episodes whose updates train the critics only (the copied actor waits for"
+        " the critic to fit the UAV's own transitions). 0 = the paper's joint updates.",
+    )  # fmt: skip
     own_bc: bool = Field(
         False,
         description="Beyond the paper: the behaviour term (weight common.graph_bc) also on own"

@@ -140,7 +140,7 @@ GUIDE_CELLS = 1 << 16
 
 
 @njit(cache=True, parallel=True)
-def _sample_ranks(cum, guide, size, n_fresh, fresh, order, own, n_common, u, alpha, beta):
+def _sample_ranks(cum, log_rank, guide, size, n_fresh, fresh, order, own, n_common, u, alpha, beta):
     """Stratified eq. 10 sampling for all agents: (local indices, store rows, IS weights) (K, B).
 
     The rank of a draw t ∈ (0, C[n]] is the r with C[r] < t ≤ C[r+1]; ``guide`` (the first
@@ -173,7 +173,7 @@ def _sample_ranks(cum, guide, size, n_fresh, fresh, order, own, n_common, u, alp
             i = fresh[k, f - 1 - r] if r < f else order[k, r - f]
             local[k, j] = i
             rows[k, j] = i if i < n_common else own[k, i - n_common]
-            weight[k, j] = ((r + 1) / n) ** ab
+            weight[k, j] = np.exp(ab * (log_rank[r] - log_rank[n - 1]))  # ((r + 1)/n)^(αβ)
     return local, rows, weight
 
 
@@ -248,6 +248,7 @@ class SwarmReplay:
         self.fresh[:, : self.n_common] = np.arange(self.n_common)[::-1]
         self.n_fresh[:] = self.n_common
         self._cum = np.zeros(1)
+        self._log_rank = np.zeros(1)
         self._guide = np.zeros(2, np.int64)
         self._grow_cum(cap)
 
@@ -257,6 +258,7 @@ class SwarmReplay:
         if len(self._cum) <= n:
             ranks = np.arange(1, 2 * n + 2, dtype=np.float64)
             self._cum = np.concatenate([[0.0], np.cumsum(ranks**-self.alpha)])
+            self._log_rank = np.log(ranks)  # log(r + 1) at index r: IS weights without pow
             marks = np.linspace(0.0, self._cum[-1], GUIDE_CELLS + 1)
             self._guide = np.searchsorted(self._cum, marks, side="left").astype(np.int64)
 
@@ -340,7 +342,7 @@ class SwarmReplay:
         if self.prioritized:
             u = (np.arange(batch_size) + rng.random((k, batch_size))) / batch_size
             return _sample_ranks(
-                self._cum, self._guide, n, self.n_fresh, self.fresh, self.order, self.own,
+                self._cum, self._log_rank, self._guide, n, self.n_fresh, self.fresh, self.order, self.own,
                 self.n_common, u, float(self.alpha), float(self.beta_at(self.samples_drawn - 1)),
             )  # fmt: skip
         local = (rng.random((k, batch_size)) * n[:, None]).astype(np.int64)

@@ -87,3 +87,27 @@ def test_decentralized_graph_guidance_fixes_common_targets(tmp_path: Path) -> No
     plain = DecentralizedStage(sc, off, stage.agent.replicate(2), sc.start_points[:, None, :], store,
                                guidance=const)  # fmt: skip
     assert plain.guidance is None  # decentralized.graph_guidance=false switches it off
+
+
+def test_actor_warmup_trains_the_critic_only(tmp_path: Path) -> None:
+    """decentralized.actor_warmup_episodes: the copied actor is left as it is for that many
+    episodes while the critic trains; afterwards both train."""
+    sc = default_2d(2)
+    cfg = small_config("decentralized.warmup_transitions=1", "decentralized.updates_per_episode=3",
+                       "decentralized.actor_warmup_episodes=2")  # fmt: skip
+    common = run_common_stage(sc, cfg, tmp_path)
+    agent = common.agent.replicate(2)
+    dec = DecentralizedStage(sc, cfg, agent, sc.start_points[:, None, :], common.replay.store,
+                             seed=1, guidance=common.guidance())  # fmt: skip
+    actor0 = [p.detach().clone() for p in agent.actor.parameters()]
+    critic0 = [p.detach().clone() for p in agent.critics.parameters()]
+    for _ in range(2):
+        dec.episode()
+    assert all(torch.equal(a, b) for a, b in zip(actor0, agent.actor.parameters(), strict=True))
+    assert not all(
+        torch.equal(a, b) for a, b in zip(critic0, agent.critics.parameters(), strict=True)
+    )
+    dec.episode()
+    assert not all(
+        torch.equal(a, b) for a, b in zip(actor0, agent.actor.parameters(), strict=True)
+    )

@@ -105,7 +105,8 @@ class DecentralizedStage:
         if self.replay.size.min() >= dc.warmup_transitions:
             for _ in range(dc.updates_per_episode):
                 batch = self.replay.sample(self.config.agent.batch_size, self.rng)
-                st = self.agent.update(batch, *self._guide(batch))
+                warm = self.episodes < dc.actor_warmup_episodes
+                st = self.agent.update(batch, *self._guide(batch), train_actor=not warm)
                 self.replay.update_priorities(batch.index, st.td_error)
                 losses.append(st.critic_loss)
                 self.updates += 1
