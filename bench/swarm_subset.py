@@ -41,7 +41,7 @@ def main() -> None:
     common = run_common_stage(scenario, common_cfg, args.run / "common")
     ids = np.arange(0, len(scenario.starts), args.every)
     guidance = common.guidance() if config.decentralized.graph_guidance else None
-    swarm = common.agent.replicate(len(ids), seed=config.seed, config=config.agent)
+    swarm = common.agent.replicate(len(ids), seed=config.seed, config=config.swarm_agent())
     starts = scenario.start_points[ids, None, :]
     stage = DecentralizedStage(scenario, config, swarm, starts, common=common.replay.store,
                                seed=config.seed + 1, guidance=guidance)  # fmt: skip

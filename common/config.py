@@ -256,11 +256,12 @@ class CommonStageConfig(StrictModel):
         " divided by its mean |Q| (as in TD3+BC). 0 = the paper's plain DDPG actor.",
     )  # fmt: skip
     shortcut_hops: int = Field(
-        16, ge=0,
-        description="The graph's best action at a vertex is the longest straight step along its"
-        " greedy graph path (up to this many edges, ≤ Δs_max, collision-free, no value lost:"
-        " ground_server/graph_values.shortcut_actions); 0 = the single best edge (whose length"
-        " is the RRG's, a median of ~0.26 here, whatever the free space allows).",
+        0, ge=0,
+        description="> 0: the graph's best action at a vertex is the longest straight step along"
+        " its greedy graph path (up to this many edges, ≤ Δs_max, collision-free, no value lost:"
+        " ground_server/graph_values.shortcut_actions); 0 = the single best edge (median length"
+        " ~0.24 here). With 16 the common agent chose steps of 1.2 and collided from 97 of 100"
+        " starts (0.51 with single edges): off by default.",
     )  # fmt: skip
 
 
@@ -296,6 +297,12 @@ class DecentralizedConfig(StrictModel):
         " (common/graph_lookahead.py). Bootstrapped short steps carry the critic's over-estimate"
         " back with discount → 1: the step length collapsed to Δs_min here.",
     )  # fmt: skip
+    length_bonus: float | None = Field(
+        0.3, ge=0,
+        description="agent.length_bonus of the UAVs' agents in this stage (None = the common"
+        " agent's). 0.1 let the greedy steps of the swarm shrink to ~0.06 (out of steps at"
+        " episode 100) on a third of the default map's starts.",
+    )  # fmt: skip
     actor_warmup_episodes: int = Field(
         0, ge=0,
         description="Episodes whose updates train the critics only (the copied actor waits for"
@@ -321,3 +328,10 @@ class RunConfig(StrictModel):
     replay: ReplayConfig = Field(default_factory=ReplayConfig)
     common: CommonStageConfig = Field(default_factory=CommonStageConfig)
     decentralized: DecentralizedConfig = Field(default_factory=DecentralizedConfig)
+
+    def swarm_agent(self) -> AgentConfig:
+        """The agent config of the UAVs' copies (Agent_j ← Agent_com, with this stage's bonus)."""
+        bonus = self.decentralized.length_bonus
+        return (
+            self.agent if bonus is None else self.agent.model_copy(update={"length_bonus": bonus})
+        )

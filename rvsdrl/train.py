@@ -39,7 +39,7 @@ def build_swarm(
             None,
             None,
         )
-    swarm = agent.replicate(n, seed=config.seed)
+    swarm = agent.replicate(n, seed=config.seed, config=config.swarm_agent())
     starts = scenario.start_points[:, None, :]
     return DecentralizedStage(scenario, config, swarm, starts, common=store, seed=config.seed + 1,
                               guidance=guidance)  # fmt: skip

@@ -108,6 +108,17 @@ def test_actor_warmup_trains_the_critic_only(tmp_path: Path) -> None:
         torch.equal(a, b) for a, b in zip(critic0, agent.critics.parameters(), strict=True)
     )
     dec.episode()
-    assert not all(
-        torch.equal(a, b) for a, b in zip(actor0, agent.actor.parameters(), strict=True)
-    )
+    assert not all(torch.equal(a, b) for a, b in zip(actor0, agent.actor.parameters(), strict=True))
+
+
+def test_decentralized_length_bonus_reaches_the_swarm_only(tmp_path: Path) -> None:
+    from rvsdrl.train import build_swarm
+
+    sc = default_2d(2)
+    cfg = small_config("agent.length_bonus=0.1", "decentralized.length_bonus=0.7")
+    stage = build_swarm(sc, cfg, tmp_path)
+    assert stage.agent.config.length_bonus == 0.7
+    common = run_common_stage(sc, cfg, tmp_path / "common")
+    assert common.agent.config.length_bonus == 0.1
+    same = small_config("agent.length_bonus=0.2", "decentralized.length_bonus=none")
+    assert same.swarm_agent().length_bonus == 0.2

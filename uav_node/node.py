@@ -218,7 +218,7 @@ class UavNode:
         store = (
             f.store if f.config.common.enabled and f.store is not None and f.store.size else None
         )
-        swarm = common.replicate(len(ids), seed=f.config.seed)
+        swarm = common.replicate(len(ids), seed=f.config.seed, config=f.config.swarm_agent())
         return DecentralizedStage(f.scenario, f.config, swarm, starts, store,
                                   seed=stage_seed(f.config, ids), guidance=f.guidance)  # fmt: skip
 
