@@ -76,7 +76,7 @@ def online(sc, cfg: RunConfig, agent, common, minutes: float, seed: int, guidanc
 
 def scratch_run(sc, cfg: RunConfig, minutes: float, report: dict) -> None:
     """The same online training from random weights, with no RRG stage."""
-    scratch = EnsembleDDPG(1, sc.dim, sc.dim + 1, cfg.agent, seed=cfg.seed + 7)
+    scratch = EnsembleDDPG(1, sc.dim, sc.dim + 1, cfg.swarm_agent(), seed=cfg.seed + 7)
     report["online_from_scratch"] = online(sc, cfg, scratch, None, minutes, 2)
     print(json.dumps({"online_from_scratch": report["online_from_scratch"]}, indent=1), flush=True)
 
@@ -124,12 +124,11 @@ def main() -> None:
     }
     print(json.dumps(report, indent=1), flush=True)
     guidance = stage.guidance() if cfg.decentralized.graph_guidance else None
-    report["online_after_rrg"] = online(
-        sc, cfg, stage.agent, stage.replay.store, args.minutes, 1, guidance
-    )
+    uav = stage.agent.replicate(1, seed=cfg.seed, config=cfg.swarm_agent())  # Agent_j ← Agent_com
+    report["online_after_rrg"] = online(sc, cfg, uav, stage.replay.store, args.minutes, 1, guidance)
     print(json.dumps({"online_after_rrg": report["online_after_rrg"]}, indent=1), flush=True)
     if not args.skip_scratch:
-        scratch = EnsembleDDPG(1, sc.dim, sc.dim + 1, cfg.agent, seed=cfg.seed + 7)
+        scratch = EnsembleDDPG(1, sc.dim, sc.dim + 1, cfg.swarm_agent(), seed=cfg.seed + 7)
         report["online_from_scratch"] = online(sc, cfg, scratch, None, args.minutes, 2)
         print(
             json.dumps({"online_from_scratch": report["online_from_scratch"]}, indent=1), flush=True
