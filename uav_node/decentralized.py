@@ -27,6 +27,23 @@ from common.scenario import Scenario
 from common.types import Guidance, Outcome, Transitions
 
 
+class _Column:
+    """An append-only float32 column: appended every step, read (concatenated) per batch."""
+
+    def __init__(self, width: tuple[int, ...], values: np.ndarray | None = None) -> None:
+        self.width = width
+        self._parts = [np.zeros((0, *width), np.float32) if values is None else values]
+
+    def append(self, rows: np.ndarray) -> None:
+        self._parts.append(np.asarray(rows, np.float32))
+
+    @property
+    def values(self) -> np.ndarray:
+        if len(self._parts) > 1:
+            self._parts = [np.concatenate(self._parts)]
+        return self._parts[0]
+
+
 class DecentralizedStage:
     """K agents, their shared-common replay, and one episode + updates per ``episode()``."""
 
@@ -66,8 +83,8 @@ class DecentralizedStage:
             if dc.own_targets == "graph" and self.guidance is not None
             else None
         )  # fmt: skip
-        self.own_value = np.zeros(0, np.float32)  # V_G(s') of each own transition, add order
-        self.own_action = np.zeros((0, d + 1), np.float32)  # the graph's best action at s
+        self._own_value = _Column(())  # V_G(s') of each own transition, in add order
+        self._own_action = _Column((d + 1,))  # the graph's best action at s (own_bc)
         self.rng = np.random.default_rng(seed)
         self.episodes = 0
         self.updates = 0
@@ -89,10 +106,10 @@ class DecentralizedStage:
             v = np.full(len(t.reward), np.nan, np.float32)
             go_on = ~t.terminal
             v[go_on] = self.lookahead(res.next_state[a][go_on])[0]
-            self.own_value = np.concatenate([self.own_value, v])
+            self._own_value.append(v)
             if self.config.decentralized.own_bc:
                 _, act_g = self.lookahead(world_states(self.scenario, obs[a]))
-                self.own_action = np.concatenate([self.own_action, act_g])
+                self._own_action.append(act_g)
         self.env_steps += int(a.sum())
 
     def episode(self) -> dict[str, Any]:
@@ -131,13 +148,13 @@ class DecentralizedStage:
             pos = self.replay.own_rows(batch.index)
             mine = pos >= 0
             safe = np.where(mine, pos, 0)
-            v = np.where(mine, self.own_value[safe], np.nan)
+            v = np.where(mine, self._own_value.values[safe], np.nan)
             d = batch.data
             own_y = np.where(d.terminal, d.reward, d.reward + d.discount * v)
             own_y = np.where(mine, own_y, np.nan).astype(np.float32)
             target = own_y if target is None else np.where(mine, own_y, target)
             if self.config.decentralized.own_bc:
-                action = np.where(mine[..., None], self.own_action[safe], action)
+                action = np.where(mine[..., None], self._own_action.values[safe], action)
         return target, action, cs.graph_bc
 
     # ------------------------------------------------------------ persistence
@@ -149,8 +166,9 @@ class DecentralizedStage:
     def save(self, folder: Path) -> None:
         """Checkpoint agents, own transitions, priorities and RNG (not the shared common rows)."""
         state: dict[str, Any] = {
-            "agent": self.agent.state_dict(), "own_value": torch.from_numpy(self.own_value),
-            "own_action": torch.from_numpy(self.own_action),
+            "agent": self.agent.state_dict(),
+            "own_value": torch.from_numpy(self._own_value.values),
+            "own_action": torch.from_numpy(self._own_action.values),
         }  # fmt: skip
         for name, rep in self._replays().items():
             state |= {f"{name}.{k}": v for k, v in rep.state_dict(include_common=False).items()}
@@ -171,8 +189,8 @@ class DecentralizedStage:
             )
         self.agent.load_state_dict(state["agent"])
         if "own_value" in state:
-            self.own_value = state["own_value"].numpy().copy()
-            self.own_action = state["own_action"].numpy().copy()
+            self._own_value = _Column((), state["own_value"].numpy().copy())
+            self._own_action = _Column(self._own_action.width, state["own_action"].numpy().copy())
         for name, rep in self._replays().items():
             part = {
                 k.removeprefix(f"{name}."): v.numpy()
