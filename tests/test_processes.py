@@ -51,7 +51,9 @@ def test_nodes_before_server_then_all_finish(swarm: Swarm) -> None:
     assert sorted(p.name for p in (out / "final").iterdir()) == ["n0", "n1", "n2"]
 
 
-LONG = [*TINY, "decentralized.episodes=400", "decentralized.updates_per_episode=4"]
+# long enough that a restarted node is still training when the monitor looks (an episode of
+# TINY takes milliseconds: 400 could all be done before the snapshot)
+LONG = [*TINY, "decentralized.episodes=1500", "decentralized.updates_per_episode=4"]
 
 
 def test_killed_node_resumes_from_its_checkpoint(swarm: Swarm) -> None:
@@ -83,7 +85,7 @@ def test_killed_node_resumes_from_its_checkpoint(swarm: Swarm) -> None:
     after = eps[before:]
     assert eps.count(1) == 1  # never started over
     assert after[0] > 1 and after[0] <= eps[before - 1] + 1
-    assert eps[-1] == 400
+    assert eps[-1] == 1500
     assert [u.id for u in read_eval_file(out / "eval.json").uavs] == [0, 1, 2]
 
 

@@ -120,7 +120,7 @@ def test_file_errors_name_the_file(tmp_path: Path) -> None:
 def test_builtin_scenarios_follow_the_paper_setting(name: str) -> None:
     sc = load_scenario(name)
     assert len(sc.obstacles) == 11 and len(sc.starts) == 100
-    assert sc.dim == (2 if name.endswith("2d") else 3)
+    assert sc.dim == (2 if "-2d" in name else 3)
     # a 2-unit step is coarse against the passages: most obstacle pairs are closer than 2 units
     c, r = sc.obstacle_centers, sc.obstacle_radii
     gaps = np.linalg.norm(c[:, None] - c[None], axis=-1) - r[:, None] - r[None]
