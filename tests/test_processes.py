@@ -93,10 +93,14 @@ def test_nodes_survive_a_server_kill_and_rejoin(swarm: Swarm) -> None:
     server = swarm.server(LONG)
     nodes = [swarm.node("0", "na"), swarm.node("1-2", "nb")]
     out = swarm.tmp / "server"
-    wait_until(lambda: len(metric_lines(out)) >= 4, 120, "first metrics at the server")
+    logs = [swarm.tmp / n / "train.jsonl" for n in ("na", "nb")]
+    wait_until(
+        lambda: all(len(episodes_of(out, n)) >= 2 for n in ("na", "nb"))
+        and all(p.exists() for p in logs),
+        120, "first metrics of both nodes at the server",
+    )  # fmt: skip
     server.signal(signal.SIGKILL)
     server.wait(10)
-    logs = [swarm.tmp / n / "train.jsonl" for n in ("na", "nb")]
     counts = [len(p.read_text().splitlines()) for p in logs]
     wait_until(
         lambda: all(len(p.read_text().splitlines()) > c + 3 for p, c in zip(logs, counts, strict=True)),
