@@ -107,7 +107,20 @@ class EnsembleDDPG:
     def value(self, obs: np.ndarray) -> np.ndarray:
         """V(s) = Q(s, μ(s)) for observations (K, M, d) → (K, M)."""
         x = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
-        return self.critics[0](torch.cat([x, self.actor(x)], -1)).squeeze(-1).cpu().numpy()
+        return self.critics[0](self.critic_input(x, self.actor(x))).squeeze(-1).cpu().numpy()
+
+    def critic_input(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        """What the critic sees of (s, a): ``[s, a]``, or with ``critic_input = displacement``
+        ``[s, a_0, ℓ·u]``, ``ℓ = (a_0 + 1)/2`` the step length's share of its range and ``u`` the
+        unit direction, so that every direction of a step of length → 0 is the same input: the
+        SCMDP's ``Q(s, ℓ → 0, u) → V(s)`` for all ``u`` holds by continuity, and the actor
+        cannot exploit the critic's errors over directions of vanishing steps."""
+        if self.config.critic_input == "action":
+            return torch.cat([obs, act], -1)
+        length = (act[..., :1] + 1.0) * 0.5
+        u = act[..., 1:]
+        u = u * torch.rsqrt((u * u).sum(-1, keepdim=True) + 1e-12)
+        return torch.cat([obs, act[..., :1], length * u], -1)
 
     # -------------------------------------------------------------- learning
     def _tensor(self, a: np.ndarray) -> torch.Tensor:
@@ -138,7 +151,7 @@ class EnsembleDDPG:
                     -cfg.target_noise_clip, cfg.target_noise_clip
                 )
                 next_act = (next_act + noise).clamp(-1.0, 1.0)
-            nxt_in = torch.cat([nxt, next_act], -1)
+            nxt_in = self.critic_input(nxt, next_act)
             q_next = self.critic_targets[0](nxt_in).squeeze(-1)
             for c in self.critic_targets[1:]:
                 q_next = torch.minimum(q_next, c(nxt_in).squeeze(-1))
@@ -146,7 +159,7 @@ class EnsembleDDPG:
             if targets is not None:
                 fixed = self._tensor(targets)
                 y = torch.where(torch.isfinite(fixed), fixed, y)
-        sa = torch.cat([obs, act], -1)
+        sa = self.critic_input(obs, act)
         qs = [c(sa).squeeze(-1) for c in self.critics]
         td = y - qs[0]
         per_agent = sum((weight * (q - y) ** 2).mean(1) for q in qs)
@@ -160,7 +173,7 @@ class EnsembleDDPG:
             self._freeze_critics(True)  # the actor loss needs dQ/da only, not the critic's grads
             pre = self.actor.preactivation(obs)
             pi = torch.tanh(pre)
-            q_pi = self.critics[0](torch.cat([obs, pi], -1)).squeeze(-1)
+            q_pi = self.critics[0](self.critic_input(obs, pi)).squeeze(-1)
             graph_bc = bc_actions is not None and bc_weight > 0
             if cfg.bc_weight > 0 or graph_bc:  # TD3+BC: Q term normalised by its mean |Q|
                 scale = q_pi.abs().mean(1, keepdim=True).detach().clamp_min(1e-6)

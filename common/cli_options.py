@@ -9,19 +9,18 @@ import typer
 from rich.console import Console
 
 from common.config import ConfigError, RunConfig, build_config
+from common.default_scenarios import BUILTIN_SCENARIOS
 from common.scenario import Scenario, ScenarioError, load_scenario
 
 console = Console()
 err_console = Console(stderr=True)
 
+_BUILTINS = ", ".join(BUILTIN_SCENARIOS)
 ScenarioArg = Annotated[
-    str, typer.Argument(help="Scenario JSON/TOML file, or a built-in name: default-2d, default-3d.")
+    str, typer.Argument(help=f"Scenario JSON/TOML file, or a built-in name: {_BUILTINS}.")
 ]
 ScenarioOpt = Annotated[
-    str,
-    typer.Option(
-        "--scenario", "-s", help="Scenario file or built-in name (default-2d, default-3d)."
-    ),
+    str, typer.Option("--scenario", "-s", help=f"Scenario file or built-in name ({_BUILTINS}).")
 ]
 ConfigOpt = Annotated[
     Path | None,

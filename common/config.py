@@ -207,6 +207,12 @@ class AgentConfig(StrictModel):
     noise_std_length: float | None = Field(
         None, ge=0, description="Exploration noise of the step-length output; None = noise_std."
     )
+    critic_input: str = Field(
+        "action", pattern="^(action|displacement)$",
+        description="What the critic sees of an action: 'action' = the actor's output a;"
+        " 'displacement' (variable steps only) = [a_0, ℓ·u], the step's length share times its"
+        " unit direction, so that all directions of a vanishing step look alike to the critic.",
+    )  # fmt: skip
     device: str = Field("cpu", description="torch device: cpu or cuda.")
 
 
@@ -328,6 +334,15 @@ class RunConfig(StrictModel):
     replay: ReplayConfig = Field(default_factory=ReplayConfig)
     common: CommonStageConfig = Field(default_factory=CommonStageConfig)
     decentralized: DecentralizedConfig = Field(default_factory=DecentralizedConfig)
+
+    @model_validator(mode="after")
+    def _check(self) -> RunConfig:
+        if self.agent.critic_input == "displacement" and self.env.step_mode is StepMode.FIXED:
+            raise ValueError(
+                "agent.critic_input = 'displacement' needs env.step_mode = 'variable' (a fixed"
+                " step ignores the length output): use agent.critic_input = 'action'"
+            )
+        return self
 
     def swarm_agent(self) -> AgentConfig:
         """The agent config of the UAVs' copies (Agent_j ← Agent_com, with this stage's bonus)."""

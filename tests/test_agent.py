@@ -33,8 +33,9 @@ def take(batch: Batch, j: int) -> Batch:
     [
         AgentConfig(hidden=[32, 32]),
         AgentConfig(hidden=[16, 16], twin_critic=True, actor_delay=2, bc_weight=0.5),
+        AgentConfig(hidden=[16, 16], critic_input="displacement"),
     ],
-    ids=["ddpg", "td3-bc"],
+    ids=["ddpg", "td3-bc", "displacement"],
 )
 def test_ensemble_equals_separate_agents(cfg: AgentConfig, rng) -> None:
     k = 4
@@ -100,3 +101,27 @@ def test_replicate_copies_the_common_agent(rng) -> None:
     np.testing.assert_allclose(a, np.repeat(a0, 5, axis=0), rtol=1e-6)
     assert a.shape == (5, 7, 4)
     assert np.all(np.abs(a) <= 1)
+
+
+def test_displacement_critic_sees_all_directions_of_a_vanishing_step_alike(rng) -> None:
+    """critic_input = displacement: Q(s, ℓ → 0, u) is the same for every direction u (the
+    SCMDP's limit), Q still depends on u for longer steps, and the actor gets dQ/du from it."""
+    agent = EnsembleDDPG(2, 3, 4, AgentConfig(hidden=[16, 16], critic_input="displacement"))
+    s = torch.as_tensor(rng.uniform(-1, 1, (2, 1, 3)), dtype=torch.float32).expand(2, 50, 3)
+    u = torch.as_tensor(rng.normal(size=(2, 50, 3)), dtype=torch.float32)
+
+    def q(first: float, dirs: torch.Tensor) -> torch.Tensor:
+        a = torch.cat([torch.full((2, 50, 1), first), dirs], -1)
+        return agent.critics[0](agent.critic_input(s, a)).squeeze(-1)
+
+    with torch.no_grad():
+        shortest = q(-1.0, u)  # ℓ share 0: the step of length Δs_min
+        assert torch.allclose(shortest, shortest[:, :1].expand(2, 50), atol=1e-6)
+        assert torch.allclose(q(-1.0, 3.0 * u), shortest, atol=1e-6)  # only u's direction counts
+        assert (q(1.0, u).std(1) > 1e-3).all()
+        plain = EnsembleDDPG(2, 3, 4, AgentConfig(hidden=[16, 16]))
+        a = torch.cat([torch.full((2, 50, 1), -1.0), u], -1)
+        assert (plain.critics[0](plain.critic_input(s, a)).std(1) > 1e-3).all()
+    u.requires_grad_(True)
+    q(0.0, u).sum().backward()
+    assert u.grad is not None and u.grad.abs().sum() > 0
