@@ -93,36 +93,66 @@ class TransitionStore:
 
 
 @njit(cache=True)
+def _argsort_desc(values):
+    """Stable argsort of non-negative float32 values, largest first (LSD radix on their bits:
+    for x ≥ 0, inf included, the IEEE bit patterns order as the numbers do); O(n)."""
+    n = values.shape[0]
+    key = np.empty(n, np.uint32)
+    bits = values.view(np.uint32)
+    for j in range(n):
+        key[j] = np.uint32(0xFFFFFFFF) - bits[j]
+    idx = np.arange(n)
+    tmp = np.empty(n, np.int64)
+    count = np.empty(257, np.int64)
+    for shift in range(0, 32, 8):
+        count[:] = 0
+        for j in range(n):
+            count[((key[idx[j]] >> shift) & 255) + 1] += 1
+        for b in range(256):
+            count[b + 1] += count[b]
+        for j in range(n):
+            i = idx[j]
+            d = (key[i] >> shift) & 255
+            tmp[count[d]] = i
+            count[d] += 1
+        idx, tmp = tmp, idx
+    return idx
+
+
+@njit(cache=True)
 def _rerank(order, n_sorted, prio, stale, fresh, n_fresh, size):
     """Merge stale and new transitions into the sorted order (descending priority)."""
-    keep = np.empty(n_sorted, np.int64)
-    nk = 0
+    keep = np.empty(n_sorted, order.dtype)
+    keep_p = np.empty(n_sorted, prio.dtype)  # their priorities, contiguous for the merge
+    moved = np.empty(size, order.dtype)
+    nk = nm = 0
     for j in range(n_sorted):
-        if not stale[order[j]]:
-            keep[nk] = order[j]
-            nk += 1
-    moved = np.empty(size - nk, np.int64)
-    nm = 0
-    for j in range(n_sorted):
-        if stale[order[j]]:
-            moved[nm] = order[j]
+        o = order[j]
+        if stale[o]:
+            moved[nm] = o
             nm += 1
+        else:
+            keep[nk] = o
+            keep_p[nk] = prio[o]
+            nk += 1
     for j in range(n_fresh - 1, -1, -1):  # most recent first among equal (top) priorities
         moved[nm] = fresh[j]
         nm += 1
-    moved = moved[:nm]
-    moved = moved[np.argsort(-prio[moved], kind="mergesort")]
+    moved_p = np.empty(nm, prio.dtype)
+    for j in range(nm):
+        moved_p[j] = prio[moved[j]]
+    perm = _argsort_desc(moved_p)
     a = b = out = 0
     while a < nk or b < nm:
-        if b >= nm or (a < nk and prio[keep[a]] >= prio[moved[b]]):
+        if b >= nm or (a < nk and keep_p[a] >= moved_p[perm[b]]):
             order[out] = keep[a]
             a += 1
         else:
-            order[out] = moved[b]
+            order[out] = moved[perm[b]]
             b += 1
         out += 1
-    for j in range(size):
-        stale[j] = False
+    for j in range(nm):
+        stale[moved[j]] = False
     return out
 
 
@@ -146,7 +176,9 @@ def _sample_ranks(cum, log_rank, guide, size, n_fresh, fresh, order, own, n_comm
     The rank of a draw t ∈ (0, C[n]] is the r with C[r] < t ≤ C[r+1]; ``guide`` (the first
     index of each of GUIDE_CELLS equal-mass cells of the whole table) narrows the binary search
     to a few entries, whatever the buffer size. P(rank r) ∝ r^-α, so the IS weight
-    (N·P)^-β / max (N·P)^-β is (r/N)^(αβ). Agents run in parallel.
+    (N·P)^-β / max (N·P)^-β is (r/N)^(αβ). Agents run in parallel. The ranks of an agent's
+    batch are all found before its ``order`` is read: those reads (random, mostly cache misses
+    in a large buffer) are then independent of each other and overlap in the memory system.
     """
     k_agents, batch = u.shape
     local = np.empty((k_agents, batch), np.int64)
@@ -159,6 +191,8 @@ def _sample_ranks(cum, log_rank, guide, size, n_fresh, fresh, order, own, n_comm
         n = size[k]
         total = cum[n]
         f = n_fresh[k]
+        log_n = log_rank[n - 1]
+        ranks = np.empty(batch, np.int64)
         for j in range(batch):
             t = u[k, j] * total
             c = min(int(t * scale), cells - 1)
@@ -170,10 +204,16 @@ def _sample_ranks(cum, log_rank, guide, size, n_fresh, fresh, order, own, n_comm
                 else:
                     hi = mid
             r = min(max(lo - 1, 0), n - 1)
-            i = fresh[k, f - 1 - r] if r < f else order[k, r - f]
-            local[k, j] = i
+            ranks[j] = r
+            weight[k, j] = np.exp(ab * (log_rank[r] - log_n))  # ((r + 1)/n)^(αβ)
+        ok = order[k]
+        fk = fresh[k]
+        for j in range(batch):
+            r = ranks[j]
+            local[k, j] = fk[f - 1 - r] if r < f else ok[r - f]
+        for j in range(batch):
+            i = local[k, j]
             rows[k, j] = i if i < n_common else own[k, i - n_common]
-            weight[k, j] = np.exp(ab * (log_rank[r] - log_rank[n - 1]))  # ((r + 1)/n)^(αβ)
     return local, rows, weight
 
 
