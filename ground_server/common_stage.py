@@ -220,7 +220,12 @@ class CommonStage:
 
 
 def _common_part(config: dict[str, Any]) -> dict[str, Any]:
-    """The config fields a common-stage checkpoint depends on (not the later stage's)."""
+    """The config fields a common-stage checkpoint depends on (not the later stage's); fields
+    a checkpoint's config lacks (added to the code after it was made) take their defaults."""
+    try:
+        config = RunConfig.model_validate(config).model_dump(mode="json")
+    except ValueError:
+        pass  # not a valid config of this version: compared as it is
     return {k: v for k, v in config.items() if k != "decentralized"}
 
 

@@ -88,3 +88,17 @@ def test_graph_backup_targets_are_the_graph_values(tmp_path: Path) -> None:
     reached = v > -1e8
     np.testing.assert_allclose(best[reached], v[reached], rtol=1e-5, atol=1e-4)
     assert v[reached].max() > 50  # paths into the goal earn C_goal
+
+
+def test_checkpoint_from_before_a_new_config_field_still_resumes(tmp_path: Path) -> None:
+    """A field the checkpoint's config lacks (added to the code later) counts as its default;
+    a field set away from its default still refuses the checkpoint."""
+    sc = default_2d(10)
+    run_common_stage(sc, small_config(), tmp_path, stop_after=40)
+    meta_file = tmp_path / "checkpoint.json"
+    meta = json.loads(meta_file.read_text())
+    del meta["config"]["agent"]["critic_input"]
+    meta_file.write_text(json.dumps(meta))
+    assert run_common_stage(sc, small_config(), tmp_path, stop_after=80).iteration == 80
+    with pytest.raises(CheckpointMismatch, match="critic_input"):
+        run_common_stage(sc, small_config("agent.critic_input=displacement"), tmp_path)
