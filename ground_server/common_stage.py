@@ -8,6 +8,7 @@ bit-identically to one that was never interrupted.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from collections.abc import Callable
@@ -222,10 +223,8 @@ class CommonStage:
 def _common_part(config: dict[str, Any]) -> dict[str, Any]:
     """The config fields a common-stage checkpoint depends on (not the later stage's); fields
     a checkpoint's config lacks (added to the code after it was made) take their defaults."""
-    try:
+    with contextlib.suppress(ValueError):  # not a valid config of this version: kept as it is
         config = RunConfig.model_validate(config).model_dump(mode="json")
-    except ValueError:
-        pass  # not a valid config of this version: compared as it is
     return {k: v for k, v in config.items() if k != "decentralized"}
 
 
