@@ -309,6 +309,12 @@ class DecentralizedConfig(StrictModel):
         " agent's). 0.1 let the greedy steps of the swarm shrink to ~0.06 (out of steps at"
         " episode 100) on a third of the default map's starts.",
     )  # fmt: skip
+    action_reg: float | None = Field(
+        0.02, ge=0,
+        description="agent.action_reg of the UAVs' agents in this stage (None = the common"
+        " agent's): keeps the step-length output out of tanh saturation at Δs_min, where neither"
+        " the critic nor the length bonus can move it (UAVs stuck with steps of 0.01 here).",
+    )  # fmt: skip
     actor_warmup_episodes: int = Field(
         0, ge=0,
         description="Episodes whose updates train the critics only (the copied actor waits for"
@@ -345,8 +351,8 @@ class RunConfig(StrictModel):
         return self
 
     def swarm_agent(self) -> AgentConfig:
-        """The agent config of the UAVs' copies (Agent_j ← Agent_com, with this stage's bonus)."""
-        bonus = self.decentralized.length_bonus
-        return (
-            self.agent if bonus is None else self.agent.model_copy(update={"length_bonus": bonus})
-        )
+        """The agent config of the UAVs' copies (Agent_j ← Agent_com, with this stage's
+        length bonus and action regulariser)."""
+        dec = self.decentralized
+        update = {"length_bonus": dec.length_bonus, "action_reg": dec.action_reg}
+        return self.agent.model_copy(update={k: v for k, v in update.items() if v is not None})

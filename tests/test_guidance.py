@@ -111,14 +111,44 @@ def test_actor_warmup_trains_the_critic_only(tmp_path: Path) -> None:
     assert not all(torch.equal(a, b) for a, b in zip(actor0, agent.actor.parameters(), strict=True))
 
 
-def test_decentralized_length_bonus_reaches_the_swarm_only(tmp_path: Path) -> None:
+def test_decentralized_length_bonus_and_action_reg_reach_the_swarm_only(tmp_path: Path) -> None:
     from rvsdrl.train import build_swarm
 
     sc = default_2d(2)
-    cfg = small_config("agent.length_bonus=0.1", "decentralized.length_bonus=0.7")
+    cfg = small_config(
+        "agent.length_bonus=0.1", "decentralized.length_bonus=0.7",
+        "agent.action_reg=0", "decentralized.action_reg=0.05",
+    )  # fmt: skip
     stage = build_swarm(sc, cfg, tmp_path)
     assert stage.agent.config.length_bonus == 0.7
+    assert stage.agent.config.action_reg == 0.05
     common = run_common_stage(sc, cfg, tmp_path / "common")
     assert common.agent.config.length_bonus == 0.1
-    same = small_config("agent.length_bonus=0.2", "decentralized.length_bonus=none")
+    assert common.agent.config.action_reg == 0
+    same = small_config(
+        "agent.length_bonus=0.2", "decentralized.length_bonus=none",
+        "agent.action_reg=0.3", "decentralized.action_reg=none",
+    )  # fmt: skip
     assert same.swarm_agent().length_bonus == 0.2
+    assert same.swarm_agent().action_reg == 0.3
+
+
+def test_action_reg_pulls_the_actor_out_of_saturation(rng) -> None:
+    """agent.action_reg penalises the actor's pre-tanh outputs: from a saturated actor, the
+    same updates shrink them with the term and leave them saturated without it."""
+    from common.agent import EnsembleDDPG
+    from common.config import AgentConfig
+    from tests.test_agent import random_batch
+
+    def pre_after(reg: float) -> float:
+        agent = EnsembleDDPG(1, 2, 3, AgentConfig(hidden=[16, 16], action_reg=reg, actor_lr=0.02), seed=1)
+        with torch.no_grad():
+            agent.actor.biases[-1] += 6.0  # every output saturated near +1
+        gen = np.random.default_rng(0)
+        for _ in range(100):
+            agent.update(random_batch(gen, 1, 64))
+        obs = torch.as_tensor(gen.uniform(-1, 1, (1, 256, 2)), dtype=torch.float32)
+        with torch.no_grad():
+            return agent.actor.preactivation(obs).abs().mean().item()
+
+    assert pre_after(1.0) < 0.5 * pre_after(0.0)
