@@ -141,7 +141,9 @@ def test_action_reg_pulls_the_actor_out_of_saturation(rng) -> None:
     from tests.test_agent import random_batch
 
     def pre_after(reg: float) -> float:
-        agent = EnsembleDDPG(1, 2, 3, AgentConfig(hidden=[16, 16], action_reg=reg, actor_lr=0.02), seed=1)
+        agent = EnsembleDDPG(
+            1, 2, 3, AgentConfig(hidden=[16, 16], action_reg=reg, actor_lr=0.02), seed=1
+        )
         with torch.no_grad():
             agent.actor.biases[-1] += 6.0  # every output saturated near +1
         gen = np.random.default_rng(0)
