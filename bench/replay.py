@@ -85,6 +85,8 @@ def main() -> None:
     print(f"  PER draw (ranks, IS weights, store rows): {t_draw * 1e3:8.3f} ms   (target ≤ 1 ms)")
     print(f"  + gathering the 25,600 transitions:       {t_sample * 1e3:8.3f} ms")
     print(f"  + priority update and re-ranks:           {t * 1e3:8.3f} ms (amortised)")
+    per = t - (t_sample - t_draw)
+    print(f"  PER alone (draw, update, re-ranks):       {per * 1e3:8.3f} ms (amortised, no gather)")
     full = timed(lambda: np.argsort(-swarm.prio[:, : args.agent_size], axis=1), 3)
     print(f"  (a full argsort of all {args.agents} buffers: {full * 1e3:8.1f} ms per batch)")
 

@@ -18,6 +18,10 @@ STATE_FILE = "checkpoint.pt"
 META_FILE = "checkpoint.json"
 
 
+class CheckpointMismatch(ValueError):
+    """A checkpoint made with another config or scenario than the run resuming it."""
+
+
 def _to_torch(obj: Any) -> Any:
     if isinstance(obj, np.ndarray):
         return torch.from_numpy(np.ascontiguousarray(obj))
@@ -51,3 +55,26 @@ def load_checkpoint(folder: Path) -> tuple[dict[str, Any], dict[str, Any]] | Non
 def numpy_of(state: dict[str, Any], prefix: str) -> dict[str, np.ndarray]:
     """The entries of ``state`` whose key starts with ``prefix``, as numpy arrays."""
     return {k: v.numpy() for k, v in state.items() if k.startswith(prefix)}
+
+
+def check_identity(folder: Path, old: dict[str, Any], new: dict[str, Any]) -> None:
+    """Refuse to resume from ``folder`` if an identity entry (config, scenario) changed; the
+    error names every changed field with both values. Entries the checkpoint lacks (made
+    before this version recorded them) are not checked."""
+    for key, value in new.items():
+        if key in old and old[key] != value:
+            changed = ", ".join(_differences(old[key], value)) or key
+            raise CheckpointMismatch(
+                f"{folder}: the checkpoint was made with another {key} ({changed}); "
+                "use another --out folder or --fresh to start over"
+            )
+
+
+def _differences(old: Any, new: Any, path: str = "") -> list[str]:
+    """Dotted paths where two JSON-like values differ, with both values."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        out = []
+        for k in sorted(set(old) | set(new)):
+            out += _differences(old.get(k), new.get(k), f"{path}.{k}" if path else k)
+        return out
+    return [] if old == new else [f"{path}: {old!r} → {new!r}"]

@@ -7,6 +7,8 @@ choices of this project.
 
 from __future__ import annotations
 
+import contextlib
+import copy
 import json
 import tomllib
 from enum import StrEnum
@@ -356,3 +358,20 @@ class RunConfig(StrictModel):
         dec = self.decentralized
         update = {"length_bonus": dec.length_bonus, "action_reg": dec.action_reg}
         return self.agent.model_copy(update={k: v for k, v in update.items() if v is not None})
+
+
+def config_identity(data: dict[str, Any], drop: tuple[str, ...] = ()) -> dict[str, Any]:
+    """A run config (as JSON data) as a checkpoint records it: fields it lacks (added to the
+    code after it was written) take their defaults, and the dotted fields in ``drop`` (those
+    a resumed run may change) are left out."""
+    with contextlib.suppress(ValueError):  # not a valid config of this version: kept as it is
+        data = RunConfig.model_validate(data).model_dump(mode="json")
+    data = copy.deepcopy(data)
+    for path in drop:
+        *parents, last = path.split(".")
+        node = data
+        for p in parents:
+            node = node.get(p, {}) if isinstance(node, dict) else {}
+        if isinstance(node, dict):
+            node.pop(last, None)
+    return data

@@ -8,7 +8,6 @@ bit-identically to one that was never interrupted.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import time
 from collections.abc import Callable
@@ -18,8 +17,13 @@ from typing import Any
 import numpy as np
 
 from common.agent import EnsembleDDPG
-from common.checkpoint import load_checkpoint, numpy_of, save_checkpoint
-from common.config import RunConfig
+from common.checkpoint import (
+    check_identity,
+    load_checkpoint,
+    numpy_of,
+    save_checkpoint,
+)
+from common.config import RunConfig, config_identity
 from common.env import Dynamics
 from common.replay import SwarmReplay
 from common.scenario import Scenario
@@ -34,11 +38,8 @@ from ground_server.graph_values import (
 from ground_server.rrg import RRG, kf_zeta
 
 METRICS_FILE = "common.jsonl"
-RESUMABLE_CHANGES = ("iterations", "checkpoint_every")  # may differ between a run and its resume
-
-
-class CheckpointMismatch(ValueError):
-    """A checkpoint that belongs to another configuration or scenario."""
+# config fields a common-stage checkpoint does not depend on (its resume may change them)
+COMMON_DROP = ("decentralized", "agent.device", "common.checkpoint_every")
 
 
 class CommonStage:
@@ -174,7 +175,7 @@ class CommonStage:
     # ------------------------------------------------------------ persistence
     def _identity(self) -> dict[str, Any]:
         return {
-            "config": _common_part(self.config.model_dump(mode="json")),
+            "config": config_identity(self.config.model_dump(mode="json"), COMMON_DROP),
             "scenario": self.scenario.model_dump(mode="json"),
         }
 
@@ -196,16 +197,10 @@ class CommonStage:
         if found is None:
             return False
         state, meta = found
-        for key, value in self._identity().items():
-            old = meta.get(key)
-            if key == "config" and isinstance(old, dict):
-                old = _common_part(old)
-            if old != value:
-                changed = ", ".join(_differences(old, value)) or key
-                raise CheckpointMismatch(
-                    f"{folder}: the checkpoint was made with another {key} ({changed}); "
-                    "use another --out folder or --fresh to start over"
-                )
+        old = {k: meta[k] for k in ("config", "scenario") if k in meta}
+        if isinstance(old.get("config"), dict):
+            old["config"] = config_identity(old["config"], COMMON_DROP)
+        check_identity(folder, old, self._identity())
         self.rrg.load_state_dict(numpy_of(state, "rrg."))
         self.replay.load_state_dict(numpy_of(state, "replay.") | numpy_of(state, "store."))
         self.agent.load_state_dict(state["agent"])
@@ -218,24 +213,6 @@ class CommonStage:
         self.iteration, self.updates = meta["iteration"], meta["updates"]
         self.collisions, self.zeta = meta["collisions"], meta["zeta"]
         return True
-
-
-def _common_part(config: dict[str, Any]) -> dict[str, Any]:
-    """The config fields a common-stage checkpoint depends on (not the later stage's); fields
-    a checkpoint's config lacks (added to the code after it was made) take their defaults."""
-    with contextlib.suppress(ValueError):  # not a valid config of this version: kept as it is
-        config = RunConfig.model_validate(config).model_dump(mode="json")
-    return {k: v for k, v in config.items() if k != "decentralized"}
-
-
-def _differences(old: Any, new: Any, path: str = "") -> list[str]:
-    """Dotted paths where two JSON-like values differ, with both values."""
-    if isinstance(old, dict) and isinstance(new, dict):
-        out = []
-        for k in sorted(set(old) | set(new)):
-            out += _differences(old.get(k), new.get(k), f"{path}.{k}" if path else k)
-        return out
-    return [] if old == new else [f"{path}: {old!r} → {new!r}"]
 
 
 def _trim_log(path: Path, iteration: int) -> None:

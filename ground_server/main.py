@@ -7,6 +7,7 @@ from typing import Annotated
 
 import typer
 
+from common.checkpoint import CheckpointMismatch
 from common.cli_options import (
     ConfigOpt,
     ConnectOpt,
@@ -26,7 +27,6 @@ from common.cli_options import (
     setup_logging,
 )
 from common.transport import DEFAULT_LISTEN, StopFlag, ZenohOptions, stop_on_signals
-from ground_server.common_stage import CheckpointMismatch
 from ground_server.server import GroundServer, ServerOptions
 
 app = typer.Typer(add_completion=False)

@@ -158,7 +158,8 @@ def train_common(
     """
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from ground_server.common_stage import CheckpointMismatch, run_common_stage
+    from common.checkpoint import CheckpointMismatch
+    from ground_server.common_stage import run_common_stage
 
     sc = get_scenario(scenario)
     cfg = get_config(config, set_)
@@ -206,7 +207,7 @@ def train(
     """
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from ground_server.common_stage import CheckpointMismatch
+    from common.checkpoint import CheckpointMismatch
     from rvsdrl.train import run_training
 
     sc = get_scenario(scenario)

@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 import torch
 
+from common.checkpoint import CheckpointMismatch
 from common.config import RunConfig, build_config
 from common.default_scenarios import default_2d
-from ground_server.common_stage import CheckpointMismatch, run_common_stage
+from ground_server.common_stage import run_common_stage
 
 SMALL = [
     "common.iterations=120", "common.warmup_transitions=200", "common.checkpoint_every=40",

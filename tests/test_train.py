@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from common.checkpoint import CheckpointMismatch
 from common.config import ConfigError
 from common.eval_file import read_eval_file
 from common.replay import MixedReplay
@@ -87,6 +88,22 @@ def test_killed_and_resumed_run_ends_with_the_same_evaluation(tmp_path: Path) ->
     assert again.model_dump() == ev_resumed.model_dump()
     with pytest.raises(ValueError, match="2 starts, the swarm has 3 UAVs"):
         evaluate_run(tmp_path / "b", small_map(2))
+
+
+def test_resume_with_another_config_is_refused_but_more_episodes_continue(tmp_path: Path) -> None:
+    sc = small_map()
+    run_training(sc, variant_config("rvsddpg", overrides=TINY), tmp_path, checkpoint_every=2,
+                 stop_after=4)  # fmt: skip
+    other = variant_config("rvsddpg", overrides=[*TINY, "decentralized.own_fraction=0.5"])
+    with pytest.raises(CheckpointMismatch, match=r"decentralized.own_fraction: 0.25 → 0.5"):
+        run_training(sc, other, tmp_path)
+    longer = variant_config("rvsddpg", overrides=[*TINY, "decentralized.episodes=8"])
+    stage, ev = run_training(sc, longer, tmp_path)
+    assert ev is not None and stage.episodes == 8
+    episodes = [
+        json.loads(x)["episode"] for x in (tmp_path / "train.jsonl").read_text().splitlines()
+    ]
+    assert episodes == list(range(1, 9))
 
 
 def test_timeout_terminal_option_marks_truncated_steps_terminal() -> None:

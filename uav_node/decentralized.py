@@ -17,14 +17,20 @@ import numpy as np
 import torch
 
 from common.agent import EnsembleDDPG
-from common.checkpoint import load_checkpoint, save_checkpoint
-from common.config import RunConfig
+from common.checkpoint import check_identity, load_checkpoint, save_checkpoint
+from common.config import RunConfig, config_identity
 from common.env import normalize_states, world_states
 from common.evaluation import Rollout, fly
 from common.graph_lookahead import GraphLookahead
 from common.replay import MixedReplay, SwarmReplay, TransitionStore
 from common.scenario import Scenario
 from common.types import Guidance, Outcome, Transitions
+
+# config fields a decentralized-stage checkpoint does not depend on (a resume may extend the
+# episodes or change how often it checkpoints, or the device)
+DECENTRALIZED_DROP = (
+    "decentralized.episodes", "decentralized.checkpoint_every", "agent.device",
+)  # fmt: skip
 
 
 class _Column:
@@ -172,10 +178,18 @@ class DecentralizedStage:
         }  # fmt: skip
         for name, rep in self._replays().items():
             state |= {f"{name}.{k}": v for k, v in rep.state_dict(include_common=False).items()}
-        meta = {"stage": "decentralized", "episodes": self.episodes, "updates": self.updates,
-                "env_steps": self.env_steps, "rng": self.rng.bit_generator.state,
-                "agents": int(self.starts.shape[0])}  # fmt: skip
+        meta = self._identity() | {
+            "stage": "decentralized", "episodes": self.episodes, "updates": self.updates,
+            "env_steps": self.env_steps, "rng": self.rng.bit_generator.state,
+            "agents": int(self.starts.shape[0]),
+        }  # fmt: skip
         save_checkpoint(folder, state, meta)
+
+    def _identity(self) -> dict[str, Any]:
+        return {
+            "config": config_identity(self.config.model_dump(mode="json"), DECENTRALIZED_DROP),
+            "scenario": self.scenario.model_dump(mode="json"),
+        }
 
     def restore(self, folder: Path) -> bool:
         """Continue from the checkpoint in ``folder`` (False if none)."""
@@ -183,6 +197,10 @@ class DecentralizedStage:
         if found is None:
             return False
         state, meta = found
+        old = {k: meta[k] for k in ("config", "scenario") if k in meta}
+        if isinstance(old.get("config"), dict):
+            old["config"] = config_identity(old["config"], DECENTRALIZED_DROP)
+        check_identity(folder, old, self._identity())
         if meta.get("agents") != self.starts.shape[0]:
             raise ValueError(
                 f"{folder}: checkpoint of {meta.get('agents')} agents, this stage has {self.starts.shape[0]}"
