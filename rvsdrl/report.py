@@ -152,43 +152,38 @@ def _mean_std(values: list[float]) -> str:
 
 
 def table(runs: list[Path], out: Path, rrt_budget: float = 1.0) -> Path:
-    """Table II layout: per variant, mean ± std over its runs of each run's swarm average."""
-    groups: dict[str, list[EvalFile]] = defaultdict(list)
+    """Table II layout: per variant and map, mean ± std over its runs (seeds) of each run's
+    swarm average."""
+    groups: dict[tuple[str, str], list[EvalFile]] = defaultdict(list)
     refs = {}
     for run in runs:
         ev = read_eval_file(run / "eval.json")
-        groups[ev.variant].append(ev)
+        groups[(ev.variant, ev.scenario)].append(ev)
         sc = load_scenario(run / "scenario.json")
         if ev.scenario not in refs:
             refs[ev.scenario] = reference_lengths(
                 sc, out / f"references_{sc.name}.json", rrt_budget
             )
     lines = [
-        "| Algorithm | Average Reward | Completeness Rate | Path Difference (vs RRT*) | Length / exact shortest |",
-        "|---|---|---|---|---|",
-    ]
-    for variant, evs in sorted(groups.items()):
+        "| Algorithm | Map | Runs | Average Reward | Completeness Rate | Path Difference (vs RRT*) | Length / exact shortest |",
+        "|---|---|---|---|---|---|---|",
+    ]  # fmt: skip
+    for (variant, scenario), evs in sorted(groups.items()):
         rew, comp, diff, ratio = [], [], [], []
+        ref = refs[scenario]
         for ev in evs:
-            ref = refs[ev.scenario]
             rew.append(float(np.mean([u.reward_sum for u in ev.uavs])))
             comp.append(ev.summary.completeness)
-            d = [
-                u.length - ref["rrt_star"][u.id]
-                for u in ev.uavs
-                if u.outcome == "goal" and ref["rrt_star"][u.id]
-            ]
-            q = [
-                u.length / ref["exact"][u.id]
-                for u in ev.uavs
-                if u.outcome == "goal" and ref["exact"][u.id]
-            ]
+            goal = [u for u in ev.uavs if u.outcome == "goal"]
+            d = [u.length - ref["rrt_star"][u.id] for u in goal if ref["rrt_star"][u.id]]
+            q = [u.length / ref["exact"][u.id] for u in goal if ref["exact"][u.id]]
             if d:
                 diff.append(float(np.mean(d)))
             if q:
                 ratio.append(float(np.mean(q)))
         lines.append(
-            f"| {variant} | {_mean_std(rew)} | {_mean_std(comp)} | {_mean_std(diff)} | {_mean_std(ratio)} |"
+            f"| {variant} | {scenario} | {len(evs)} | {_mean_std(rew)} | {_mean_std(comp)} |"
+            f" {_mean_std(diff)} | {_mean_std(ratio)} |"
         )
     lines += ["", f"Average reward: undiscounted reward sum of the greedy test episode, mean over UAVs; "
               f"RRT*: OMPL, {rrt_budget:g} s per start, re-checked exactly and cut at the goal entry."]  # fmt: skip

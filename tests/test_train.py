@@ -121,3 +121,36 @@ def test_timeout_terminal_option_marks_truncated_steps_terminal() -> None:
         t = stage.replay.store.view()
         assert len(t.terminal) == 6
         assert int(t.terminal.sum()) == (3 if flag else 0)
+
+
+def test_report_draws_every_run_and_tables_seeds_per_variant_and_map(tmp_path: Path) -> None:
+    from PIL import Image
+
+    from rvsdrl.report import make_report
+
+    sc = small_map()
+    runs = []
+    for seed in (0, 1):
+        run = tmp_path / f"rvsddpg-s{seed}"
+        run_training(sc, variant_config("rvsddpg", overrides=[*TINY, f"seed={seed}"]), run)
+        runs.append(run)
+    run = tmp_path / "ddpg-vs-s0"
+    run_training(sc, variant_config("ddpg-vs", overrides=TINY), run)
+    runs.append(run)
+    files = make_report(runs, tmp_path / "report", rrt_budget=0.05)
+    names = sorted(f.name for f in files)
+    assert names == sorted([
+        "learning_curves.png", "value_map_rvsddpg-s0.png", "value_map_rvsddpg-s1.png",
+        "value_map_ddpg-vs-s0.png", "rrg_rvsddpg-s0.png", "rrg_rvsddpg-s1.png", "table.md",
+    ])  # fmt: skip
+    for f in files:
+        if f.suffix == ".png":
+            with Image.open(f) as im:
+                assert im.size[0] > 300 and im.size[1] > 300
+    rows = [
+        r for r in (tmp_path / "report" / "table.md").read_text().splitlines() if "| small |" in r
+    ]
+    assert [r.split("|")[1].strip() for r in rows] == ["ddpg-vs", "rvsddpg"]
+    assert [r.split("|")[3].strip() for r in rows] == ["1", "2"]  # seeds per variant and map
+    comps = [read_eval_file(r / "eval.json").summary.completeness for r in runs[:2]]
+    assert rows[1].split("|")[5].strip() == f"{np.mean(comps):.3f} ± {np.std(comps):.3f}"
