@@ -35,11 +35,16 @@ def _variant(run: Path) -> str:
 
 
 def learning_curves(runs: list[Path], out: Path) -> Path:
+    """Return and completeness per episode: one curve per variant (and map, when the runs span
+    several), mean ± std over its runs."""
     import matplotlib.pyplot as plt
 
+    maps = {run: load_scenario(run / "scenario.json").name for run in runs}
+    several = len(set(maps.values())) > 1
     groups: dict[str, list[list[dict]]] = defaultdict(list)
     for run in runs:
-        groups[_variant(run)].append(_read_jsonl(run / "train.jsonl"))
+        name = f"{_variant(run)} on {maps[run]}" if several else _variant(run)
+        groups[name].append(_read_jsonl(run / "train.jsonl"))
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
     for variant, logs in sorted(groups.items()):
         n = min(len(x) for x in logs)
