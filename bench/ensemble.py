@@ -1,7 +1,9 @@
 """One full DDPG update (critic, actor, targets) of K agents: one ensemble vs K separate agents.
 
-Same batch size and network for both; the separate agents are K-independent ``EnsembleDDPG``
-objects with K = 1 (the same code, one agent each), updated one after the other.
+Same batch size, network and losses for all; two kinds of separate agents, updated one after the
+other: K ``EnsembleDDPG`` objects with K = 1 (this project's code, one agent each: the strict
+baseline) and K conventional agents (``nn.Sequential`` of ``nn.Linear``, ``torch.optim.Adam``
+with its defaults, a Polyak loop over parameters), as one would write a single DDPG agent.
 
     python bench/ensemble.py [--agents 100] [--batch 256] [--hidden 64 256]
 """
@@ -9,10 +11,12 @@ objects with K = 1 (the same code, one agent each), updated one after the other.
 from __future__ import annotations
 
 import argparse
+import copy
 import time
 
 import numpy as np
 import torch
+from torch import nn
 
 from common.agent import EnsembleDDPG
 from common.config import AgentConfig
@@ -31,6 +35,48 @@ def split(b: Batch, j: int) -> Batch:
     return Batch(
         Transitions(*(x[j : j + 1] for x in b.data)), b.weight[j : j + 1], b.index[j : j + 1]
     )
+
+
+class PlainDDPG:
+    """A conventional single DDPG agent with the same update as ``EnsembleDDPG``."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: list[int], cfg: AgentConfig) -> None:
+        def mlp(n_in: int, n_out: int, tanh: bool) -> nn.Sequential:
+            layers, last = [], n_in
+            for h in hidden:
+                layers += [nn.Linear(last, h), nn.ReLU()]
+                last = h
+            layers.append(nn.Linear(last, n_out))
+            return nn.Sequential(*layers, *([nn.Tanh()] if tanh else []))
+
+        self.actor, self.critic = mlp(obs_dim, act_dim, True), mlp(obs_dim + act_dim, 1, False)
+        self.actor_t, self.critic_t = copy.deepcopy(self.actor), copy.deepcopy(self.critic)
+        self.a_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr)
+        self.c_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr)
+        self.tau = cfg.tau
+
+    def update(self, b: Batch) -> None:
+        d = b.data
+        obs, act = torch.as_tensor(d.obs[0]), torch.as_tensor(d.action[0])
+        rew, nxt = torch.as_tensor(d.reward[0]), torch.as_tensor(d.next_obs[0])
+        disc, term = torch.as_tensor(d.discount[0]), torch.as_tensor(d.terminal[0])
+        w = torch.as_tensor(b.weight[0])
+        with torch.no_grad():
+            q_next = self.critic_t(torch.cat([nxt, self.actor_t(nxt)], -1)).squeeze(-1)
+            y = rew + (~term).float() * disc * q_next
+        q = self.critic(torch.cat([obs, act], -1)).squeeze(-1)
+        loss = (w * (q - y) ** 2).mean()
+        self.c_opt.zero_grad()
+        loss.backward()
+        self.c_opt.step()
+        a_loss = -self.critic(torch.cat([obs, self.actor(obs)], -1)).mean()
+        self.a_opt.zero_grad()
+        a_loss.backward()
+        self.a_opt.step()
+        with torch.no_grad():
+            for t, o in [(self.actor_t, self.actor), (self.critic_t, self.critic)]:
+                for pt, po in zip(t.parameters(), o.parameters(), strict=True):
+                    pt.mul_(1 - self.tau).add_(po, alpha=self.tau)
 
 
 def timed(fn, repeats: int) -> float:
@@ -62,8 +108,17 @@ def main() -> None:
         t_sep = timed(
             lambda s=singles, p=parts: [a.update(x) for a, x in zip(s, p, strict=True)], 2
         )
-        print(f"hidden 2×{h}: ensemble {t_ens * 1e3:8.1f} ms, separate {t_sep * 1e3:8.1f} ms, "
-              f"ratio {t_sep / t_ens:5.1f} ×   ({k / t_ens:,.0f} agent-updates/s)")  # fmt: skip
+        plain = [PlainDDPG(2, 3, [h, h], cfg) for _ in range(k)]
+        t_plain = timed(
+            lambda s=plain, p=parts: [a.update(x) for a, x in zip(s, p, strict=True)], 2
+        )
+        print(f"hidden 2×{h}: ensemble {t_ens * 1e3:8.1f} ms ({k / t_ens:,.0f} agent-updates/s)")
+        print(
+            f"   100 separate EnsembleDDPG(1): {t_sep * 1e3:8.1f} ms, ratio {t_sep / t_ens:5.1f} ×"
+        )
+        print(
+            f"   100 conventional DDPG agents: {t_plain * 1e3:8.1f} ms, ratio {t_plain / t_ens:5.1f} ×"
+        )
         # A floor no implementation beats: an update has 10 products of (B × h)·(h × h) size
         # (5 forward passes, the critic's backward, the actor's backward through critic and actor).
         x, w = torch.randn(k, args.batch, h), torch.randn(k, h, h)
