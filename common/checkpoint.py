@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -57,13 +58,22 @@ def numpy_of(state: dict[str, Any], prefix: str) -> dict[str, np.ndarray]:
     return {k: v.numpy() for k, v in state.items() if k.startswith(prefix)}
 
 
-def check_identity(folder: Path, old: dict[str, Any], new: dict[str, Any]) -> None:
-    """Refuse to resume from ``folder`` if an identity entry (config, scenario) changed; the
-    error names every changed field with both values. Entries the checkpoint lacks (made
-    before this version recorded them) are not checked."""
+def check_identity(
+    folder: Path, meta: dict[str, Any], new: dict[str, Any],
+    normalise: dict[str, Callable[[Any], Any]] | None = None,
+) -> None:  # fmt: skip
+    """Refuse to resume from ``folder`` if an identity entry (config, scenario) of its ``meta``
+    differs from ``new`` (after ``normalise[key]``, if given); the error names every changed
+    field with both values. Entries the checkpoint lacks (made before this version recorded
+    them) are not checked."""
     for key, value in new.items():
-        if key in old and old[key] != value:
-            changed = ", ".join(_differences(old[key], value)) or key
+        if key not in meta:
+            continue
+        old = meta[key]
+        if normalise and key in normalise and isinstance(old, dict):
+            old = normalise[key](old)
+        if old != value:
+            changed = ", ".join(_differences(old, value)) or key
             raise CheckpointMismatch(
                 f"{folder}: the checkpoint was made with another {key} ({changed}); "
                 "use another --out folder or --fresh to start over"

@@ -197,10 +197,8 @@ class CommonStage:
         if found is None:
             return False
         state, meta = found
-        old = {k: meta[k] for k in ("config", "scenario") if k in meta}
-        if isinstance(old.get("config"), dict):
-            old["config"] = config_identity(old["config"], COMMON_DROP)
-        check_identity(folder, old, self._identity())
+        normalise = {"config": lambda c: config_identity(c, COMMON_DROP)}
+        check_identity(folder, meta, self._identity(), normalise)
         self.rrg.load_state_dict(numpy_of(state, "rrg."))
         self.replay.load_state_dict(numpy_of(state, "replay.") | numpy_of(state, "store."))
         self.agent.load_state_dict(state["agent"])

@@ -197,10 +197,8 @@ class DecentralizedStage:
         if found is None:
             return False
         state, meta = found
-        old = {k: meta[k] for k in ("config", "scenario") if k in meta}
-        if isinstance(old.get("config"), dict):
-            old["config"] = config_identity(old["config"], DECENTRALIZED_DROP)
-        check_identity(folder, old, self._identity())
+        normalise = {"config": lambda c: config_identity(c, DECENTRALIZED_DROP)}
+        check_identity(folder, meta, self._identity(), normalise)
         if meta.get("agents") != self.starts.shape[0]:
             raise ValueError(
                 f"{folder}: checkpoint of {meta.get('agents')} agents, this stage has {self.starts.shape[0]}"
