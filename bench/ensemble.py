@@ -79,6 +79,15 @@ class PlainDDPG:
                     pt.mul_(1 - self.tau).add_(po, alpha=self.tau)
 
 
+def product_time(ens: EnsembleDDPG, b: Batch, repeats: int = 3) -> float:
+    """Seconds of one ensemble update spent in its batched products (profiler self time)."""
+    with torch.profiler.profile() as prof:
+        for _ in range(repeats):
+            ens.update(b)
+    products = [e for e in prof.key_averages() if e.key in ("aten::bmm", "aten::baddbmm")]
+    return sum(e.self_cpu_time_total for e in products) / 1e6 / repeats
+
+
 def timed(fn, repeats: int) -> float:
     fn()  # warm-up
     t0 = time.perf_counter()
@@ -125,7 +134,12 @@ def main() -> None:
         t_mm = timed(lambda x=x, w=w: torch.bmm(x, w), 20)
         print(
             f"   floor: its 10 h×h products alone take {10 * t_mm * 1e3:6.1f} ms (bmm), so "
-            f"no ensemble beats {t_sep / (10 * t_mm):4.1f} × against these separate agents here"
+            f"no ensemble beats {t_sep / (10 * t_mm):4.1f} × / {t_plain / (10 * t_mm):4.1f} × here"
+        )
+        t_prod = product_time(ens, b)
+        print(
+            f"   all its batched products take {t_prod * 1e3:6.1f} ms of the update (profiler):"
+            f" with nothing else it would reach {t_sep / t_prod:4.1f} × / {t_plain / t_prod:4.1f} ×"
         )
 
 

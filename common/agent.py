@@ -1,7 +1,7 @@
 """DDPG as an ensemble of K independent agents updated in one batched call.
 
 Each agent has its own actor, critic, target networks and Adam state; their weights are stacked
-along a leading K axis and every layer is one ``torch.baddbmm``. Losses are summed over agents
+along a leading K axis and every layer is one batched product (``common.stacked_mlp``). Losses are summed over agents
 (each agent's loss is the mean over its own batch), so every agent receives exactly the
 gradient it would get alone, and Adam is elementwise: the ensemble gives the same parameters
 as K separate agents run one by one on the same batches. One agent is the ensemble with K = 1.
@@ -14,8 +14,6 @@ the TD errors for the caller to update priorities.
 from __future__ import annotations
 
 import copy
-import itertools
-import math
 from typing import NamedTuple
 
 import numpy as np
@@ -23,36 +21,8 @@ import torch
 from torch import nn
 
 from common.config import AgentConfig
+from common.stacked_mlp import StackedMLP
 from common.types import Batch
-
-
-class StackedMLP(nn.Module):
-    """K independent MLPs with ReLU hidden layers; input (K, B, in) → output (K, B, out)."""
-
-    def __init__(self, k: int, sizes: list[int], out_tanh: bool, gen: torch.Generator) -> None:
-        super().__init__()
-        self.weights = nn.ParameterList()
-        self.biases = nn.ParameterList()
-        for fan_in, fan_out in itertools.pairwise(sizes):
-            bound = 1.0 / math.sqrt(fan_in)  # torch.nn.Linear's default initialisation
-            w = (torch.rand(k, fan_in, fan_out, generator=gen) * 2 - 1) * bound
-            b = (torch.rand(k, 1, fan_out, generator=gen) * 2 - 1) * bound
-            self.weights.append(nn.Parameter(w))
-            self.biases.append(nn.Parameter(b))
-        self.out_tanh = out_tanh
-
-    def preactivation(self, x: torch.Tensor) -> torch.Tensor:
-        """The last layer's output before the (optional) tanh."""
-        last = len(self.weights) - 1
-        for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
-            x = torch.baddbmm(b, x, w)
-            if i < last:
-                x = x.relu_()  # in place: baddbmm's backward does not need its output
-        return x
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        x = self.preactivation(x)
-        return torch.tanh(x) if self.out_tanh else x
 
 
 class UpdateStats(NamedTuple):
