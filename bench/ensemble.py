@@ -4,6 +4,9 @@ Same batch size, network and losses for all; two kinds of separate agents, updat
 other: K ``EnsembleDDPG`` objects with K = 1 (this project's code, one agent each: the strict
 baseline) and K conventional agents (``nn.Sequential`` of ``nn.Linear``, ``torch.optim.Adam``
 with its defaults, a Polyak loop over parameters), as one would write a single DDPG agent.
+Two ceilings follow each result: the ten h×h products an update cannot avoid, timed alone, and
+the time the ensemble's update spends in all its batched products (the profiler's self time of
+``bmm``/``baddbmm``): an ensemble that did nothing else would reach the ratios printed there.
 
     python bench/ensemble.py [--agents 100] [--batch 256] [--hidden 64 256]
 """
