@@ -22,13 +22,14 @@ def reference(net: StackedMLP, x: torch.Tensor) -> torch.Tensor:
     "sizes", [[5, 16, 16, 1], [3, 12, 4], [2, 9, 9, 9, 3], [4, 1], [6, 20, 16]]
 )
 @pytest.mark.parametrize("frozen", [False, True])
-def test_forward_and_every_gradient_equal_autograd(sizes: list[int], frozen: bool) -> None:
+@pytest.mark.parametrize("k", [1, 3])  # one agent keeps the plain layout of thin layers
+def test_forward_and_every_gradient_equal_autograd(sizes: list[int], frozen: bool, k: int) -> None:
     gen = torch.Generator().manual_seed(len(sizes))
-    net = StackedMLP(3, sizes, out_tanh=sizes[-1] > 1, gen=gen).double()
+    net = StackedMLP(k, sizes, out_tanh=sizes[-1] > 1, gen=gen).double()
     for p in net.parameters():
         p.requires_grad_(not frozen)
-    x = torch.randn(3, 7, sizes[0], dtype=torch.float64, generator=gen, requires_grad=True)
-    upstream = torch.randn(3, 7, sizes[-1], dtype=torch.float64, generator=gen)
+    x = torch.randn(k, 7, sizes[0], dtype=torch.float64, generator=gen, requires_grad=True)
+    upstream = torch.randn(k, 7, sizes[-1], dtype=torch.float64, generator=gen)
 
     wrt = [x] if frozen else [x, *net.parameters()]
     out = net(x)
