@@ -75,7 +75,8 @@ def value_map(run: Path, out: Path, grid: int = 50) -> Path:
     sc = load_scenario(run / "scenario.json")
     ev = read_eval_file(run / "eval.json")
     paths = [np.array(u.path) for u in ev.uavs]
-    colors = ["tab:red" if u.outcome != "goal" else "white" for u in ev.uavs]
+    reached = "white" if sc.dim == 2 else "tab:blue"  # over the value map / over white
+    colors = ["tab:red" if u.outcome != "goal" else reached for u in ev.uavs]
     fig, ax = new_axes(sc)
     if sc.dim == 2:
         _, agent = load_swarm_agent(run)
@@ -153,7 +154,7 @@ def _mean_std(values: list[float]) -> str:
     if not values:
         return "—"
     a = np.array(values, float)
-    return f"{a.mean():.3f} ± {a.std():.3f}"
+    return f"{a.mean():.3f} ± {a.std():.3f}" if len(a) > 1 else f"{a[0]:.3f}"  # one run: no spread
 
 
 def table(runs: list[Path], out: Path, rrt_budget: float = 1.0) -> Path:

@@ -154,3 +154,5 @@ def test_report_draws_every_run_and_tables_seeds_per_variant_and_map(tmp_path: P
     assert [r.split("|")[3].strip() for r in rows] == ["1", "2"]  # seeds per variant and map
     comps = [read_eval_file(r / "eval.json").summary.completeness for r in runs[:2]]
     assert rows[1].split("|")[5].strip() == f"{np.mean(comps):.3f} ± {np.std(comps):.3f}"
+    ddpg_vs = read_eval_file(runs[2] / "eval.json").summary.completeness
+    assert rows[0].split("|")[5].strip() == f"{ddpg_vs:.3f}"  # one run: no ± 0
