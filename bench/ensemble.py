@@ -14,7 +14,10 @@ the time the ensemble's update spends in all its batched products (the profiler'
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
+import os
+import sys
 import time
 
 import numpy as np
@@ -82,9 +85,23 @@ class PlainDDPG:
                     pt.mul_(1 - self.tau).add_(po, alpha=self.tau)
 
 
+@contextlib.contextmanager
+def stderr_to_devnull():
+    """Keep the profiler's start/stop lines (written by its C++ side to fd 2) out of the figures."""
+    sys.stderr.flush()
+    saved, null = os.dup(2), os.open(os.devnull, os.O_WRONLY)
+    os.dup2(null, 2)
+    try:
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(null)
+
+
 def product_time(ens: EnsembleDDPG, b: Batch, repeats: int = 3) -> float:
     """Seconds of one ensemble update spent in its batched products (profiler self time)."""
-    with torch.profiler.profile() as prof:
+    with stderr_to_devnull(), torch.profiler.profile() as prof:
         for _ in range(repeats):
             ens.update(b)
     products = [e for e in prof.key_averages() if e.key in ("aten::bmm", "aten::baddbmm")]
@@ -126,10 +143,10 @@ def main() -> None:
         )
         print(f"hidden 2×{h}: ensemble {t_ens * 1e3:8.1f} ms ({k / t_ens:,.0f} agent-updates/s)")
         print(
-            f"   100 separate EnsembleDDPG(1): {t_sep * 1e3:8.1f} ms, ratio {t_sep / t_ens:5.1f} ×"
+            f"   {k} separate EnsembleDDPG(1): {t_sep * 1e3:8.1f} ms, ratio {t_sep / t_ens:5.1f} ×"
         )
         print(
-            f"   100 conventional DDPG agents: {t_plain * 1e3:8.1f} ms, ratio {t_plain / t_ens:5.1f} ×"
+            f"   {k} conventional DDPG agents: {t_plain * 1e3:8.1f} ms, ratio {t_plain / t_ens:5.1f} ×"
         )
         # A floor no implementation beats: an update has 10 products of (B × h)·(h × h) size
         # (5 forward passes, the critic's backward, the actor's backward through critic and actor).
