@@ -1,10 +1,11 @@
 """DDPG as an ensemble of K independent agents updated in one batched call.
 
 Each agent has its own actor, critic, target networks and Adam state; their weights are stacked
-along a leading K axis and every layer is one batched product (``common.stacked_mlp``). Losses are summed over agents
-(each agent's loss is the mean over its own batch), so every agent receives exactly the
-gradient it would get alone, and Adam is elementwise: the ensemble gives the same parameters
-as K separate agents run one by one on the same batches. One agent is the ensemble with K = 1.
+along a leading K axis and every layer is one batched product (``common.stacked_mlp``). Losses
+are summed over agents (each agent's loss is the mean over its own batch), so every agent
+receives exactly the gradient it would get alone, and Adam is elementwise: the ensemble gives
+the same parameters as K separate agents run one by one on the same batches. One agent is the
+ensemble with K = 1.
 
 Critic target (DESIGN.md §2): ``y = r + (1 − terminal)·γ_k·Q'(s', μ'(s'))`` with the stored
 per-transition ``γ_k``; the critic loss is importance-weighted for PER, and the update returns

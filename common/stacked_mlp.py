@@ -6,8 +6,8 @@ network) so that each product takes its fastest memory layout on CPU: a layer wi
 faster with the operands transposed when K > 1; the outer product of the critic's backward is
 a broadcast, the ReLU backward masks the gradient in place, and a frozen network (the critic
 during the actor update) computes no weight gradients. A 100-agent 2×64 update takes 13 % less
-time than through autograd's own ``baddbmm`` and ``relu`` nodes (``bench/train.py``). The arithmetic is that of autograd through ``baddbmm`` and ``relu``; the
-tests compare the two.
+time than through autograd's own ``baddbmm`` and ``relu`` nodes (``bench/train.py``), with the
+same arithmetic; the tests compare the two.
 """
 
 from __future__ import annotations
@@ -21,9 +21,14 @@ from torch import nn
 SMALL_OUT = 8  # layers with at most this many outputs run transposed (matrix–vector shaped)
 
 
+def _thin(w: torch.Tensor) -> bool:
+    """A layer whose products run transposed: few outputs, K > 1 (one agent: plain is faster)."""
+    return w.shape[-1] <= SMALL_OUT and w.shape[0] > 1
+
+
 def _layer(a: torch.Tensor, w: torch.Tensor, b: torch.Tensor, relu: bool) -> torch.Tensor:
     """``relu?(a @ w + b)`` for stacked ``a`` (K, B, in), ``w`` (K, in, out), ``b`` (K, 1, out)."""
-    if not relu and w.shape[-1] <= SMALL_OUT and w.shape[0] > 1:  # (K, out, B) = wᵀ aᵀ (a view)
+    if not relu and _thin(w):  # (K, out, B) = wᵀ aᵀ, returned as a (K, B, out) view
         return torch.baddbmm(b.transpose(1, 2), w.transpose(1, 2), a.transpose(1, 2)).transpose(
             1, 2
         )
@@ -63,7 +68,7 @@ class _StackedMLPFunction(torch.autograd.Function):
         for i in reversed(range(n)):
             a, w = inputs[i], weights[i]
             if need[1 + i]:  # dL/dw = aᵀ g, as (gᵀ a)ᵀ where g is thin
-                if w.shape[-1] <= SMALL_OUT and w.shape[0] > 1:
+                if _thin(w):
                     grad_w[i] = torch.bmm(g.transpose(1, 2), a).transpose(1, 2)
                 else:
                     grad_w[i] = torch.bmm(a.transpose(1, 2), g)
