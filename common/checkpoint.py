@@ -1,13 +1,20 @@
-"""Checkpoints: a torch file of plain tensors (loads with ``weights_only=True``) + JSON metadata.
+"""Checkpoints: a torch file of plain tensors (loads with ``weights_only=True``) + a manifest.
 
-Written atomically (temporary file, then ``os.replace``), so a process killed mid-write leaves
-the previous checkpoint intact.
+A checkpoint is one atomic unit: ``state-<seq>.pt`` is written (temporary file, fsync,
+``os.replace``) first, then the manifest ``checkpoint.json`` that names it with its SHA-256 and
+holds the JSON metadata. The manifest before it is kept as ``checkpoint.prev.json`` with its
+state file. A process killed anywhere leaves a manifest naming a complete state file; at load
+a torn or corrupt newest checkpoint (missing file, other hash, unreadable) is reported with a
+log line and the previous good one is used.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import logging
 import os
+import signal
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -15,12 +22,28 @@ from typing import Any
 import numpy as np
 import torch
 
-STATE_FILE = "checkpoint.pt"
-META_FILE = "checkpoint.json"
+MANIFEST = "checkpoint.json"
+PREVIOUS = "checkpoint.prev.json"
+LEGACY_STATE = "checkpoint.pt"  # before manifests: checkpoint.pt + checkpoint.json (meta only)
+FORMAT = 2
+# Test hook: "kill-between-writes:N" SIGKILLs this process at its N-th save, after the state
+# file and before the manifest (tests/test_checkpoint.py).
+FAULT_ENV = "RVSDRL_CHECKPOINT_FAULT"
+
+log = logging.getLogger("rvsdrl.checkpoint")
+_saves = 0
 
 
-class CheckpointMismatch(ValueError):
+class CheckpointError(ValueError):
+    """A run folder whose checkpoint cannot be resumed; the text says why and what to do."""
+
+
+class CheckpointMismatch(CheckpointError):
     """A checkpoint made with another config or scenario than the run resuming it."""
+
+
+class CheckpointCorrupt(CheckpointError):
+    """A folder whose checkpoints are all torn or corrupt."""
 
 
 def _to_torch(obj: Any) -> Any:
@@ -31,26 +54,94 @@ def _to_torch(obj: Any) -> Any:
     return obj
 
 
-def _atomic_write(path: Path, write) -> None:
+def _atomic_write(path: Path, write: Callable[[Path], None]) -> None:
     tmp = path.with_name(path.name + ".tmp")
     write(tmp)
+    with tmp.open("rb+") as f:
+        os.fsync(f.fileno())
     os.replace(tmp, path)
+
+
+def _sha256(path: Path) -> str:
+    with path.open("rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
+
+
+def _fault(point: str) -> None:
+    spec = os.environ.get(FAULT_ENV, "")
+    name, _, nth = spec.partition(":")
+    if name == point and _saves == int(nth or 1):
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
+def _read_json(path: Path) -> dict[str, Any] | None:
+    try:
+        value = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return value if isinstance(value, dict) else None
 
 
 def save_checkpoint(folder: Path, state: dict[str, Any], meta: dict[str, Any]) -> None:
     """Write ``state`` (tensors / numpy arrays, nested dicts) and ``meta`` (JSON) to ``folder``."""
+    global _saves
+    _saves += 1
     folder.mkdir(parents=True, exist_ok=True)
-    _atomic_write(folder / STATE_FILE, lambda p: torch.save(_to_torch(state), p))
-    _atomic_write(folder / META_FILE, lambda p: p.write_text(json.dumps(meta, indent=1)))
+    old = _read_json(folder / MANIFEST)
+    old = old if old is not None and old.get("format") == FORMAT else None
+    seq = old["seq"] + 1 if old else 1
+    name = f"state-{seq:06d}.pt"
+    _atomic_write(folder / name, lambda p: torch.save(_to_torch(state), p))
+    manifest = {"format": FORMAT, "seq": seq, "state_file": name,
+                "sha256": _sha256(folder / name), "meta": meta}  # fmt: skip
+    _fault("kill-between-writes")
+    if old:
+        _atomic_write(folder / PREVIOUS, lambda p: p.write_text(json.dumps(old, indent=1)))
+    _atomic_write(folder / MANIFEST, lambda p: p.write_text(json.dumps(manifest, indent=1)))
+    keep = {name, old["state_file"] if old else None}
+    for f in folder.glob("state-*.pt"):
+        if f.name not in keep:
+            f.unlink(missing_ok=True)
+    (folder / LEGACY_STATE).unlink(missing_ok=True)
+
+
+def _load_one(folder: Path, manifest_name: str) -> tuple[dict[str, Any], dict[str, Any]] | str:
+    """The checkpoint a manifest names, or why it cannot be used."""
+    m = _read_json(folder / manifest_name)
+    if m is None:
+        return f"{manifest_name} is unreadable"
+    if "format" not in m:  # a checkpoint of an earlier version: meta only, no hash
+        path, meta = folder / LEGACY_STATE, m
+    else:
+        path, meta = folder / str(m.get("state_file")), m.get("meta")
+        if not path.is_file():
+            return f"{path.name} is missing"
+        if _sha256(path) != m.get("sha256"):
+            return f"{path.name} does not match its SHA-256 (torn or corrupt)"
+    try:
+        state = torch.load(path, weights_only=True, map_location="cpu")
+    except Exception as err:  # torch raises several types on a damaged file
+        return f"{path.name} cannot be read ({type(err).__name__})"
+    return state, meta
 
 
 def load_checkpoint(folder: Path) -> tuple[dict[str, Any], dict[str, Any]] | None:
-    """(state, meta) of the checkpoint in ``folder``, or None if there is none."""
-    if not (folder / STATE_FILE).is_file() or not (folder / META_FILE).is_file():
-        return None
-    state = torch.load(folder / STATE_FILE, weights_only=True, map_location="cpu")
-    meta = json.loads((folder / META_FILE).read_text())
-    return state, meta
+    """(state, meta) of the newest good checkpoint in ``folder``, or None if there is none."""
+    tried = []
+    for name in (MANIFEST, PREVIOUS):
+        if not (folder / name).exists():
+            continue
+        found = _load_one(folder, name)
+        if not isinstance(found, str):
+            if tried:
+                log.warning("%s: %s; resuming from the previous checkpoint", folder, tried[0])
+            return found
+        tried.append(found)
+    if tried:
+        raise CheckpointCorrupt(
+            f"{folder}: no usable checkpoint ({'; '.join(tried)}); use --fresh to start over"
+        )
+    return None
 
 
 def numpy_of(state: dict[str, Any], prefix: str) -> dict[str, np.ndarray]:

@@ -11,7 +11,9 @@ from __future__ import annotations
 import json
 import logging
 import queue
+import re
 import signal
+import socket
 import threading
 import time
 from collections import Counter
@@ -29,6 +31,14 @@ log = logging.getLogger("rvsdrl.transport")
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 
 
+class ZenohOpenError(RuntimeError):
+    """A session could not be opened: no router in time, a refused handshake, a bad endpoint."""
+
+
+class ConnectStopped(Exception):
+    """SIGINT / SIGTERM (the ``StopFlag``) arrived while waiting for the router."""
+
+
 @dataclass
 class ZenohOptions:
     """Where a process meets the swarm. Router: ``listen``; client: ``connect``."""
@@ -36,38 +46,104 @@ class ZenohOptions:
     mode: str = "client"  # router | peer | client
     listen: list[str] = field(default_factory=list)
     connect: list[str] = field(default_factory=list)
-    connect_timeout_ms: int = -1  # client: how long to wait for the router; −1 = until it is up
+    connect_timeout_s: float | None = None  # client: how long to wait for the router; None: ever
     lease_ms: int | None = None  # how soon a frozen process is declared gone
     extra: dict[str, Any] = field(default_factory=dict)  # any other Zenoh config key → value
     config_file: str | None = None  # a Zenoh JSON5 config (TLS, auth, ...); the fields above win
 
-    def config(self) -> zenoh.Config:
-        conf = zenoh.Config.from_file(self.config_file) if self.config_file else zenoh.Config()
-        conf.insert_json5("mode", json.dumps(self.mode))
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        conf.insert_json5("scouting/delay", "0")
-        if self.listen:
-            conf.insert_json5("listen/endpoints", json.dumps(self.listen))
-        if self.connect:
-            conf.insert_json5("connect/endpoints", json.dumps(self.connect))
-            conf.insert_json5("connect/timeout_ms", str(self.connect_timeout_ms))
-        if self.lease_ms is not None:
-            conf.insert_json5("transport/link/tx/lease", str(self.lease_ms))
-        for key, value in self.extra.items():
-            conf.insert_json5(key, json.dumps(value))
+    def config(self, attempt_ms: int | None = None) -> zenoh.Config:
+        """The Zenoh config; ``attempt_ms`` bounds one connection attempt of a client."""
+        try:
+            conf = zenoh.Config.from_file(self.config_file) if self.config_file else zenoh.Config()
+            conf.insert_json5("mode", json.dumps(self.mode))
+            conf.insert_json5("scouting/multicast/enabled", "false")
+            conf.insert_json5("scouting/delay", "0")
+            if self.listen:
+                conf.insert_json5("listen/endpoints", json.dumps(self.listen))
+            if self.connect:
+                conf.insert_json5("connect/endpoints", json.dumps(self.connect))
+                if attempt_ms is not None:
+                    conf.insert_json5("connect/timeout_ms", str(attempt_ms))
+            if self.lease_ms is not None:
+                conf.insert_json5("transport/link/tx/lease", str(self.lease_ms))
+            for key, value in self.extra.items():
+                conf.insert_json5(key, json.dumps(value))
+        except zenoh.ZError as err:
+            raise ZenohOpenError(f"invalid Zenoh config: {zenoh_reason(err)}") from None
         return conf
 
 
-def zenoh_open(options: ZenohOptions) -> zenoh.Session:
-    """Open a session (use it as a context manager: ``with zenoh_open(o) as s``, closes it)."""
+def zenoh_reason(err: BaseException) -> str:
+    """Zenoh's message without its Rust source locations."""
+    text = str(err).strip()
+    return re.sub(r"\s+at /\S+\.rs:\d+\.?", "", text).strip()
+
+
+ATTEMPT_MS = 1000  # one connection attempt: how often a waiting client looks at its StopFlag
+
+
+def _tcp_reachable(endpoints: list[str]) -> list[str]:
+    """The ``tcp/`` and ``tls/`` endpoints that accept a TCP connection right now."""
+    up = []
+    for ep in endpoints:
+        m = re.match(r"^(?:tcp|tls)/(\[[^\]]+\]|[^:/?#]+):(\d+)", ep)
+        if not m:
+            continue
+        host = m.group(1).strip("[]")
+        try:
+            with socket.create_connection((host, int(m.group(2))), timeout=0.5):
+                up.append(ep)
+        except OSError:
+            pass
+    return up
+
+
+def zenoh_open(options: ZenohOptions, stop: StopFlag | None = None) -> zenoh.Session:
+    """Open a session (use it as a context manager: ``with zenoh_open(o) as s``, closes it).
+
+    A client waits for its router in attempts of ``ATTEMPT_MS``, so SIGINT / SIGTERM (``stop``)
+    end the wait within about a second (``ConnectStopped``), and ``connect_timeout_s`` bounds it.
+    A router that accepts the TCP connection but refuses the session twice (wrong user/password,
+    TLS) fails at once. Every failure is a ``ZenohOpenError`` with a one-line reason.
+    """
     zenoh.init_log_from_env_or("error")
-    return zenoh.open(options.config())
+    if options.mode != "client" or not options.connect:
+        try:
+            return zenoh.open(options.config())
+        except zenoh.ZError as err:
+            where = ", ".join(options.listen or options.connect) or options.mode
+            raise ZenohOpenError(
+                f"cannot open a {options.mode} on {where}: {zenoh_reason(err)}"
+            ) from None
+    deadline = (
+        None if options.connect_timeout_s is None else time.monotonic() + options.connect_timeout_s
+    )
+    where = ", ".join(options.connect)
+    refused = 0
+    while True:
+        left_ms = ATTEMPT_MS if deadline is None else int(1000 * (deadline - time.monotonic()))
+        try:
+            return zenoh.open(options.config(max(1, min(ATTEMPT_MS, left_ms))))
+        except zenoh.ZError as err:
+            reason = zenoh_reason(err)
+        if stop:
+            raise ConnectStopped(stop.reason)
+        refused = refused + 1 if _tcp_reachable(options.connect) else 0
+        if refused >= 2:
+            raise ZenohOpenError(
+                f"the router at {where} accepts connections but refused this session: check "
+                "the user/password or TLS settings of --zenoh-config"
+            )
+        if deadline is not None and time.monotonic() >= deadline:
+            raise ZenohOpenError(
+                f"no router answered at {where} within {options.connect_timeout_s:g} s ({reason})"
+            )
 
 
 @contextmanager
-def open_session(options: ZenohOptions) -> Iterator[zenoh.Session]:
-    """A Zenoh session closed on every exit path."""
-    session = zenoh_open(options)
+def open_session(options: ZenohOptions, stop: StopFlag | None = None) -> Iterator[zenoh.Session]:
+    """A Zenoh session closed on every exit path (see ``zenoh_open`` for the waiting)."""
+    session = zenoh_open(options, stop)
     try:
         yield session
     finally:

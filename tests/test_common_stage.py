@@ -97,9 +97,9 @@ def test_checkpoint_from_before_a_new_config_field_still_resumes(tmp_path: Path)
     sc = default_2d(10)
     run_common_stage(sc, small_config(), tmp_path, stop_after=40)
     meta_file = tmp_path / "checkpoint.json"
-    meta = json.loads(meta_file.read_text())
-    del meta["config"]["agent"]["critic_input"]
-    meta_file.write_text(json.dumps(meta))
+    manifest = json.loads(meta_file.read_text())
+    del manifest["meta"]["config"]["agent"]["critic_input"]
+    meta_file.write_text(json.dumps(manifest))
     assert run_common_stage(sc, small_config(), tmp_path, stop_after=80).iteration == 80
     with pytest.raises(CheckpointMismatch, match="critic_input"):
         run_common_stage(sc, small_config("agent.critic_input=displacement"), tmp_path)

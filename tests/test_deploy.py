@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import signal
+import time
 from pathlib import Path
 
 import pytest
 
-from common.transport import ZenohOptions, open_session
+from common.transport import ZenohOpenError, ZenohOptions, open_session
 from tests.swarm import Proc, free_port, wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -21,7 +22,7 @@ def test_router_admits_known_users_only(tmp_path: Path, monkeypatch) -> None:
                              "--zenoh-config", "deploy/router-auth.json5"], tmp_path / "router.log")  # fmt: skip
     try:
         wait_until(lambda: "listening" in router.text(), 60, "the router up")
-        good = ZenohOptions(mode="client", connect=[ep], connect_timeout_ms=5000,
+        good = ZenohOptions(mode="client", connect=[ep], connect_timeout_s=5.0,
                             config_file="deploy/client-auth.json5")  # fmt: skip
         with open_session(good) as s:
             got = []
@@ -31,9 +32,12 @@ def test_router_admits_known_users_only(tmp_path: Path, monkeypatch) -> None:
                     lambda: (s2.put("rvsdrl/x/t", b"hi"), got)[1], 10, "a message via the router"
                 )
             sub.undeclare()
-        anonymous = ZenohOptions(mode="client", connect=[ep], connect_timeout_ms=2000)
-        with pytest.raises(Exception), open_session(anonymous):  # noqa: B017, PT011 (a ZError)
+        # no credentials, waiting for ever: the refused handshake ends the wait at once
+        anonymous = ZenohOptions(mode="client", connect=[ep], connect_timeout_s=None)
+        t0 = time.monotonic()
+        with pytest.raises(ZenohOpenError, match="refused this session"), open_session(anonymous):
             pass
+        assert time.monotonic() - t0 < 10
         router.signal(signal.SIGINT)
         assert router.wait(20) == 0
         assert "stopped (SIGINT)" in router.text()

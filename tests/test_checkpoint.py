@@ -1,0 +1,110 @@
+"""Checkpoints are atomic units: a kill between the writes or a damaged file costs one interval."""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from common.checkpoint import (
+    FAULT_ENV,
+    MANIFEST,
+    PREVIOUS,
+    CheckpointCorrupt,
+    load_checkpoint,
+    save_checkpoint,
+)
+from tests.swarm import TINY, TINY_SCENARIO, sets
+
+
+def _save(folder: Path, i: int) -> None:
+    save_checkpoint(folder, {"x": torch.full((3,), float(i))}, {"iteration": i})
+
+
+def test_a_corrupt_newest_checkpoint_falls_back_to_the_previous(tmp_path: Path, caplog) -> None:
+    for i in (1, 2, 3):
+        _save(tmp_path, i)
+    assert sorted(p.name for p in tmp_path.glob("state-*.pt")) == [
+        "state-000002.pt",
+        "state-000003.pt",
+    ]  # the newest and the one before it, nothing older
+    newest = tmp_path / json.loads((tmp_path / MANIFEST).read_text())["state_file"]
+    data = bytearray(newest.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    newest.write_bytes(bytes(data))
+    with caplog.at_level(logging.WARNING, "rvsdrl.checkpoint"):
+        state, meta = load_checkpoint(tmp_path)
+    assert meta == {"iteration": 2} and state["x"].tolist() == [2.0] * 3
+    assert "does not match its SHA-256" in caplog.text and "previous checkpoint" in caplog.text
+    newest.unlink()
+    (tmp_path / "state-000002.pt").write_bytes(b"torn")
+    with pytest.raises(CheckpointCorrupt, match=r"is missing.*does not match"):
+        load_checkpoint(tmp_path)
+
+
+def test_an_unreadable_manifest_falls_back_to_the_previous(tmp_path: Path) -> None:
+    _save(tmp_path, 1)
+    _save(tmp_path, 2)
+    (tmp_path / MANIFEST).write_text('{"format": 2, "se')
+    assert load_checkpoint(tmp_path)[1] == {"iteration": 1}
+    assert load_checkpoint(tmp_path / "none") is None
+
+
+def test_a_checkpoint_of_the_earlier_layout_still_loads(tmp_path: Path) -> None:
+    torch.save({"x": torch.ones(2)}, tmp_path / "checkpoint.pt")
+    (tmp_path / MANIFEST).write_text(json.dumps({"iteration": 7}))
+    state, meta = load_checkpoint(tmp_path)
+    assert meta == {"iteration": 7} and state["x"].tolist() == [1.0, 1.0]
+    _save(tmp_path, 8)  # the next save replaces it with the manifest layout
+    assert not (tmp_path / "checkpoint.pt").exists() and not (tmp_path / PREVIOUS).exists()
+    assert load_checkpoint(tmp_path)[1] == {"iteration": 8}
+
+
+def _train_common(out: Path, fault: str | None = None) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if k != FAULT_ENV}
+    if fault:
+        env[FAULT_ENV] = fault
+    scenario = out.parent / "tiny.json"
+    scenario.write_text(TINY_SCENARIO)
+    args = [sys.executable, "-m", "rvsdrl.cli", "train-common", "-s", str(scenario), "-o", str(out),
+            *sets(TINY)]  # fmt: skip
+    return subprocess.run(args, capture_output=True, text=True, timeout=240, env=env)
+
+
+def test_killed_between_the_writes_the_run_resumes_from_the_previous_one(tmp_path: Path) -> None:
+    """SIGKILL after the state file of the 2nd checkpoint (iteration 100), before its manifest:
+    the resume starts from iteration 50 and ends bit-identical to an uninterrupted run."""
+    killed = tmp_path / "killed"
+    res = _train_common(killed, "kill-between-writes:2")
+    assert res.returncode == -signal.SIGKILL, res.stderr[-2000:]
+    manifest = json.loads((killed / MANIFEST).read_text())
+    assert manifest["meta"]["iteration"] == 50  # the new state file is there, unnamed
+    assert (killed / "state-000002.pt").is_file() and manifest["state_file"] == "state-000001.pt"
+    assert _train_common(killed).returncode == 0
+    straight = tmp_path / "straight"
+    assert _train_common(straight).returncode == 0
+    (a, meta_a), (b, meta_b) = load_checkpoint(killed), load_checkpoint(straight)
+    assert meta_a["iteration"] == meta_b["iteration"] == 150
+    assert meta_a["rng"] == meta_b["rng"] and meta_a["updates"] == meta_b["updates"]
+
+    def flat(tree, path=""):
+        if isinstance(tree, dict):
+            for k, v in tree.items():
+                yield from flat(v, f"{path}.{k}")
+        else:
+            yield path, tree
+
+    fa, fb = dict(flat(a)), dict(flat(b))
+    assert fa.keys() == fb.keys()
+    for key, value in fa.items():
+        if isinstance(value, torch.Tensor):
+            torch.testing.assert_close(value, fb[key], rtol=0, atol=0, equal_nan=True, msg=key)
+        else:
+            assert value == fb[key], key
