@@ -1,7 +1,9 @@
 """Every Zenoh key expression of a swarm, under one run prefix (README: "Topics").
 
-``Keys("rvsdrl/demo")`` names the topics of the run ``demo``; nothing else in the project
-spells a key. Node ids are ``[A-Za-z0-9_-]`` so that they are single key chunks.
+``Keys.of_run("demo")`` names the topics of the run ``demo`` (prefix ``rvsdrl/demo``); nothing
+else in the project spells a key. Run and node ids are single key chunks: ``[A-Za-z0-9_-]``, at
+most ``MAX_CHUNK`` characters, so that no id from a command line or a message can name another
+key, a wildcard or a path outside its folder.
 """
 
 from __future__ import annotations
@@ -9,15 +11,31 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-DEFAULT_PREFIX = "rvsdrl/default"
+ROOT = "rvsdrl"
+DEFAULT_PREFIX = f"{ROOT}/default"
+MAX_CHUNK = 64
 _CHUNK = re.compile(r"^[A-Za-z0-9_\-]+$")
 
 
 def check_chunk(name: str, what: str) -> str:
-    """A key chunk: letters, digits, ``_`` and ``-`` only (no ``/``, ``*``, ``$``, ``?``, ``#``)."""
-    if not _CHUNK.match(name):
-        raise ValueError(f"{what} = {name!r}: use letters, digits, '_' and '-' only")
+    """A key chunk: letters, digits, ``_`` and ``-`` only (no ``/``, ``*``, ``$``, ``?``, ``#``,
+    ``..``), 1 to ``MAX_CHUNK`` characters. Safe as a file or folder name too."""
+    if not isinstance(name, str) or not _CHUNK.match(name) or len(name) > MAX_CHUNK:
+        shown = repr(name) if len(repr(name)) <= 80 else repr(name)[:79] + "…"
+        raise ValueError(
+            f"{what} = {shown}: use 1 to {MAX_CHUNK} letters, digits, '_' and '-' only"
+        )
     return name
+
+
+def check_prefix(prefix: str) -> str:
+    """A run prefix: one to four key chunks joined by ``/``."""
+    parts = prefix.split("/") if isinstance(prefix, str) else [prefix]
+    if len(parts) > 4:
+        raise ValueError(f"run prefix = {prefix[:80]!r}: more than 4 chunks")
+    for part in parts:
+        check_chunk(part, "run prefix chunk")
+    return prefix
 
 
 @dataclass(frozen=True)
@@ -27,8 +45,12 @@ class Keys:
     prefix: str = DEFAULT_PREFIX
 
     def __post_init__(self) -> None:
-        for part in self.prefix.split("/"):
-            check_chunk(part, "prefix chunk")
+        check_prefix(self.prefix)
+
+    @classmethod
+    def of_run(cls, run_id: str) -> Keys:
+        """The keys of run ``run_id`` (one key chunk) under ``rvsdrl/``."""
+        return cls(f"{ROOT}/{check_chunk(run_id, '--run-id')}")
 
     # ------------------------------------------------------------- ground server
     @property
@@ -83,9 +105,15 @@ class Keys:
         return f"{self.prefix}/node/{chunk}/{topic}"
 
     # --------------------------------------------------------------- liveliness
-    @property
-    def alive_server(self) -> str:
-        return f"{self.prefix}/alive/server"
+    def alive_server(self, zid: str = "*") -> str:
+        """The server's liveliness token, named by its Zenoh session id (``*``: any server)."""
+        chunk = zid if zid == "*" else check_chunk(zid, "server id")
+        return f"{self.prefix}/alive/server/{chunk}"
+
+    def server_of(self, key: str) -> str | None:
+        """The server's session id in its liveliness key, or None for other keys."""
+        parts = key.removeprefix(self.prefix + "/").split("/")
+        return parts[2] if len(parts) == 3 and parts[:2] == ["alive", "server"] else None
 
     def alive_node(self, node: str = "*") -> str:
         return f"{self.prefix}/alive/node/" + ("*" if node == "*" else check_chunk(node, "node id"))

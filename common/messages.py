@@ -8,14 +8,25 @@ travel as ``{dtype, shape, data}`` (C order, little-endian); nothing is ever unp
 
 from __future__ import annotations
 
+import hashlib
 import math
-from typing import Any, ClassVar, Literal, TypeVar
+from enum import StrEnum
+from typing import Annotated, Any, ClassVar, Literal, TypeVar
 
 import msgpack
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
+from common.keys import MAX_CHUNK, check_chunk, check_prefix
 from common.types import Guidance, Transitions
 
 SCHEMA_VERSION = 1
@@ -25,8 +36,44 @@ DTYPES = ("float32", "float64", "int64", "int32", "uint8", "bool")
 STAGES = ("starting", "common", "serving", "done", "stopped")
 
 
+class Drop(StrEnum):
+    """Why a received message was dropped: the only keys of every drop counter."""
+
+    OVERSIZED = "oversized"
+    NOT_MSGPACK = "not_msgpack"
+    NOT_A_MESSAGE = "not_a_message"
+    WRONG_KIND = "wrong_kind"
+    INVALID = "invalid"
+    FOREIGN_RUN = "foreign_run"
+    INBOX_FULL = "inbox_full"
+    BAD_SELECTOR = "bad_selector"
+    WRONG_NODE = "wrong_node"  # a node message whose ``node`` is not the node of its key
+    NOT_JOINED = "not_joined"  # from a node without a liveliness token
+    NOT_ASSIGNED = "not_assigned"  # UAV ids that another node holds, or that do not exist
+    NOT_THE_SERVER = "not_the_server"  # a reply not from the server this node joined
+    FOREIGN_EPOCH = "foreign_epoch"  # another common agent than the one served / trained from
+    REJECTED_EVAL = "rejected_eval"  # a path that the server's own re-scoring contradicts
+
+
 class WireError(ValueError):
-    """A message that must be dropped; the text says why."""
+    """A message that must be dropped: ``reason`` (a ``Drop``) and a text that says why."""
+
+    def __init__(self, reason: Drop, detail: str) -> None:
+        super().__init__(detail)
+        self.reason = reason
+
+
+def _chunk(what: str):
+    def check(value: str) -> str:
+        return check_chunk(value, what)
+
+    return AfterValidator(check)
+
+
+NodeId = Annotated[str, Field(max_length=MAX_CHUNK), _chunk("node")]
+RunId = Annotated[str, Field(max_length=4 * MAX_CHUNK), AfterValidator(check_prefix)]
+UavIds = Annotated[list[Annotated[int, Field(ge=0)]], Field(max_length=1_000_000)]
+Epoch = Annotated[str, Field(max_length=64, pattern=r"^[0-9a-f]*$")]
 
 
 class Array(BaseModel):
@@ -102,6 +149,28 @@ def tree_from_wire(tree: Any, depth: int = 0) -> Any:
     return tree
 
 
+def state_digest(tree: Any) -> str:
+    """A SHA-256 (hex, 32 digits) of a wire state tree: names, dtypes, shapes and bytes."""
+    h = hashlib.sha256()
+
+    def walk(node: Any, path: str) -> None:
+        if isinstance(node, dict) and set(node) == {"__array__"}:
+            a = node["__array__"]
+            h.update(f"{path}|{a['dtype']}|{a['shape']}|".encode())
+            h.update(a["data"])
+        elif isinstance(node, dict):
+            for k in sorted(node):
+                walk(node[k], f"{path}/{k}")
+        elif isinstance(node, list):
+            for i, v in enumerate(node):
+                walk(v, f"{path}/{i}")
+        else:
+            h.update(f"{path}={node!r}|".encode())
+
+    walk(tree, "")
+    return h.hexdigest()[:32]
+
+
 # --------------------------------------------------------------------- messages
 class Message(BaseModel):
     """Base of every message: schema version, kind, run id."""
@@ -109,8 +178,8 @@ class Message(BaseModel):
     model_config = ConfigDict(extra="forbid")
     kind: ClassVar[str]
     v: int = SCHEMA_VERSION
-    run: str
-    sender: str = ""
+    run: RunId = Field(description="Key prefix of the run, e.g. rvsdrl/demo.")
+    sender: str = Field("", max_length=MAX_CHUNK, description="Sending process (for logs).")
 
     @field_validator("v")
     @classmethod
@@ -133,11 +202,13 @@ class StageMsg(Message):
 
     kind: ClassVar[str] = "stage"
     stage: Literal[STAGES]  # type: ignore[valid-type]
-    progress: float = Field(0.0, ge=0, le=1)
-    weights_version: int = Field(0, ge=0)
-    n_uavs: int = Field(0, ge=0)
-    evaluated: list[int] = []
-    dropped: dict[str, int] = {}  # the server's dropped messages by reason
+    progress: float = Field(0.0, ge=0, le=1, description="Share of the common stage done.")
+    weights_version: int = Field(0, ge=0, description="Version of the served weights; 0: none.")
+    epoch: Epoch = Field("", description="Digest of the served common agent; empty: none yet.")
+    server: str = Field("", max_length=64, description="Zenoh id of the server's session.")
+    n_uavs: int = Field(0, ge=0, description="UAVs of the scenario.")
+    evaluated: UavIds = Field([], description="UAV ids whose evaluation the server holds.")
+    dropped: dict[Drop, int] = Field({}, description="The server's dropped messages by reason.")
 
 
 class WeightsMsg(Message):
@@ -145,6 +216,7 @@ class WeightsMsg(Message):
 
     kind: ClassVar[str] = "weights"
     version: int = Field(ge=1)
+    epoch: Epoch = Field(description="``state_digest(state)``: checked by the receiver.")
     state: dict[str, Any]
 
     @field_validator("state")
@@ -165,6 +237,7 @@ CHUNK_FIELDS = TRANSITION_FIELDS + GUIDANCE_FIELDS
 class BufferInfoMsg(Message):
     kind: ClassVar[str] = "buffer_info"
     version: int = Field(ge=1)
+    epoch: Epoch
     size: int = Field(ge=0)
     chunk_rows: int = Field(ge=1)
 
@@ -178,6 +251,7 @@ class BufferChunkMsg(Message):
 
     kind: ClassVar[str] = "buffer_chunk"
     version: int = Field(ge=1)
+    epoch: Epoch
     index: int = Field(ge=0)
     start: int = Field(ge=0)
     fields: dict[str, Array]
@@ -206,15 +280,15 @@ class BufferChunkMsg(Message):
 class ControlMsg(Message):
     kind: ClassVar[str] = "control"
     command: Literal["stop"]
-    reason: str = ""
+    reason: str = Field("", max_length=200)
 
 
 class MetricsMsg(Message):
     """One decentralized episode of a node's UAVs (lists aligned with ``uav_ids``)."""
 
     kind: ClassVar[str] = "metrics"
-    node: str
-    uav_ids: list[int]
+    node: NodeId
+    uav_ids: UavIds
     episode: int = Field(ge=0)
     returns: list[float]
     completeness: list[float]
@@ -236,19 +310,21 @@ class StatusMsg(Message):
     """A node's state and the messages it dropped, by reason."""
 
     kind: ClassVar[str] = "status"
-    node: str
-    uav_ids: list[int]
+    node: NodeId
+    uav_ids: UavIds
     state: Literal["waiting", "fetching", "training", "evaluating", "done"]
     episode: int = Field(0, ge=0)
     episodes: int = Field(0, ge=0)
-    dropped: dict[str, int] = {}
+    epoch: Epoch = Field("", description="The common agent this node trains from.")
+    dropped: dict[Drop, int] = Field({}, description="The node's dropped messages by reason.")
 
 
 class EvalMsg(Message):
     """A node's evaluation: the FORMATS.md evaluation file of its UAVs."""
 
     kind: ClassVar[str] = "eval"
-    node: str
+    node: NodeId
+    epoch: Epoch = Field("", description="The common agent the evaluated UAVs trained from.")
     evaluation: dict[str, Any]
 
 
@@ -256,8 +332,9 @@ class FinalWeightsMsg(Message):
     """A node's trained actors and critics (one ensemble member per UAV id)."""
 
     kind: ClassVar[str] = "final_weights"
-    node: str
-    uav_ids: list[int]
+    node: NodeId
+    uav_ids: UavIds
+    epoch: Epoch = Field("", description="The common agent these UAVs trained from.")
     state: dict[str, Any]
 
     @field_validator("state")
@@ -279,24 +356,30 @@ M = TypeVar("M", bound=Message)
 def decode(raw: bytes, model: type[M], run: str | None = None) -> M:
     """Validate ``raw`` as a ``model`` message of ``run``; ``WireError`` says why not."""
     if len(raw) > MAX_MESSAGE_BYTES:
-        raise WireError(f"oversized: {len(raw)} bytes > {MAX_MESSAGE_BYTES}")
+        raise WireError(Drop.OVERSIZED, f"oversized: {len(raw)} bytes > {MAX_MESSAGE_BYTES}")
     try:
         obj = msgpack.unpackb(raw, raw=False, strict_map_key=False)
     except Exception as err:  # msgpack raises several unrelated types on garbage
-        raise WireError(f"not msgpack: {type(err).__name__}") from None
+        raise WireError(Drop.NOT_MSGPACK, f"not msgpack: {type(err).__name__}") from None
     if not isinstance(obj, dict):
-        raise WireError(f"not a message object: {type(obj).__name__}")
+        raise WireError(Drop.NOT_A_MESSAGE, f"not a message object: {type(obj).__name__}")
     kind = obj.pop("kind", None)
     if kind != model.kind:
-        raise WireError(f"kind = {kind!r}, expected {model.kind!r}")
+        raise WireError(Drop.WRONG_KIND, f"kind = {_short(kind)}, expected {model.kind!r}")
     try:
         msg = model.model_validate(obj)
     except (ValidationError, ValueError) as err:
         first = (
             err.errors()[0] if isinstance(err, ValidationError) else {"loc": (), "msg": str(err)}
         )
-        loc = ".".join(str(p) for p in first["loc"])
-        raise WireError(f"invalid {kind}: {loc}: {first['msg']}") from None
+        loc = _short(".".join(str(p) for p in first["loc"]), 60).strip("'")
+        raise WireError(Drop.INVALID, f"invalid {kind}: {loc}: {_short(first['msg'])}") from None
     if run is not None and msg.run != run:
-        raise WireError(f"foreign run {msg.run!r} (this is {run!r})")
+        raise WireError(Drop.FOREIGN_RUN, f"foreign run {msg.run!r} (this is {run!r})")
     return msg
+
+
+def _short(value: Any, limit: int = 80) -> str:
+    """``repr(value)`` cut to ``limit`` characters: what a log line shows of foreign text."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 1] + "…"

@@ -44,6 +44,7 @@ class SwarmView:
         self.uavs: dict[int, UavView] = {}
         self.stage: StageMsg | None = None
         self.evaluated: set[int] = set()
+        self.servers: set[str] = set()  # Zenoh ids of the live server tokens
         self.server_alive = False
 
     def node(self, name: str) -> NodeView:
@@ -135,7 +136,7 @@ class SwarmObserver:
             ib.subscribe(session, keys.status(), StatusMsg),
             ib.subscribe(session, keys.evaluation(), EvalMsg),
             ib.watch_liveliness(session, keys.alive_node()),
-            ib.watch_liveliness(session, keys.alive_server),
+            ib.watch_liveliness(session, keys.alive_server()),
         ]
 
     def update(self, timeout: float = 0.0) -> SwarmView:
@@ -150,8 +151,10 @@ class SwarmObserver:
     def _apply(self, item: Received | Presence) -> None:
         if isinstance(item, Received):
             self.view.apply(item.msg)
-        elif item.key == self.keys.alive_server:
-            self.view.server_alive = item.alive
+        elif (zid := self.keys.server_of(item.key)) is not None:
+            servers = self.view.servers
+            (servers.add if item.alive else servers.discard)(zid)
+            self.view.server_alive = bool(servers)
         elif (node := self.keys.node_of(item.key)) is not None:
             self.view.set_alive(node, item.alive)
 

@@ -24,7 +24,7 @@ from typing import Any
 
 import zenoh
 
-from common.messages import Message, WireError, decode
+from common.messages import Drop, Message, WireError, decode
 
 log = logging.getLogger("rvsdrl.transport")
 
@@ -200,37 +200,55 @@ class Inbox:
     def __init__(self, run: str, maxsize: int = 100_000) -> None:
         self.run = run
         self.queue: queue.Queue[Received | Presence] = queue.Queue(maxsize)
-        self.dropped: Counter[str] = Counter()
+        self.dropped: Counter[Drop] = Counter()
         self.received: Counter[str] = Counter()
         self._lock = threading.Lock()
+        self._last_log: dict[Drop, float] = {}
 
-    def drop(self, key: str, reason: str) -> None:
+    def drop(self, key: str, reason: Drop, detail: str = "") -> None:
+        """Count a dropped message under ``reason``; log it (at most once a second a reason)."""
         with self._lock:
-            self.dropped[reason.split(":")[0]] += 1
-        log.warning("dropped a message on %s: %s", key, reason)
+            self.dropped[reason] += 1
+            count = self.dropped[reason]
+            now = time.monotonic()
+            quiet = now - self._last_log.get(reason, -1.0) < 1.0
+            if not quiet:
+                self._last_log[reason] = now
+        if not quiet:
+            log.warning("dropped a message on %s (%s, %d so far): %s", key[:200], reason.value,
+                        count, detail or reason.value)  # fmt: skip
 
-    def handler(self, model: type[Message]) -> Callable[[zenoh.Sample], None]:
-        """A subscriber callback: decode, validate, enqueue (never raises, never blocks)."""
+    def handler(
+        self, model: type[Message], deliver: Callable[[Received], None] | None = None
+    ) -> Callable[[zenoh.Sample], None]:
+        """A subscriber callback: decode, validate, enqueue — or hand to ``deliver``, which must
+        return at once (never raises, never blocks)."""
 
         def on_sample(sample: zenoh.Sample) -> None:
             key = str(sample.key_expr)
             try:
                 msg = decode(sample.payload.to_bytes(), model, self.run)
             except WireError as err:
-                self.drop(key, str(err))
+                self.drop(key, err.reason, str(err))
                 return
             try:
-                self.queue.put_nowait(Received(key, msg))
+                if deliver is not None:
+                    deliver(Received(key, msg))
+                else:
+                    self.queue.put_nowait(Received(key, msg))
             except queue.Full:
-                self.drop(key, "inbox full")
+                self.drop(key, Drop.INBOX_FULL)
                 return
             with self._lock:
                 self.received[model.kind] += 1
 
         return on_sample
 
-    def subscribe(self, session: zenoh.Session, key: str, model: type[Message]):
-        return session.declare_subscriber(key, self.handler(model))
+    def subscribe(
+        self, session: zenoh.Session, key: str, model: type[Message],
+        deliver: Callable[[Received], None] | None = None,
+    ):  # fmt: skip
+        return session.declare_subscriber(key, self.handler(model, deliver))
 
     def watch_liveliness(self, session: zenoh.Session, key: str):
         """Enqueue a ``Presence`` per token change under ``key`` (current tokens first)."""
@@ -254,42 +272,65 @@ class Inbox:
             except queue.Empty:
                 return
 
-    def counters(self) -> dict[str, int]:
+    def counters(self) -> dict[Drop, int]:
         with self._lock:
             return dict(self.dropped)
+
+
+@dataclass
+class Reply:
+    """A decoded reply and the Zenoh id of the session that sent it."""
+
+    key: str
+    msg: Message
+    replier: str
 
 
 def query(
     session: zenoh.Session, selector: str, model: type[Message], run: str,
     timeout: float = 5.0, inbox: Inbox | None = None,
-) -> list[Message]:  # fmt: skip
-    """``get`` and decode every reply; bad replies are dropped (and counted in ``inbox``)."""
+    repliers: Callable[[str], bool] | None = None,
+) -> list[Reply]:  # fmt: skip
+    """``get`` from every queryable and decode each reply; bad replies are dropped (and counted
+    in ``inbox``), and so are those whose replier's session id fails ``repliers``."""
     out = []
-    for reply in session.get(selector, timeout=timeout):
+    replies = session.get(selector, timeout=timeout, target=zenoh.QueryTarget.ALL,
+                          consolidation=zenoh.ConsolidationMode.NONE)  # fmt: skip
+    for reply in replies:
         if reply.ok is None:
             continue
         key = str(reply.ok.key_expr)
+        replier = str(reply.replier_id.zid) if reply.replier_id is not None else ""
+        if repliers is not None and not repliers(replier):
+            _drop(inbox, key, Drop.NOT_THE_SERVER, f"a reply from session {replier[:40]!r}")
+            continue
         try:
-            out.append(decode(reply.ok.payload.to_bytes(), model, run))
+            out.append(Reply(key, decode(reply.ok.payload.to_bytes(), model, run), replier))
         except WireError as err:
-            if inbox is not None:
-                inbox.drop(key, str(err))
-            else:
-                log.warning("dropped a reply on %s: %s", key, err)
+            _drop(inbox, key, err.reason, str(err))
     return out
+
+
+def _drop(inbox: Inbox | None, key: str, reason: Drop, detail: str) -> None:
+    if inbox is not None:
+        inbox.drop(key, reason, detail)
+    else:
+        log.warning("dropped a reply on %s (%s): %s", key[:200], reason.value, detail)
 
 
 def query_until(
     session: zenoh.Session, selector: str, model: type[Message], run: str,
     stop: StopFlag, deadline: float | None = None, inbox: Inbox | None = None,
-    accept: Callable[[Message], bool] = lambda m: True,
-) -> Message | None:  # fmt: skip
+    accept: Callable[[Reply], bool] = lambda r: True,
+    repliers: Callable[[str], bool] | None = None,
+) -> Reply | None:  # fmt: skip
     """Repeat a query until an accepted reply arrives (None on stop or past ``deadline``)."""
     delay = 0.05
     while not stop and (deadline is None or time.monotonic() < deadline):
-        for msg in query(session, selector, model, run, timeout=2.0, inbox=inbox):
-            if accept(msg):
-                return msg
+        for reply in query(session, selector, model, run, timeout=2.0, inbox=inbox,
+                           repliers=repliers):  # fmt: skip
+            if accept(reply):
+                return reply
         stop.wait(delay)
         delay = min(delay * 2, 1.0)
     return None

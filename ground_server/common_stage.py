@@ -229,11 +229,13 @@ def run_common_stage(
     fresh: bool = False,
     stop_after: int | None = None,
     on_iteration: Callable[[dict[str, Any]], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
 ) -> CommonStage:
     """Run (or resume) the common stage in ``out``; checkpoint every ``checkpoint_every``.
 
     ``stop_after`` ends the run after that many iterations in total (for tests and for
-    splitting long runs); the stage then resumes from its last checkpoint.
+    splitting long runs); the stage then resumes from its last checkpoint. ``should_stop`` is
+    asked after every iteration: a stop checkpoints the iterations done so far and returns.
     """
     out.mkdir(parents=True, exist_ok=True)
     stage = CommonStage(scenario, config)
@@ -256,7 +258,14 @@ def run_common_stage(
             f.write(json.dumps(m) + "\n")
             if on_iteration:
                 on_iteration(m)
-            if stage.iteration % config.common.checkpoint_every == 0 or stage.iteration == total:
+            stopping = should_stop is not None and should_stop()
+            if (
+                stage.iteration % config.common.checkpoint_every == 0
+                or stage.iteration == total
+                or stopping
+            ):
                 f.flush()
                 stage.save(out)
+            if stopping:
+                break
     return stage

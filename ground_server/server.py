@@ -5,6 +5,11 @@ buffer chunks) from the first second on; the common stage runs in the main threa
 Then the server keeps a swarm view from liveliness and metrics, logs every metric to
 ``metrics.jsonl``, and collects the nodes' evaluations (pushed, and pulled by query for the
 missing ones, so that a restarted server recovers them) into ``eval.json`` and ``summary.md``.
+
+What it takes from the wire it checks first (docs/DESIGN.md, "Trust on the wire"): a node
+message counts only if its node holds a liveliness token and names itself in its key; UAV ids
+belong to the first live node that claims them; an evaluation must be of the served common
+agent (its epoch) and survive the server's own re-scoring of every path (``eval_check``).
 """
 
 from __future__ import annotations
@@ -32,14 +37,17 @@ from common.messages import (
     BufferChunkMsg,
     BufferInfoMsg,
     ControlMsg,
+    Drop,
     EvalMsg,
     FinalWeightsMsg,
     MapMsg,
+    Message,
     MetricsMsg,
     StageMsg,
     StatusMsg,
     WeightsMsg,
     encode,
+    state_digest,
     tree_from_wire,
     tree_to_wire,
 )
@@ -57,6 +65,7 @@ from common.transport import (
 )
 from common.types import Guidance
 from ground_server.common_stage import run_common_stage
+from ground_server.eval_check import check_uav
 
 log = logging.getLogger("rvsdrl.server")
 
@@ -78,6 +87,7 @@ class ServerOptions:
     stop_nodes_on_exit: bool = True  # SIGINT: tell the nodes to stop too (SIGKILL cannot)
     status_every_s: float = 1.0
     linger_s: float = 2.0  # after the last evaluation, keep answering for this long
+    stop_grace_s: float = 1.0  # after a stop command, answer the nodes' confirming queries
 
 
 class GroundServer:
@@ -93,6 +103,10 @@ class GroundServer:
         self.stage = "starting"
         self.progress = 0.0
         self.weights_version = 0
+        self.epoch = ""  # digest of the served common agent
+        self.zid = ""  # this server's Zenoh session id, once open
+        self.joined: set[str] = set()  # nodes holding a liveliness token
+        self.claims: dict[int, str] = {}  # UAV id → the node that trains it
         self._weights: bytes | None = None
         self._store: TransitionStore | None = None
         self._chunks: dict[int, bytes] = {}
@@ -108,8 +122,8 @@ class GroundServer:
     def stage_msg(self) -> bytes:
         return self._msg(
             StageMsg, stage=self.stage, progress=self.progress,
-            weights_version=self.weights_version, n_uavs=self.n_uavs,
-            evaluated=sorted(self.evals), dropped=self.inbox.counters(),
+            weights_version=self.weights_version, epoch=self.epoch, server=self.zid,
+            n_uavs=self.n_uavs, evaluated=sorted(self.evals), dropped=self.inbox.counters(),
         )  # fmt: skip
 
     def _on_query(self, handler: Callable[[zenoh.Query], bytes | None]):
@@ -128,7 +142,9 @@ class GroundServer:
         try:
             i = int(q.parameters.get("i") or "")
         except ValueError:
-            self.inbox.drop(str(q.key_expr), f"bad chunk selector {q.parameters}")
+            self.inbox.drop(
+                str(q.key_expr), Drop.BAD_SELECTOR, f"chunk selector {str(q.parameters)[:80]!r}"
+            )
             return None
         with self._lock:
             if self._store is None or not 0 <= i * self.opt.chunk_rows < max(self._store.size, 1):
@@ -139,16 +155,15 @@ class GroundServer:
                 rows = np.arange(lo, hi)
                 data = list(self._store.get(rows)) + list(self._guidance.at(rows))
                 fields = {f: Array.of(a) for f, a in zip(CHUNK_FIELDS, data, strict=True)}
-                self._chunks[i] = self._msg(
-                    BufferChunkMsg, version=self.weights_version, index=i, start=lo, fields=fields
-                )
+                self._chunks[i] = self._msg(BufferChunkMsg, version=self.weights_version,
+                                            epoch=self.epoch, index=i, start=lo, fields=fields)  # fmt: skip
             return self._chunks[i]
 
     def _answer_buffer_info(self, _q: zenoh.Query) -> bytes | None:
         if self._store is None:
             return None
-        return self._msg(BufferInfoMsg, version=self.weights_version, size=self._store.size,
-                         chunk_rows=self.opt.chunk_rows)  # fmt: skip
+        return self._msg(BufferInfoMsg, version=self.weights_version, epoch=self.epoch,
+                         size=self._store.size, chunk_rows=self.opt.chunk_rows)  # fmt: skip
 
     def declare(self, session: zenoh.Session) -> list[Any]:
         """Queryables, subscribers and the server's liveliness token."""
@@ -159,7 +174,7 @@ class GroundServer:
         )  # fmt: skip
 
         return [
-            session.liveliness().declare_token(k.alive_server),
+            session.liveliness().declare_token(k.alive_server(self.zid)),
             session.declare_queryable(k.map, self._on_query(lambda q: map_msg)),
             session.declare_queryable(k.stage, self._on_query(lambda q: self.stage_msg())),
             session.declare_queryable(k.weights, self._on_query(lambda q: self._weights)),
@@ -198,25 +213,30 @@ class GroundServer:
             if now - last[0] > self.opt.status_every_s:
                 last[0] = now
                 self.publish_stage()
-            if stop:
-                raise Stopped
 
         stage = run_common_stage(sc, cfg, self.opt.out / "common", self.opt.fresh,
-                                 on_iteration=on_iteration)  # fmt: skip
+                                 on_iteration=on_iteration, should_stop=lambda: bool(stop))  # fmt: skip
+        if stop:
+            log.info("stopped at iteration %d: checkpoint in %s", stage.iteration,
+                     self.opt.out / "common")  # fmt: skip
+            raise Stopped
         return stage.agent, stage.replay.store, stage.guidance()
 
     def serve(self, agent: EnsembleDDPG, store: TransitionStore, guidance: Guidance) -> None:
+        state = tree_to_wire(agent.state_dict())
         with self._lock:
             self._store, self._guidance = store, guidance
             self._chunks.clear()
             self.weights_version += 1
+            self.epoch = state_digest(state)
             self._weights = self._msg(
-                WeightsMsg, version=self.weights_version, state=tree_to_wire(agent.state_dict())
+                WeightsMsg, version=self.weights_version, epoch=self.epoch, state=state
             )
             self.stage, self.progress = "serving", 1.0
         self.session.put(self.keys.weights, self._weights, congestion_control=BLOCK)
         self.publish_stage()
-        log.info("serving weights v%d and %d transitions", self.weights_version, store.size)
+        log.info("serving weights v%d (epoch %s) and %d transitions", self.weights_version,
+                 self.epoch, store.size)  # fmt: skip
 
     # ---------------------------------------------------------------- results
     def pump(self) -> None:
@@ -228,39 +248,87 @@ class GroundServer:
         if isinstance(item, Presence):
             node = self.keys.node_of(item.key)
             if node:
+                (self.joined.add if item.alive else self.joined.discard)(node)
                 self.view.set_alive(node, item.alive)
                 log.info("node %s %s", node, "joined" if item.alive else "left")
             return
         msg = item.msg
+        if not self._trusted(item.key, msg):
+            return
         self.view.apply(msg)
         if isinstance(msg, MetricsMsg):
             self.metrics_seen += 1
             self._metrics_file.write(msg.model_dump_json() + "\n")
         elif isinstance(msg, EvalMsg):
-            self._take_eval(msg)
+            self._take_eval(item.key, msg)
         elif isinstance(msg, FinalWeightsMsg):
             save_checkpoint(self.opt.out / "final" / msg.node, {"agent": tree_from_wire(msg.state)},
-                            {"node": msg.node, "uav_ids": msg.uav_ids})  # fmt: skip
+                            {"node": msg.node, "uav_ids": msg.uav_ids, "epoch": msg.epoch})  # fmt: skip
 
-    def _take_eval(self, msg: EvalMsg) -> None:
+    def _trusted(self, key: str, msg: Message) -> bool:
+        """A node message from a joined node, about itself and UAV ids it holds (claimed here
+        by its status and metrics); the others are dropped and counted."""
+        node = getattr(msg, "node", None)
+        if node is None:
+            return True
+        if self.keys.node_of(key) != node:
+            self.inbox.drop(key, Drop.WRONG_NODE, f"node = {node!r} on another node's key")
+            return False
+        if node not in self.joined:
+            self.inbox.drop(key, Drop.NOT_JOINED, f"node {node!r} holds no liveliness token")
+            return False
+        ids = getattr(msg, "uav_ids", None)
+        if isinstance(msg, EvalMsg):
+            ids = [u.get("id") for u in msg.evaluation.get("uavs", []) if isinstance(u, dict)]
+        taken = [
+            i
+            for i in ids or []
+            if not self._claim(i, node, isinstance(msg, StatusMsg | MetricsMsg))
+        ]
+        if taken:
+            self.inbox.drop(
+                key, Drop.NOT_ASSIGNED, f"node {node!r}: UAVs {taken[:10]} are not its own"
+            )
+            return False
+        if isinstance(msg, EvalMsg | FinalWeightsMsg) and (not self.epoch or msg.epoch != self.epoch):
+            self.inbox.drop(
+                key, Drop.FOREIGN_EPOCH, f"node {node!r} trained from epoch {msg.epoch!r}"
+            )
+            return False
+        return True
+
+    def _claim(self, uid: Any, node: str, may_claim: bool) -> bool:
+        """Whether ``uid`` is ``node``'s: held by it, or (``may_claim``) free or held by a
+        node that left."""
+        if not isinstance(uid, int) or not 0 <= uid < self.n_uavs:
+            return False
+        holder = self.claims.get(uid)
+        if holder == node:
+            return True
+        if may_claim and (holder is None or holder not in self.joined):
+            self.claims[uid] = node
+            return True
+        return False
+
+    def _take_eval(self, key: str, msg: EvalMsg) -> None:
         try:
             ev = EvalFile.model_validate(msg.evaluation)
         except ValueError as err:
-            self.inbox.drop(self.keys.evaluation(msg.node), f"invalid evaluation: {err}")
+            self.inbox.drop(key, Drop.INVALID, f"invalid evaluation: {str(err)[:200]}")
             return
-        bad = [u.id for u in ev.uavs if u.id >= self.n_uavs]
-        if bad:
-            self.inbox.drop(self.keys.evaluation(msg.node), f"evaluation of unknown UAVs {bad}")
-            return
+        for u in ev.uavs:
+            why = check_uav(u, self.scenario, self.config.env)
+            if why is not None:
+                self.inbox.drop(key, Drop.REJECTED_EVAL, f"node {msg.node!r}: {why}")
+                return
         for u in ev.uavs:
             self.evals[u.id] = u
 
     def pull_missing_evals(self) -> None:
         """Ask every node for its evaluation (covers those published while we were away)."""
-        for msg in query(self.session, self.keys.evaluation(), EvalMsg, self.run_id, timeout=1.0,
-                         inbox=self.inbox):  # fmt: skip
-            self.view.apply(msg)
-            self._take_eval(msg)
+        for reply in query(self.session, self.keys.evaluation(), EvalMsg, self.run_id,
+                           timeout=1.0, inbox=self.inbox):  # fmt: skip
+            self.handle(Received(reply.key, reply.msg))
 
     def write_results(self) -> EvalFile | None:
         if not self.evals:
@@ -286,8 +354,9 @@ class GroundServer:
             self.opt.zenoh.connect or self.opt.zenoh.listen,
             self.opt.zenoh.mode,
         )
-        with open_session(self.opt.zenoh) as session, (out / METRICS_LOG).open("a") as mf:
+        with open_session(self.opt.zenoh, stop) as session, (out / METRICS_LOG).open("a") as mf:
             self.session, self._metrics_file = session, mf
+            self.zid = str(session.zid())
             handles = self.declare(session)
             try:
                 self.serve(*self.common_stage(stop))
@@ -324,6 +393,10 @@ class GroundServer:
                         session.put(self.keys.control, self._msg(
                             ControlMsg, command="stop", reason=stop.reason or "server stopped"
                         ), congestion_control=BLOCK)  # fmt: skip
+                        stop_time = time.monotonic() + self.opt.stop_grace_s
+                        while time.monotonic() < stop_time:  # nodes confirm by querying the stage
+                            if (item := self.inbox.get(timeout=0.05)) is not None:
+                                self.handle(item)
                 self.pump()
                 mf.flush()
                 for h in handles:

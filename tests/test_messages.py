@@ -16,13 +16,16 @@ from common.messages import (
     Array,
     BufferChunkMsg,
     ControlMsg,
+    Drop,
     EvalMsg,
+    FinalWeightsMsg,
     MetricsMsg,
     StageMsg,
     WeightsMsg,
     WireError,
     decode,
     encode,
+    state_digest,
     tree_to_wire,
 )  # fmt: skip
 
@@ -40,6 +43,12 @@ def test_keys_live_under_the_prefix_and_name_their_node() -> None:
         k.metrics("a/b")
     with pytest.raises(ValueError, match="prefix chunk"):
         Keys("rvsdrl/**")
+    assert Keys.of_run("demo").prefix == "rvsdrl/demo"
+    for bad in ("a/b", "..", "", "x" * 65, "a*"):
+        with pytest.raises(ValueError, match="--run-id"):
+            Keys.of_run(bad)
+    zid = "9876a6387b92ed03ba14b266051e844e"
+    assert k.server_of(k.alive_server(zid)) == zid and k.server_of(k.alive_node("n")) is None
 
 
 @pytest.mark.parametrize("dtype", ["float32", "float64", "int64", "bool", "uint8"])
@@ -51,13 +60,24 @@ def test_arrays_round_trip_bit_exact(dtype: str) -> None:
 
 def test_agent_state_round_trips_exactly_through_a_weights_message() -> None:
     agent = EnsembleDDPG(2, 2, 3, AgentConfig(hidden=[8, 8]), seed=3)
-    raw = encode(WeightsMsg(run=RUN, version=4, state=tree_to_wire(agent.state_dict())))
+    state = tree_to_wire(agent.state_dict())
+    raw = encode(WeightsMsg(run=RUN, version=4, epoch=state_digest(state), state=state))
     msg = decode(raw, WeightsMsg, RUN)
     other = EnsembleDDPG(2, 2, 3, AgentConfig(hidden=[8, 8]), seed=99)
     other.load_state_dict(msg.torch_state())
     for p, q in zip(agent.actor.parameters(), other.actor.parameters(), strict=True):
         assert torch.equal(p, q)
     assert other.updates == agent.updates
+    assert state_digest(msg.state) == msg.epoch  # what the receiver checks
+
+
+def test_the_epoch_digest_sees_every_weight() -> None:
+    agent = EnsembleDDPG(1, 2, 3, AgentConfig(hidden=[8, 8]), seed=3)
+    before = state_digest(tree_to_wire(agent.state_dict()))
+    assert state_digest(tree_to_wire(agent.state_dict())) == before
+    with torch.no_grad():
+        next(agent.critics.parameters()).view(-1)[5] += 1e-6
+    assert state_digest(tree_to_wire(agent.state_dict())) != before
 
 
 def good_metrics(**kw) -> MetricsMsg:
@@ -95,24 +115,50 @@ def raw(obj) -> bytes:
     ],
 )  # fmt: skip
 def test_bad_messages_are_refused_with_a_reason(payload: bytes, model, reason: str) -> None:
-    with pytest.raises(WireError, match=reason):
+    with pytest.raises(WireError, match=reason) as err:
         decode(payload, model, RUN)
+    assert isinstance(err.value.reason, Drop)
+
+
+@pytest.mark.parametrize("node", ["../../../../some/dir", "../common", "a/b", "", "*", "x" * 65])
+def test_a_node_id_that_is_not_one_key_chunk_is_refused(node: str) -> None:
+    for msg in (
+        {"kind": "eval", "node": node, "evaluation": {}},
+        {"kind": "final_weights", "node": node, "uav_ids": [0], "state": {}},
+        {**good_metrics().model_dump(), "kind": "metrics", "node": node},
+    ):
+        model = {"eval": EvalMsg, "final_weights": FinalWeightsMsg, "metrics": MetricsMsg}
+        with pytest.raises(WireError, match="node") as err:
+            decode(raw({"v": 1, "run": RUN, **msg}), model[msg["kind"]], RUN)
+        assert err.value.reason is Drop.INVALID
+
+
+def test_a_foreign_text_is_cut_in_the_reason_and_never_a_counter_key() -> None:
+    with pytest.raises(WireError) as err:
+        decode(raw({"kind": "x" * 20_000, "v": 1, "run": RUN}), MetricsMsg, RUN)
+    assert err.value.reason is Drop.WRONG_KIND and len(str(err.value)) < 200
+    with pytest.raises(WireError, match="dropped"):  # a stage message counts fixed reasons only
+        decode(raw({"kind": "stage", "v": 1, "run": RUN, "stage": "done",
+                    "dropped": {"y" * 100: 1}}), StageMsg, RUN)  # fmt: skip
 
 
 def test_nan_weights_and_lying_arrays_are_refused() -> None:
     nan = {"actor": {"w": {"__array__": Array.of(np.full(4, np.nan, np.float32)).model_dump()}}}
     with pytest.raises(WireError, match="NaN"):
-        decode(raw({"kind": "weights", "v": 1, "run": RUN, "version": 1, "state": nan}), WeightsMsg)
+        decode(
+            raw({"kind": "weights", "v": 1, "run": RUN, "version": 1, "epoch": "", "state": nan}),
+            WeightsMsg,
+        )
     huge = {"dtype": "float32", "shape": [10**9, 10], "data": b"1234"}
     with pytest.raises(WireError, match="elements"):
-        decode(raw({"kind": "weights", "v": 1, "run": RUN, "version": 1,
+        decode(raw({"kind": "weights", "v": 1, "run": RUN, "version": 1, "epoch": "",
                     "state": {"w": {"__array__": huge}}}), WeightsMsg)  # fmt: skip
     short = {"dtype": "float32", "shape": [4], "data": b"123"}
     with pytest.raises(WireError, match="bytes do not hold"):
-        decode(raw({"kind": "weights", "v": 1, "run": RUN, "version": 1,
+        decode(raw({"kind": "weights", "v": 1, "run": RUN, "version": 1, "epoch": "",
                     "state": {"w": {"__array__": short}}}), WeightsMsg)  # fmt: skip
     with pytest.raises(WireError, match="dtype"):
-        decode(raw({"kind": "weights", "v": 1, "run": RUN, "version": 1,
+        decode(raw({"kind": "weights", "v": 1, "run": RUN, "version": 1, "epoch": "",
                     "state": {"w": {"__array__": {"dtype": "object", "shape": [1], "data": b"x"}}}}),
                WeightsMsg)  # fmt: skip
 
@@ -121,15 +167,16 @@ def test_buffer_chunks_need_every_field_and_finite_transitions() -> None:
     n = 5
     fields = {f: Array.of(np.zeros((n, 2), np.float32)) for f in CHUNK_FIELDS}
     fields["guide_target"] = Array.of(np.full(n, np.nan, np.float32))  # NaN guidance is allowed
-    msg = BufferChunkMsg(run=RUN, version=1, index=0, start=0, fields=fields)
+    msg = BufferChunkMsg(run=RUN, version=1, epoch="ab", index=0, start=0, fields=fields)
     assert decode(encode(msg), BufferChunkMsg, RUN).rows() == n
     bad = dict(fields, reward=Array.of(np.full(n, np.inf, np.float32)))
     with pytest.raises(WireError, match="NaN or inf"):
-        decode(encode(BufferChunkMsg.model_construct(run=RUN, version=1, index=0, start=0, fields=bad)),
+        decode(encode(BufferChunkMsg.model_construct(run=RUN, version=1, epoch="ab", index=0,
+                                                     start=0, fields=bad)),
                BufferChunkMsg, RUN)  # fmt: skip
     missing = {k: v for k, v in fields.items() if k != "terminal"}
     with pytest.raises(ValueError, match="need"):
-        BufferChunkMsg(run=RUN, version=1, index=0, start=0, fields=missing)
+        BufferChunkMsg(run=RUN, version=1, epoch="ab", index=0, start=0, fields=missing)
 
 
 def test_an_eval_message_holds_any_dict_but_the_server_validates_it() -> None:

@@ -142,7 +142,7 @@ def hostile_payloads(swarm: Swarm) -> list[bytes]:
         msgpack.packb({"kind": "eval", "v": 1, "run": run, "node": "x",
                        "evaluation": {"uavs": [{"id": 99}]}}),
         msgpack.packb({"kind": "control", "v": 1, "run": "rvsdrl/other", "command": "stop"}),
-        encode(WeightsMsg(run="rvsdrl/other", version=1, state={})),
+        encode(WeightsMsg(run="rvsdrl/other", version=1, epoch="", state={})),
     ]  # fmt: skip
 
 

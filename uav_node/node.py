@@ -6,6 +6,11 @@ answers). What it fetched is cached in ``OUT/fetched`` and its training is check
 training it publishes its evaluation and final weights, answers queries for them (a server
 restarted later pulls them), and exits once the server's stage lists its UAVs as evaluated
 (or after ``linger_s``, or on a stop command).
+
+It takes its inputs only from the server it joined (docs/DESIGN.md, "Trust on the wire"): a
+session holding the server's liveliness token, seen as the replier of every query, serving the
+epoch (digest) of the common agent the node trains from. Published stage and control messages
+are only hints: a stop counts once that server's own stage, asked by query, says "stopped".
 """
 
 from __future__ import annotations
@@ -13,6 +18,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,6 +38,7 @@ from common.messages import (
     BufferChunkMsg,
     BufferInfoMsg,
     ControlMsg,
+    Drop,
     EvalMsg,
     FinalWeightsMsg,
     MapMsg,
@@ -40,11 +47,23 @@ from common.messages import (
     StatusMsg,
     WeightsMsg,
     encode,
+    state_digest,
     tree_to_wire,
 )
 from common.replay import TransitionStore
 from common.scenario import Scenario
-from common.transport import Inbox, StopFlag, ZenohOptions, open_session, query, query_until
+from common.transport import (
+    ConnectStopped,
+    Inbox,
+    Presence,
+    Received,
+    Reply,
+    StopFlag,
+    ZenohOptions,
+    open_session,
+    query,
+    query_until,
+)
 from common.types import Guidance
 from uav_node.decentralized import DecentralizedStage, run_decentralized_stage
 
@@ -114,7 +133,10 @@ class UavNode:
         self.state = "waiting"
         self.stage: DecentralizedStage | None = None
         self.episodes_total = 0
-        self.server_stage: StageMsg | None = None
+        self.server_stage: StageMsg | None = None  # the last one confirmed by query
+        self.servers: set[str] = set()  # Zenoh ids holding the server's liveliness token
+        self.epoch = ""  # digest of the common agent this node trains from
+        self._last_confirm = 0.0
         self._eval_msg: bytes | None = None
         self._weights_msg: bytes | None = None
         self._lock = threading.Lock()
@@ -127,7 +149,7 @@ class UavNode:
         st = self.stage
         return self._msg(
             StatusMsg, node=self.opt.node_id, uav_ids=self.opt.uav_ids, state=self.state,
-            episode=st.episodes if st else 0, episodes=self.episodes_total,
+            episode=st.episodes if st else 0, episodes=self.episodes_total, epoch=self.epoch,
             dropped=self.inbox.counters(),
         )  # fmt: skip
 
@@ -140,54 +162,111 @@ class UavNode:
         return on_query
 
     def poll(self, stop: StopFlag) -> None:
-        """Apply waiting messages (server stage, stop command); publish status now and then."""
+        """Apply waiting liveliness changes of the server; publish status now and then."""
         for item in self.inbox.drain():
-            msg = getattr(item, "msg", None)
-            if isinstance(msg, StageMsg):
-                self.server_stage = msg
-            elif isinstance(msg, ControlMsg) and msg.command == "stop":
-                stop.set(f"server: {msg.reason or 'stop'}")
+            if isinstance(item, Presence) and (zid := self.keys.server_of(item.key)):
+                (self.servers.add if item.alive else self.servers.discard)(zid)
         now = time.monotonic()
         if now - self._last_status > self.opt.status_every_s:
             self._last_status = now
             self.session.put(self.keys.status(self.opt.node_id), self.status_msg())
 
+    def _is_server(self, zid: str) -> bool:
+        return zid in self.servers
+
+    def server_stages(self) -> list[Reply]:
+        """Stage replies of live servers (liveliness token, session id) of this node's epoch."""
+        replies = query(self.session, self.keys.stage, StageMsg, self.run_id, timeout=1.0,
+                        inbox=self.inbox, repliers=self._is_server)  # fmt: skip
+        return [r for r in replies if r.msg.server == r.replier and r.msg.epoch == self.epoch]
+
+    def on_control(self, stop: StopFlag) -> Callable[[Received], None]:
+        """The stop command's callback: confirm it with the server in a thread of its own."""
+
+        def confirm(reason: str) -> None:
+            if any(r.msg.stage == "stopped" for r in self.server_stages()):
+                stop.set(f"server: {reason or 'stop'}")
+            else:
+                self.inbox.drop(self.keys.control, Drop.NOT_THE_SERVER,
+                                "a stop command that the server does not confirm")  # fmt: skip
+
+        def on_control(item: Received) -> None:
+            now = time.monotonic()
+            if item.msg.command != "stop" or now - self._last_confirm < 0.5:
+                return  # at most two confirmations a second, whatever a client sends
+            self._last_confirm = now
+            threading.Thread(target=confirm, args=(item.msg.reason,), daemon=True).start()
+
+        return on_control
+
     # ----------------------------------------------------------------- fetch
-    def fetch(self, stop: StopFlag) -> Fetched:
-        """Map, weights and common buffer: from the local cache, else from the server."""
+    def join(self, stop: StopFlag) -> Reply:
+        """The stage reply of the one live server that serves a common agent."""
+        delay, warned = 0.05, False
+        while not stop:
+            self.poll(stop)
+            replies = query(self.session, self.keys.stage, StageMsg, self.run_id, timeout=2.0,
+                            inbox=self.inbox, repliers=self._is_server)  # fmt: skip
+            serving = {r.replier: r for r in replies
+                       if r.msg.server == r.replier and r.msg.weights_version >= 1 and r.msg.epoch}  # fmt: skip
+            if len(serving) == 1:
+                return next(iter(serving.values()))
+            if len(serving) > 1 and not warned:
+                warned = True
+                log.warning("%d servers serve run %s (%s): waiting for one", len(serving),
+                            self.run_id, ", ".join(sorted(serving)))  # fmt: skip
+            stop.wait(delay)
+            delay = min(delay * 2, 1.0)
+        raise NodeStopped
+
+    def load_cache(self) -> Fetched | None:
+        """What an earlier life of this node fetched for this run, or None."""
         cached = load_checkpoint(self.opt.out / FETCHED)
+        if cached is None:
+            return None
+        state, meta = cached
+        if meta.get("run") != self.run_id or not meta.get("epoch"):
+            log.warning("%s holds what was fetched for run %r, this is %r: fetching again",
+                        self.opt.out / FETCHED, meta.get("run"), self.run_id)  # fmt: skip
+            return None
+        f = self._fetched(meta["scenario"], meta["config"], state["agent"])
+        f.store = TransitionStore.from_state_dict({k: state[k].numpy() for k in TRANSITION_FIELDS})
+        f.guidance = Guidance(*(state[k].numpy() for k in GUIDANCE_FIELDS))
+        self.epoch = meta["epoch"]
+        log.info("using the cached map, weights and buffer of epoch %s in %s", self.epoch,
+                 self.opt.out / FETCHED)  # fmt: skip
+        return f
+
+    def fetch(self, stop: StopFlag) -> Fetched:
+        """Map, weights and common buffer: from the local cache, else from the server joined."""
+        cached = self.load_cache()
         if cached is not None:
-            state, meta = cached
-            f = self._fetched(meta["scenario"], meta["config"], state["agent"])
-            f.store = TransitionStore.from_state_dict(
-                {k: state[k].numpy() for k in TRANSITION_FIELDS}
-            )
-            f.guidance = Guidance(*(state[k].numpy() for k in GUIDANCE_FIELDS))
-            log.info("using the cached map, weights and buffer in %s", self.opt.out / FETCHED)
-            return f
+            return cached
         self.state = "fetching"
-        s, ib, run = self.session, self.inbox, self.run_id
-        m = query_until(s, self.keys.map, MapMsg, run, stop, inbox=ib)
-        serving = query_until(s, self.keys.stage, StageMsg, run, stop, inbox=ib,
-                              accept=lambda x: x.weights_version >= 1)  # fmt: skip
-        if m is None or serving is None:
-            raise NodeStopped
-        version = serving.weights_version
-        w = query_until(s, self.keys.weights, WeightsMsg, run, stop, inbox=ib,
-                        accept=lambda x: x.version == version)  # fmt: skip
-        info = query_until(s, self.keys.buffer_info, BufferInfoMsg, run, stop, inbox=ib,
-                           accept=lambda x: x.version == version)  # fmt: skip
-        if w is None or info is None:
-            raise NodeStopped
+        serving = self.join(stop)
+        zid, version, epoch = serving.replier, serving.msg.weights_version, serving.msg.epoch
+        log.info("joined server %s: weights v%d, epoch %s", zid, version, epoch)
+
+        def get(selector: str, model, accept=lambda m: True):
+            got = query_until(self.session, selector, model, self.run_id, stop, inbox=self.inbox,
+                              accept=lambda r: getattr(r.msg, "epoch", epoch) == epoch and accept(r.msg),
+                              repliers=lambda r: r == zid)  # fmt: skip
+            if got is None:
+                raise NodeStopped
+            return got.msg
+
+        m = get(self.keys.map, MapMsg)
+        w = get(self.keys.weights, WeightsMsg, lambda x: x.version == version)
+        if state_digest(w.state) != epoch:
+            raise RuntimeError(f"the server's weights do not match their epoch {epoch}")
+        info = get(self.keys.buffer_info, BufferInfoMsg, lambda x: x.version == version)
         f = self._fetched(m.scenario, m.config, w.torch_state())
         d = f.scenario.dim
         f.store = TransitionStore(d, d + 1, max(info.size, 1))
         targets, actions = [np.zeros(0, np.float32)], [np.zeros((0, d + 1), np.float32)]
         for i in range(info.n_chunks):
-            chunk = query_until(s, f"{self.keys.buffer_chunk}?i={i}", BufferChunkMsg, run, stop,
-                                inbox=ib, accept=lambda x, i=i: x.version == version and x.index == i)  # fmt: skip
-            if chunk is None:
-                raise NodeStopped
+            chunk = get(f"{self.keys.buffer_chunk}?i={i}", BufferChunkMsg,
+                        lambda x, i=i: x.version == version and x.index == i)  # fmt: skip
             if chunk.start != f.store.size:
                 raise RuntimeError(f"buffer chunk {i} starts at {chunk.start}, have {f.store.size}")
             f.store.append(chunk.transitions())
@@ -196,10 +275,12 @@ class UavNode:
             actions.append(g.action)
             self.poll(stop)
         f.guidance = Guidance(np.concatenate(targets), np.concatenate(actions))
+        self.epoch = epoch
         cache = {"agent": f.agent_state, **f.store.state_dict(),
                  **dict(zip(GUIDANCE_FIELDS, f.guidance, strict=True))}  # fmt: skip
         save_checkpoint(self.opt.out / FETCHED, cache,
-                        {"scenario": m.scenario, "config": m.config, "weights_version": version})  # fmt: skip
+                        {"run": self.run_id, "epoch": epoch, "server": zid, "scenario": m.scenario,
+                         "config": m.config, "weights_version": version})  # fmt: skip
         log.info("fetched weights v%d and %d transitions", version, f.store.size)
         return f
 
@@ -253,9 +334,9 @@ class UavNode:
             "actor": st.agent.state_dict()["actor"],
             "critics": st.agent.state_dict()["critics"],
         }
-        self._eval_msg = self._msg(EvalMsg, node=self.opt.node_id,
+        self._eval_msg = self._msg(EvalMsg, node=self.opt.node_id, epoch=self.epoch,
                                    evaluation=ev.model_dump(by_alias=True))  # fmt: skip
-        self._weights_msg = self._msg(FinalWeightsMsg, node=self.opt.node_id,
+        self._weights_msg = self._msg(FinalWeightsMsg, node=self.opt.node_id, epoch=self.epoch,
                                       uav_ids=self.opt.uav_ids, state=tree_to_wire(actors))  # fmt: skip
         self.session.put(
             self.keys.evaluation(self.opt.node_id), self._eval_msg, congestion_control=BLOCK
@@ -271,46 +352,48 @@ class UavNode:
     # ------------------------------------------------------------------- main
     def run(self, stop: StopFlag) -> int:
         """The node's life; returns the number of episodes trained. Closes its session."""
-        k, node = self.keys, self.opt.node_id
-        self._last_status = 0.0
         log.info(
             "connecting to %s as %s",
             self.opt.zenoh.connect or self.opt.zenoh.listen,
             self.opt.zenoh.mode,
         )
-        with open_session(self.opt.zenoh) as session:
-            self.session = session
-            handles = [
-                session.liveliness().declare_token(k.alive_node(node)),
-                self.inbox.subscribe(session, k.stage, StageMsg),
-                self.inbox.subscribe(session, k.control, ControlMsg),
-                session.declare_queryable(k.evaluation(node), self._reply("_eval_msg")),
-                session.declare_queryable(k.final_weights(node), self._reply("_weights_msg")),
-            ]
-            try:
-                fetched = self.fetch(stop)
-                self.stage = self.build_stage(fetched)
-                self.episodes_total = self.stage.config.decentralized.episodes
-                self.train(stop)
-                if not stop:
-                    self.evaluate()
-                deadline = time.monotonic() + self.opt.linger_s
-                while not stop and not self.acknowledged() and time.monotonic() < deadline:
-                    self.poll(stop)
-                    if self.server_stage is None or not self.acknowledged():
-                        # the stage is published every second; ask too, in case we missed it
-                        got = query(
-                            session, k.stage, StageMsg, self.run_id, timeout=1.0, inbox=self.inbox
-                        )
-                        if got:
-                            self.server_stage = got[0]
-                    stop.wait(0.2)
-            except NodeStopped:
-                pass
-            finally:
-                if self.stage is not None and self.stage.episodes:
-                    self.stage.save(self.opt.out / "decentralized")
-                session.put(k.status(node), self.status_msg())
-                for h in handles:
-                    h.undeclare()
+        self._last_status = 0.0
+        try:
+            with open_session(self.opt.zenoh, stop) as session:
+                self.session = session
+                self._live(session, stop)
+        except ConnectStopped:
+            pass  # stopped while waiting for the router: nothing to save
         return self.stage.episodes if self.stage else 0
+
+    def _live(self, session: zenoh.Session, stop: StopFlag) -> None:
+        k, node = self.keys, self.opt.node_id
+        handles = [
+            session.liveliness().declare_token(k.alive_node(node)),
+            self.inbox.watch_liveliness(session, k.alive_server()),
+            self.inbox.subscribe(session, k.control, ControlMsg, self.on_control(stop)),
+            session.declare_queryable(k.evaluation(node), self._reply("_eval_msg")),
+            session.declare_queryable(k.final_weights(node), self._reply("_weights_msg")),
+        ]
+        try:
+            fetched = self.fetch(stop)
+            self.stage = self.build_stage(fetched)
+            self.episodes_total = self.stage.config.decentralized.episodes
+            self.train(stop)
+            if not stop:
+                self.evaluate()
+            deadline = time.monotonic() + self.opt.linger_s
+            while not stop and not self.acknowledged() and time.monotonic() < deadline:
+                self.poll(stop)
+                got = self.server_stages()  # published stages are hints: ask the server
+                if got:
+                    self.server_stage = got[0].msg
+                stop.wait(0.2)
+        except NodeStopped:
+            pass
+        finally:
+            if self.stage is not None and self.stage.episodes:
+                self.stage.save(self.opt.out / "decentralized")
+            session.put(k.status(node), self.status_msg())
+            for h in handles:
+                h.undeclare()
