@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import json
+import re
 from pathlib import Path
 from typing import Annotated
 
 import typer
 from rich.console import Console
+from rich.text import Text
 
-from common.config import ConfigError, RunConfig, build_config
+from common.config import ConfigError, RunConfig, build_config, check_device_name
 from common.default_scenarios import BUILTIN_SCENARIOS
 from common.scenario import Scenario, ScenarioError, load_scenario
 
@@ -39,8 +42,11 @@ SetOpt = Annotated[
 
 
 def fail(message: str) -> typer.Exit:
-    """Print an error on stderr and return the exit (code 2) for the caller to raise."""
-    err_console.print(f"[bold red]error:[/] {message}", highlight=False)
+    """Print an error on stderr and return the exit (code 2) for the caller to raise.
+
+    One line, as given: no rich markup (``[nan, 8.0]`` is not a tag) and no wrapping.
+    """
+    err_console.print(Text.assemble(("error:", "bold red"), " ", message), soft_wrap=True)
     return typer.Exit(code=2)
 
 
@@ -78,13 +84,14 @@ LogLevelOpt = Annotated[
 
 
 def keys_for(run_id: str):
-    """The key expressions of ``run_id`` (a clear error for an unusable id)."""
-    from common.keys import Keys
+    """The key expressions of ``run_id``: one key chunk (``common.keys.check_chunk``: letters,
+    digits, ``_`` and ``-``, at most 64 characters), so ``a/b`` or ``*`` is refused."""
+    from common.keys import Keys, check_chunk
 
     try:
-        return Keys(f"rvsdrl/{run_id}")
+        return Keys(f"rvsdrl/{check_chunk(run_id, '--run-id')}")
     except ValueError as err:
-        raise fail(f"--run-id: {err}") from None
+        raise fail(str(err)) from None
 
 
 def setup_logging(level: str) -> None:
@@ -127,6 +134,117 @@ ZenohConfigOpt = Annotated[
 ]
 
 
+def short_zenoh_reason(err: BaseException) -> str:
+    """Zenoh's error text on one short line: no Rust source locations, no JSON5 error wrapper."""
+    text = re.sub(r"\s+at /\S+\.rs:\d+\.?", "", str(err)).strip()
+    m = re.search(r'msg: "(.*?)", location: Some\(Location \{ line: (\d+), column: (\d+)', text)
+    if m:  # serde error of a config (file): the message and where it is
+        return f"{m[1]} (line {m[2]}, column {m[3]})"
+    m = re.search(r"-->\s*(\d+):(\d+).*=\s*(.+)$", text, re.S)
+    if m:  # JSON5 syntax error of a file
+        return f"line {m[1]}, column {m[2]}: {' '.join(m[3].split())}"
+    return " ".join(text.split())
+
+
+# Zenoh's link protocols; those with an address of the form <host>:<port>.
+_HOST_PORT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
+ZENOH_PROTOCOLS = (*_HOST_PORT_PROTOCOLS, "unixsock-stream", "unixpipe", "serial", "vsock")
+_HOST_PORT = re.compile(r"^(\[[0-9A-Fa-f:.]+(%\w+)?\]|[^\s:/\[\]]+):(\d{1,5})$")
+
+
+def check_endpoints(option: str, endpoints: list[str] | None) -> None:
+    """Fail on an endpoint Zenoh would refuse (``--listen`` / ``--connect`` = ``option``).
+
+    Each goes into a throwaway ``zenoh.Config`` (the check Zenoh itself does, at once instead
+    of deep in a run), and ``tcp``-like ones need ``<host>:<port>``: a client given
+    ``tcp/10.0.0.5`` or ``foo/host:1`` would otherwise wait for its router forever.
+    """
+    import zenoh
+
+    key = "listen/endpoints" if option == "--listen" else "connect/endpoints"
+    for ep in endpoints or []:
+        try:
+            zenoh.Config().insert_json5(key, json.dumps([ep]))
+        except zenoh.ZError as err:
+            reason = short_zenoh_reason(err).split(" (line ")[0]
+            raise fail(f"{option} = {ep!r}: {reason.removesuffix(': ' + ep)}") from None
+        proto, _, address = ep.partition("/")
+        address = re.split(r"[?#]", address, maxsplit=1)[0]
+        if proto not in ZENOH_PROTOCOLS:
+            raise fail(
+                f"{option} = {ep!r}: unknown protocol {proto!r} (use {', '.join(ZENOH_PROTOCOLS)})"
+            )
+        if proto in _HOST_PORT_PROTOCOLS:
+            m = _HOST_PORT.match(address)
+            if not m or int(m[3]) > 65535:
+                raise fail(
+                    f"{option} = {ep!r}: use {proto}/<host>:<port>, e.g. {proto}/10.0.0.5:7447"
+                )
+
+
+def check_listen_free(option: str, endpoints: list[str] | None) -> None:
+    """Fail on a ``tcp``/``tls`` endpoint that this machine cannot listen on (a port in use, an
+    address not its own), before a run starts; Zenoh's own refusal stays the last word."""
+    import socket
+
+    for ep in endpoints or []:
+        proto, _, address = ep.partition("/")
+        m = _HOST_PORT.match(re.split(r"[?#]", address, maxsplit=1)[0])
+        if proto not in ("tcp", "tls") or not m or not 0 < int(m[3]) <= 65535:
+            continue  # port 0: any free port
+        try:
+            family, kind, _, _, addr = socket.getaddrinfo(
+                m[1].strip("[]"), int(m[3]), type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE
+            )[0]
+        except (OSError, UnicodeError):
+            continue  # not resolvable here: left to Zenoh
+        with socket.socket(family, kind) as probe:
+            probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as Zenoh binds
+            try:
+                probe.bind(addr)
+            except OSError as err:
+                raise fail(f"{option} = {ep!r}: cannot listen there: {err.strerror}") from None
+
+
+def check_zenoh_config(path: Path | str | None) -> str | None:
+    """The ``--zenoh-config`` file as a string, after Zenoh has read it (None: none given)."""
+    if path is None:
+        return None
+    import zenoh
+
+    name = str(path)
+    if not Path(name).exists():
+        raise fail(f"--zenoh-config = {name!r}: not found")
+    if not Path(name).is_file():
+        raise fail(f"--zenoh-config = {name!r}: not a file")
+    try:
+        zenoh.Config.from_file(name)
+    except zenoh.ZError as err:
+        raise fail(f"--zenoh-config = {name!r}: {short_zenoh_reason(err)}") from None
+    return name
+
+
+def check_device(option: str, device: str) -> None:
+    """Fail unless ``device`` is ``cpu`` or ``cuda[:N]`` and this machine has it (for runs)."""
+    try:
+        check_device_name(device)
+    except ValueError as err:
+        raise fail(f"{option} = {device!r}: {err}") from None
+    if device == "cpu":
+        return
+    import torch
+
+    if not torch.cuda.is_available():
+        why = "this torch build has no CUDA" if torch.version.cuda is None else "no GPU is visible"
+        raise fail(f"{option} = {device!r}: {why} (torch.cuda.is_available() is False)")
+    n = torch.cuda.device_count()
+    index = int(device.partition(":")[2] or 0)
+    if index >= n:
+        raise fail(
+            f"{option} = {device!r}: this machine has {n} CUDA device(s), cuda:0 to cuda:{n - 1}"
+        )
+
+
 VariantOpt = Annotated[
     str,
     typer.Option(
@@ -143,3 +261,36 @@ def get_variant_config(variant: str, path: Path | None, overrides: list[str] | N
         return variant_config(variant, path, overrides)
     except ConfigError as err:
         raise fail(str(err)) from None
+
+
+def stop_flag():
+    """A ``StopFlag`` set by SIGINT / SIGTERM (a command checkpoints and ends when it is set)."""
+    from common.transport import StopFlag, stop_on_signals
+
+    stop = StopFlag()
+    stop_on_signals(stop)
+    return stop
+
+
+def stopped(stop, saved: str) -> typer.Exit:
+    """Say what a stopped command saved and how to go on; exit 128 + the signal's number."""
+    import signal
+    import sys
+
+    console.print(f"stopped by {stop.reason}: {saved}; run the same command again to resume")
+    code = (
+        128 + signal.Signals[stop.reason].value if stop.reason in signal.Signals.__members__ else 1
+    )
+    sys.stdout.flush()
+    return typer.Exit(code=code)
+
+
+ConnectTimeoutOpt = Annotated[
+    float | None,
+    typer.Option(
+        "--connect-timeout",
+        min=0.1,
+        help="Seconds to wait for the router before giving up with an error (default: wait"
+        " until it is up; SIGINT/SIGTERM end the wait within a second).",
+    ),
+]

@@ -10,12 +10,13 @@ from __future__ import annotations
 import contextlib
 import copy
 import json
+import re
 import tomllib
 from enum import StrEnum
 from pathlib import Path
 from typing import Any, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 
 class ConfigError(ValueError):
@@ -179,6 +180,16 @@ def build_config(
         raise ConfigError(_format_error(model, err, source)) from None
 
 
+_DEVICE = re.compile(r"^(cpu|cuda(:\d+)?)$")
+
+
+def check_device_name(device: str) -> str:
+    """``cpu``, ``cuda`` or ``cuda:N`` (whether this machine has it is checked where a run starts)."""
+    if not _DEVICE.match(device):
+        raise ValueError("use cpu or cuda[:N]")
+    return device
+
+
 class AgentConfig(StrictModel):
     """DDPG (and its TD3 options) for an ensemble of K independent agents."""
 
@@ -215,7 +226,12 @@ class AgentConfig(StrictModel):
         " 'displacement' (variable steps only) = [a_0, ℓ·u], the step's length share times its"
         " unit direction, so that all directions of a vanishing step look alike to the critic.",
     )  # fmt: skip
-    device: str = Field("cpu", description="torch device: cpu or cuda.")
+    device: str = Field("cpu", description="torch device: cpu or cuda[:N].")
+
+    @field_validator("device")
+    @classmethod
+    def _device(cls, v: str) -> str:
+        return check_device_name(v)
 
 
 class ReplayConfig(StrictModel):

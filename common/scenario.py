@@ -1,6 +1,6 @@
 """Scenario files (the map): arena box, ball obstacles, goal ball, UAV start points.
 
-The format is the public contract of ``shared/FORMATS.md``: JSON (or TOML with the same keys),
+The format is the public contract of ``docs/FORMATS.md``: JSON (or TOML with the same keys),
 any ``dim >= 1``. Every rule is checked on load and a violation names the field and the value,
 e.g. ``starts[3] = [2.0, 2.0] lies inside obstacles[7]``.
 """
@@ -30,9 +30,9 @@ def _fmt(values: Any) -> str:
     return repr(values)
 
 
-def _finite(values: list[float], what: str) -> list[float]:
+def _finite(values: list[float]) -> list[float]:
     if not all(math.isfinite(v) for v in values):
-        raise ValueError(f"{what} = {_fmt(values)} must hold finite numbers")
+        raise ValueError("must hold finite numbers")  # reported as "<field> = <value>: ..."
     return values
 
 
@@ -42,12 +42,19 @@ class Ball(BaseModel):
     model_config = ConfigDict(frozen=True, extra="allow")
 
     center: list[float] = Field(description="Centre, one coordinate per dimension.")
-    radius: float = Field(gt=0, allow_inf_nan=False, description="Radius, > 0.")
+    radius: float = Field(description="Radius, a finite number > 0.")
 
     @field_validator("center")
     @classmethod
     def _center_finite(cls, v: list[float]) -> list[float]:
-        return _finite(v, "center")
+        return _finite(v)
+
+    @field_validator("radius")
+    @classmethod
+    def _radius_positive(cls, v: float) -> float:
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError("must be a finite number > 0")  # reported as "<field> = <value>: ..."
+        return v
 
 
 class Scenario(BaseModel):

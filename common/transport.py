@@ -1,6 +1,6 @@
 """Zenoh sessions and receiving: config building, an inbox that never blocks the session.
 
-Zenoh traps this module exists for (``shared/ZENOH.md``): a slow callback stalls the whole
+Zenoh traps this module exists for (``docs/DESIGN.md`` §11): a slow callback stalls the whole
 session, so callbacks only decode and enqueue (bounded, oldest dropped and counted); a process
 that exits with an open session holding callbacks hangs, so sessions are closed on every path
 (``open_session`` is a context manager and ``stop_on_signals`` turns SIGINT/SIGTERM into a flag).

@@ -10,8 +10,12 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
 
-from common.transport import StopFlag, ZenohOptions, open_session, stop_on_signals
+import typer
+
+from common.cli_options import check_endpoints, check_listen_free, check_zenoh_config
+from common.transport import StopFlag, ZenohOpenError, ZenohOptions, open_session, stop_on_signals
 
 
 def main() -> None:
@@ -19,16 +23,24 @@ def main() -> None:
     ap.add_argument("--listen", action="append", help="Endpoint to listen on (repeatable).")
     ap.add_argument("--zenoh-config", help="Zenoh JSON5 config (TLS, auth); --listen wins over it.")
     args = ap.parse_args()
+    listen = args.listen or ["tcp/0.0.0.0:7447"]
+    try:  # a bad argument: one "error: ..." line (printed by fail) and exit code 2
+        check_endpoints("--listen", listen)
+        check_listen_free("--listen", listen)
+        zconf = check_zenoh_config(args.zenoh_config)
+    except typer.Exit as exit_:
+        sys.exit(exit_.exit_code)
     logging.basicConfig(level="INFO", format="%(asctime)s %(name)s %(message)s")
     stop = StopFlag()
     stop_on_signals(stop)
-    listen = args.listen or ["tcp/0.0.0.0:7447"]
-    with open_session(
-        ZenohOptions(mode="router", listen=listen, config_file=args.zenoh_config)
-    ) as s:
-        logging.getLogger("rvsdrl.router").info("router %s listening on %s", s.zid(), listen)
-        while not stop.wait(1.0):
-            pass
+    try:
+        with open_session(ZenohOptions(mode="router", listen=listen, config_file=zconf)) as s:
+            logging.getLogger("rvsdrl.router").info("router %s listening on %s", s.zid(), listen)
+            while not stop.wait(1.0):
+                pass
+    except ZenohOpenError as err:  # the port is taken, the address is not this machine's, ...
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
     logging.getLogger("rvsdrl.router").info("stopped (%s)", stop.reason)
 
 

@@ -7,10 +7,11 @@ from typing import Annotated
 
 import typer
 
-from common.checkpoint import CheckpointMismatch
+from common.checkpoint import CheckpointError
 from common.cli_options import (
     ConfigOpt,
     ConnectOpt,
+    ConnectTimeoutOpt,
     LogLevelOpt,
     RunIdOpt,
     ScenarioOpt,
@@ -18,6 +19,10 @@ from common.cli_options import (
     ThreadsOpt,
     VariantOpt,
     ZenohConfigOpt,
+    check_device,
+    check_endpoints,
+    check_listen_free,
+    check_zenoh_config,
     console,
     fail,
     get_scenario,
@@ -26,7 +31,14 @@ from common.cli_options import (
     set_threads,
     setup_logging,
 )
-from common.transport import DEFAULT_LISTEN, StopFlag, ZenohOptions, stop_on_signals
+from common.transport import (
+    DEFAULT_LISTEN,
+    ConnectStopped,
+    StopFlag,
+    ZenohOpenError,
+    ZenohOptions,
+    stop_on_signals,
+)
 from ground_server.server import GroundServer, ServerOptions
 
 app = typer.Typer(add_completion=False)
@@ -49,6 +61,7 @@ def main(
         ),
     ] = None,
     connect: ConnectOpt = None,
+    connect_timeout: ConnectTimeoutOpt = None,
     chunk_rows: Annotated[
         int, typer.Option(min=1, help="Transitions per common-buffer chunk on the wire.")
     ] = 65_536,
@@ -72,25 +85,40 @@ def main(
     OUT/metrics.jsonl (every metric received), OUT/final/<node>/ (the nodes' final weights).
     """
     setup_logging(log_level)
-    set_threads(threads)
-    zconf = str(zenoh_config) if zenoh_config else None
+    keys = keys_for(run_id)  # every bad argument fails here, before the common stage
+    check_endpoints("--listen", listen)
+    check_endpoints("--connect", connect)
+    if not connect:
+        check_listen_free("--listen", listen or [DEFAULT_LISTEN])
+    zconf = check_zenoh_config(zenoh_config)
     sc = get_scenario(scenario)
     cfg = get_variant_config(variant, config, set_)
+    check_device("agent.device", cfg.agent.device)
+    set_threads(threads)
     zopts = (
-        ZenohOptions(mode="client", connect=connect, config_file=zconf)
+        ZenohOptions(
+            mode="client", connect=connect, config_file=zconf, connect_timeout_s=connect_timeout
+        )
         if connect
         else ZenohOptions(mode="router", listen=listen or [DEFAULT_LISTEN], config_file=zconf)
     )
-    opts = ServerOptions(out=out, keys=keys_for(run_id), zenoh=zopts, chunk_rows=chunk_rows,
+    opts = ServerOptions(out=out, keys=keys, zenoh=zopts, chunk_rows=chunk_rows,
                          fresh=fresh, stop_nodes_on_exit=stop_nodes, linger_s=linger)  # fmt: skip
     stop = StopFlag()
     stop_on_signals(stop)
     try:
         ev = GroundServer(sc, cfg, opts).run(stop)
-    except CheckpointMismatch as err:
+    except (CheckpointError, ZenohOpenError) as err:  # ZenohOpenError: port in use, ...
         raise fail(str(err)) from None
+    except ConnectStopped:  # SIGINT / SIGTERM while waiting for the router of --connect
+        ev = None
+    if ev is None and stop:
+        saved = out / "common"
+        console.print(f"stopped ({stop.reason}): the common stage's checkpoint is in {saved}; "
+                      "run the same command again to resume or serve it")  # fmt: skip
+        return
     if ev is None:
-        console.print(f"stopped ({stop.reason or 'no evaluation received'})")
+        console.print("stopped (no evaluation received)")
         return
     s = ev.summary
     console.print(

@@ -290,7 +290,9 @@ class GroundServer:
                 key, Drop.NOT_ASSIGNED, f"node {node!r}: UAVs {taken[:10]} are not its own"
             )
             return False
-        if isinstance(msg, EvalMsg | FinalWeightsMsg) and (not self.epoch or msg.epoch != self.epoch):
+        if isinstance(msg, EvalMsg | FinalWeightsMsg) and (
+            not self.epoch or msg.epoch != self.epoch
+        ):
             self.inbox.drop(
                 key, Drop.FOREIGN_EPOCH, f"node {node!r} trained from epoch {msg.epoch!r}"
             )

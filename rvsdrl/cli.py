@@ -16,12 +16,18 @@ from common.cli_options import (
     ScenarioOpt,
     SetOpt,
     VariantOpt,
+    ZenohConfigOpt,
+    check_device,
+    check_endpoints,
+    check_zenoh_config,
     console,
     fail,
     get_config,
     get_scenario,
     get_variant_config,
     keys_for,
+    stop_flag,
+    stopped,
 )
 from common.config import EnvConfig
 from common.scenario import Scenario, save_scenario
@@ -83,7 +89,13 @@ def scenario_show(
     fig, ax = new_axes(sc)
     draw_scenario(ax, sc)
     ax.set_title(sc.name or str(file))
-    console.print(f"wrote {save_figure(fig, out)}")
+    try:
+        path = save_figure(fig, out)
+    except OSError as err:
+        raise fail(f"cannot write {out}: {err.strerror or err}") from None
+    except ValueError as err:  # matplotlib: an image format it does not know
+        raise fail(f"--out = {str(out)!r}: {err}") from None
+    console.print(f"wrote {path}")
 
 
 @scenario_app.command("export")
@@ -92,7 +104,11 @@ def scenario_export(
     out: Annotated[Path, typer.Argument(help="JSON file to write.")],
 ) -> None:
     """Write a scenario (e.g. a built-in one) as a FORMATS.md JSON file."""
-    save_scenario(get_scenario(name), out)
+    sc = get_scenario(name)
+    try:
+        save_scenario(sc, out)
+    except OSError as err:
+        raise fail(f"cannot write {out}: {err.strerror or err}") from None
     console.print(f"wrote {out}")
 
 
@@ -158,7 +174,7 @@ def train_common(
     """
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from common.checkpoint import CheckpointMismatch
+    from common.checkpoint import CheckpointError
     from ground_server.common_stage import run_common_stage
 
     sc = get_scenario(scenario)
@@ -174,10 +190,14 @@ def train_common(
                 info += f" loss={m['critic_loss']:.3g} Q={m['q_mean']:.3g}"
             bar.update(task, completed=m["iteration"], info=info)
 
+        stop = stop_flag()
         try:
-            stage = run_common_stage(sc, cfg, out, fresh=fresh, on_iteration=show)
-        except CheckpointMismatch as err:
+            stage = run_common_stage(sc, cfg, out, fresh=fresh, on_iteration=show,
+                                     should_stop=lambda: bool(stop))  # fmt: skip
+        except CheckpointError as err:
             raise fail(str(err)) from None
+    if stop:
+        raise stopped(stop, f"checkpoint of iteration {stage.iteration} in {out}")
     console.print(
         f"common stage done: {stage.rrg.n:,} vertices, {stage.replay.store.size:,} transitions "
         f"({stage.collisions:,} collisions), {stage.updates:,} updates → {out}"
@@ -194,7 +214,10 @@ def train(
     seed: Annotated[
         int | None, typer.Option(help="Seed of the run (default: config's seed, 0).")
     ] = None,
-    device: Annotated[str, typer.Option(help="torch device: cpu or cuda.")] = "cpu",
+    device: Annotated[
+        str | None,
+        typer.Option(help="torch device: cpu or cuda[:N] (default: agent.device, cpu)."),
+    ] = None,
     config: ConfigOpt = None,
     set_: SetOpt = None,
     fresh: Annotated[
@@ -207,16 +230,19 @@ def train(
     """
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from common.checkpoint import CheckpointMismatch
+    from common.checkpoint import CheckpointError
     from rvsdrl.train import run_training
 
+    if device is not None:
+        check_device("--device", device)
     sc = get_scenario(scenario)
     extra = (
         list(set_ or [])
-        + [f"agent.device={device}"]
+        + ([f"agent.device={device}"] if device is not None else [])
         + ([f"seed={seed}"] if seed is not None else [])
     )
     cfg = get_variant_config(variant, config, extra)
+    check_device("agent.device", cfg.agent.device)  # from --config or --set
     columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
                TextColumn("{task.fields[info]}"), TimeRemainingColumn())  # fmt: skip
     with Progress(*columns, console=console) as bar:
@@ -234,10 +260,15 @@ def train(
             info = f"return={m['swarm_return']:.2f} complete={m['swarm_completeness']:.2f}"
             bar.update(dec, completed=m["episode"], info=info)
 
+        stop = stop_flag()
         try:
-            _, ev = run_training(sc, cfg, out, fresh, on_iteration, on_episode)
-        except CheckpointMismatch as err:
+            stage, ev = run_training(sc, cfg, out, fresh, on_iteration, on_episode,
+                                     should_stop=lambda: bool(stop))  # fmt: skip
+        except CheckpointError as err:
             raise fail(str(err)) from None
+    if stop:
+        where = "the common stage" if stage is None else f"episode {stage.episodes}"
+        raise stopped(stop, f"checkpoint of {where} in {out}")
     print_eval(ev)
     console.print(f"wrote {out / 'eval.json'}")
 
@@ -316,17 +347,22 @@ def monitor(
     wait: Annotated[
         float, typer.Option(min=0.1, help="With --once: seconds to listen before printing.")
     ] = 2.0,
+    zenoh_config: ZenohConfigOpt = None,
 ) -> None:
     """Live table of a running swarm: stage, UAVs alive, per-UAV episode/return/completeness."""
-    from common.transport import DEFAULT_LISTEN, StopFlag, stop_on_signals
+    from common.transport import DEFAULT_LISTEN, StopFlag, ZenohOpenError, stop_on_signals
     from rvsdrl.monitor import run_monitor
 
+    keys = keys_for(run_id)
+    check_endpoints("--connect", connect)
+    zconf = check_zenoh_config(zenoh_config)
     stop = StopFlag()
     stop_on_signals(stop)
     try:
-        run_monitor(keys_for(run_id), connect or [DEFAULT_LISTEN], once, as_json, wait, stop=stop)
-    except Exception as err:  # zenoh raises its own error type when no router answers
-        raise fail(f"cannot watch the swarm: {err}") from None
+        run_monitor(keys, connect or [DEFAULT_LISTEN], once, as_json, wait, stop=stop,
+                    config_file=zconf)  # fmt: skip
+    except ZenohOpenError as err:  # no router in time, a refused session
+        raise fail(str(err)) from None
 
 
 @app.command()
@@ -345,11 +381,21 @@ def launch(
     preset: Annotated[
         str,
         typer.Option(
-            help="Budget: small (a few minutes on 2 cores) or paper (the config defaults)."
+            help="Budget: small (a few minutes on 2 cores) or default (the config defaults,"
+            " not the paper's 5,000 common + 35,000 decentralized episodes)."
+            " Precedence: --preset < --config file < --set and --seed."
         ),
     ] = "small",
     seed: Annotated[int | None, typer.Option(help="Seed of the run (default 0).")] = None,
-    config: ConfigOpt = None,
+    config: Annotated[
+        Path | None,
+        typer.Option(
+            "--config",
+            "-c",
+            help="Run config file (JSON or TOML) with sections env, agent, replay, common,"
+            " decentralized. Its fields win over --preset's; --set wins over both.",
+        ),
+    ] = None,
     set_: SetOpt = None,
     port: Annotated[
         int | None,
@@ -369,18 +415,20 @@ def launch(
     Shows the live monitor, then writes OUT/eval.json (FORMATS.md), prints the result table and
     draws the report pictures (learning curves, value map with paths, RRG) into OUT/report.
     """
+    from common.config import ConfigError
     from common.transport import StopFlag, stop_on_signals
-    from rvsdrl.launch import PRESETS, LaunchPlan, report_launch
+    from rvsdrl.launch import LaunchPlan, launch_overrides, report_launch
     from rvsdrl.launch import launch as run_launch
 
-    if preset not in PRESETS:
-        raise fail(f"--preset = {preset!r}: use one of {', '.join(PRESETS)}")
+    try:
+        overrides = launch_overrides(preset, config, set_, seed)
+    except ConfigError as err:
+        raise fail(str(err)) from None
     sc = get_scenario(scenario)
     if uavs is not None:
         if uavs > len(sc.starts):
             raise fail(f"--uavs = {uavs}: the scenario has {len(sc.starts)} starts")
         sc = sc.model_copy(update={"starts": sc.starts[:uavs]})
-    overrides = [*PRESETS[preset], *(set_ or []), *([f"seed={seed}"] if seed is not None else [])]
     get_variant_config(variant, config, overrides)  # a bad config fails here, before any process
     stop = StopFlag()
     stop_on_signals(stop)

@@ -17,21 +17,61 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
+from common.config import ConfigError, read_config_file
 from common.eval_file import EvalFile, read_eval_file
 from common.keys import Keys
 from common.scenario import Scenario, save_scenario
 from common.swarm_view import SwarmObserver
-from common.transport import StopFlag, ZenohOptions, zenoh_open
+from common.transport import ConnectStopped, StopFlag, ZenohOpenError, ZenohOptions, zenoh_open
 
-# Budgets of the presets (``--preset``); "paper" is the config defaults (the paper's setting).
+# Budgets of the presets (``--preset``): ``key=value`` fields under the config file and ``--set``.
+# "default" is the config defaults (common.config.RunConfig), which are not the paper's budget
+# (5,000 common + 35,000 decentralized episodes).
 PRESETS: dict[str, list[str]] = {
     "small": [
         "common.iterations=8000", "common.checkpoint_every=2000", "decentralized.episodes=30",
         "decentralized.updates_per_episode=20", "decentralized.checkpoint_every=10",
     ],
-    "paper": [],
+    "default": [],
 }  # fmt: skip
+
+# Names no longer accepted, with the reason given to whoever still uses them.
+RETIRED_PRESETS: dict[str, str] = {
+    "paper": "'paper' was the config defaults, not the paper's budget (5,000 common +"
+    " 35,000 decentralized episodes); use --preset default for the config defaults",
+}
+
+
+def _file_sets(data: dict[str, Any], key: str) -> bool:
+    """Whether the config file's ``data`` sets the dotted ``key`` (or a value above it)."""
+    node: Any = data
+    for part in key.split("."):
+        if not isinstance(node, dict):
+            return True  # the file sets a parent of the key to a plain value: its value stands
+        if part not in node:
+            return False
+        node = node[part]
+    return True
+
+
+def launch_overrides(
+    preset: str, config_file: str | Path | None, sets: list[str] | None, seed: int | None
+) -> list[str]:
+    """The ``--set`` fields of a launch, to be applied over ``config_file``.
+
+    Precedence: preset < config file < ``sets`` (``--set``) < ``seed`` (``--seed``). The preset's
+    fields that the file sets are dropped, so the file's values stand; ``sets`` come after the
+    file and win over it. Raises ``ConfigError`` for an unknown preset or an unreadable file.
+    """
+    if preset in RETIRED_PRESETS:
+        raise ConfigError(f"--preset = {preset!r}: {RETIRED_PRESETS[preset]}")
+    if preset not in PRESETS:
+        raise ConfigError(f"--preset = {preset!r}: use one of {', '.join(PRESETS)}")
+    data = read_config_file(config_file) if config_file is not None else {}
+    kept = [o for o in PRESETS[preset] if not _file_sets(data, o.partition("=")[0].strip())]
+    return [*kept, *(sets or []), *([f"seed={seed}"] if seed is not None else [])]
 
 
 def free_port() -> int:
@@ -137,10 +177,12 @@ def launch(plan: LaunchPlan, stop: StopFlag) -> EvalFile | None:
                 )
             try:
                 session = zenoh_open(
-                    ZenohOptions(mode="client", connect=[endpoint], connect_timeout_ms=1000)
+                    ZenohOptions(mode="client", connect=[endpoint], connect_timeout_s=1.0), stop
                 )
                 break
-            except Exception:  # zenoh.ZError: no router yet
+            except ConnectStopped:
+                return None
+            except ZenohOpenError:  # no router yet
                 if stop:
                     return None
         with session:

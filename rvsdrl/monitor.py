@@ -53,10 +53,16 @@ def render(snap: dict[str, Any], max_rows: int = 40) -> Group:
 def run_monitor(
     keys: Keys, connect: list[str], once: bool = False, as_json: bool = False,
     wait: float = 2.0, interval: float = 0.5, stop: StopFlag | None = None,
+    config_file: str | None = None,
 ) -> dict[str, Any]:  # fmt: skip
-    """Watch the swarm until ``stop`` (or for ``wait`` seconds with ``once``); last snapshot."""
+    """Watch the swarm until ``stop`` (or for ``wait`` seconds with ``once``); last snapshot.
+
+    ``config_file``: a Zenoh JSON5 config (TLS, user/password) to join a secured deployment.
+    """
     stop = stop or StopFlag()
-    opts = ZenohOptions(mode="client", connect=connect, connect_timeout_ms=5000)
+    opts = ZenohOptions(
+        mode="client", connect=connect, connect_timeout_s=5.0, config_file=config_file
+    )
     with open_session(opts) as session:
         obs = SwarmObserver(session, keys)
         try:

@@ -8,12 +8,17 @@
 * ``rrg_<run>.png``: the common stage's graph drawn over the map (a sample of its edges);
 * ``table.md``: Table II's layout (mean ± std over seeds) plus the feasible path length over
   the exact shortest path (2-D discs) and over RRT*.
+
+``<run>`` is the run's label (``run_labels``): its folder name, or, when runs share a folder
+name (``a/s0`` and ``b/s0``), the shortest path suffix that tells them apart (``a-s0``, ``b-s0``).
 """
 
 from __future__ import annotations
 
 import json
-from collections import defaultdict
+import os
+import re
+from collections import Counter, defaultdict
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +33,41 @@ def _read_jsonl(path: Path) -> list[dict]:
     if not path.exists():
         return []
     return [json.loads(x) for x in path.read_text().splitlines() if x.strip()]
+
+
+def _safe(label: str) -> str:
+    """``label`` with every character outside ``[A-Za-z0-9._-]`` replaced by ``_``."""
+    return re.sub(r"[^A-Za-z0-9._-]", "_", label) or "_"
+
+
+def run_labels(runs: list[Path]) -> list[str]:
+    """A distinct, filesystem-safe label per run for its picture names.
+
+    The last ``k`` parts of every run's absolute path joined by ``-``, with the smallest ``k``
+    that tells the distinct runs apart (so a run whose folder name is unique keeps it:
+    ``server``; ``x/a/s0`` and ``x/b/s0`` become ``a-s0`` and ``b-s0``). A label still shared
+    (the same folder given twice, or names alike once made safe) gets ``-2``, ``-3``, ... added
+    in order.
+    """
+    parts = [Path(os.path.normpath(os.path.abspath(r))).parts[1:] or ("run",) for r in runs]
+    distinct = list(dict.fromkeys(parts))
+    k = 1
+    while k < max((len(p) for p in distinct), default=1):
+        if len({p[-k:] for p in distinct}) == len(distinct):
+            break
+        k += 1
+    labels = [_safe("-".join(p[-k:])) for p in parts]
+    taken, seen, out = set(labels), Counter[str](), []
+    for label in labels:
+        seen[label] += 1
+        if seen[label] > 1:
+            n = seen[label]
+            while f"{label}-{n}" in taken:
+                n += 1
+            label = f"{label}-{n}"
+            taken.add(label)
+        out.append(label)
+    return out
 
 
 def _variant(run: Path) -> str:
@@ -66,8 +106,10 @@ def learning_curves(runs: list[Path], out: Path) -> Path:
     return save_figure(fig, out / "learning_curves.png")
 
 
-def value_map(run: Path, out: Path, grid: int = 50) -> Path:
-    """Fig. 4 b–d: V(s) of UAV 0's agent with every UAV's greedy path (2-D); 3-D: paths only."""
+def value_map(run: Path, out: Path, grid: int = 50, label: str | None = None) -> Path:
+    """Fig. 4 b–d: V(s) of UAV 0's agent with every UAV's greedy path (2-D); 3-D: paths only.
+
+    Written to ``out/value_map_<label>.png`` (``label`` defaults to the run's folder name)."""
     import matplotlib.pyplot as plt
 
     from rvsdrl.train import load_swarm_agent
@@ -94,11 +136,14 @@ def value_map(run: Path, out: Path, grid: int = 50) -> Path:
     ax.set_title(
         f"{ev.variant}: completeness {s.completeness:.2f}, mean return {s.mean_return:.1f}"
     )
-    return save_figure(fig, out / f"value_map_{run.name}.png")
+    return save_figure(fig, out / f"value_map_{label or _safe(run.name)}.png")
 
 
-def rrg_picture(run: Path, out: Path, max_edges: int = 40_000) -> Path | None:
-    """The common stage's RRG over the map (a uniform sample of its edges)."""
+def rrg_picture(
+    run: Path, out: Path, max_edges: int = 40_000, label: str | None = None
+) -> Path | None:
+    """The common stage's RRG over the map (a uniform sample of its edges), written to
+    ``out/rrg_<label>.png`` (``label`` defaults to the run's folder name)."""
     from matplotlib.collections import LineCollection
 
     from common.checkpoint import load_checkpoint
@@ -124,7 +169,7 @@ def rrg_picture(run: Path, out: Path, max_edges: int = 40_000) -> Path | None:
     ax.set_title(
         f"RRG: {len(verts):,} vertices, {int(keep.sum()):,} links (sample of {len(src):,} drawn)"
     )
-    return save_figure(fig, out / f"rrg_{run.name}.png")
+    return save_figure(fig, out / f"rrg_{label or _safe(run.name)}.png")
 
 
 def reference_lengths(
@@ -202,9 +247,9 @@ def make_report(runs: list[Path], out: Path, rrt_budget: float = 1.0) -> list[Pa
     """All pictures and the table for ``runs``; returns the files written."""
     out.mkdir(parents=True, exist_ok=True)
     files = [learning_curves(runs, out)]
-    for run in runs:
-        files.append(value_map(run, out))
-        rrg = rrg_picture(run, out)
+    for run, label in zip(runs, run_labels(runs), strict=True):
+        files.append(value_map(run, out, label=label))
+        rrg = rrg_picture(run, out, label=label)
         if rrg:
             files.append(rrg)
     files.append(table(runs, out, rrt_budget))

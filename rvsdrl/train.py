@@ -24,13 +24,16 @@ from uav_node.decentralized import DecentralizedStage, run_decentralized_stage
 def build_swarm(
     scenario: Scenario, config: RunConfig, out: Path, fresh: bool = False,
     on_iteration: Callable[[dict[str, Any]], None] | None = None,
-) -> DecentralizedStage:  # fmt: skip
-    """Run (or resume) the common stage if enabled, then give every UAV a copy (line 29)."""
+    should_stop: Callable[[], bool] | None = None,
+) -> DecentralizedStage | None:  # fmt: skip
+    """Run (or resume) the common stage if enabled, then give every UAV a copy (line 29).
+    None if ``should_stop`` ended the common stage (checkpointed) before its end."""
     d, n = scenario.dim, len(scenario.starts)
     if config.common.enabled:
-        common = run_common_stage(
-            scenario, config, out / "common", fresh, on_iteration=on_iteration
-        )
+        common = run_common_stage(scenario, config, out / "common", fresh,
+                                  on_iteration=on_iteration, should_stop=should_stop)  # fmt: skip
+        if common.iteration < config.common.iterations:
+            return None
         agent, store = common.agent, common.replay.store
         guidance = common.guidance() if config.decentralized.graph_guidance else None
     else:
@@ -50,13 +53,20 @@ def run_training(
     on_iteration: Callable[[dict[str, Any]], None] | None = None,
     on_episode: Callable[[dict[str, Any]], None] | None = None,
     checkpoint_every: int | None = None, stop_after: int | None = None,
-) -> tuple[DecentralizedStage, EvalFile | None]:  # fmt: skip
-    """Both stages (resumable), then the greedy evaluation written to ``out/eval.json``."""
+    should_stop: Callable[[], bool] | None = None,
+) -> tuple[DecentralizedStage | None, EvalFile | None]:  # fmt: skip
+    """Both stages (resumable), then the greedy evaluation written to ``out/eval.json``.
+
+    ``should_stop`` is asked after every iteration and episode: a stop checkpoints the stage in
+    progress and returns without an evaluation (and without a stage if in the common one)."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(config.model_dump_json(indent=1))
     save_scenario(scenario, out / "scenario.json")
-    stage = build_swarm(scenario, config, out, fresh, on_iteration)
-    run_decentralized_stage(stage, out, fresh, on_episode, checkpoint_every, stop_after)
+    stage = build_swarm(scenario, config, out, fresh, on_iteration, should_stop)
+    if stage is None:
+        return None, None
+    run_decentralized_stage(stage, out, fresh, on_episode, checkpoint_every, stop_after,
+                            should_stop)  # fmt: skip
     if stage.episodes < config.decentralized.episodes:
         return stage, None
     return stage, evaluate_stage(stage, scenario_name=scenario.name or "scenario", out=out)

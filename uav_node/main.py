@@ -9,22 +9,61 @@ import typer
 
 from common.cli_options import (
     ConnectOpt,
+    ConnectTimeoutOpt,
     LogLevelOpt,
     RunIdOpt,
     SetOpt,
     ThreadsOpt,
     ZenohConfigOpt,
+    check_device,
+    check_endpoints,
+    check_zenoh_config,
     console,
     fail,
     keys_for,
     set_threads,
     setup_logging,
 )
-from common.config import ConfigError
-from common.transport import DEFAULT_LISTEN, StopFlag, ZenohOptions, stop_on_signals
+from common.config import ConfigError, RunConfig, build_config, parse_overrides
+from common.keys import check_chunk
+from common.transport import (
+    DEFAULT_LISTEN,
+    StopFlag,
+    ZenohOpenError,
+    ZenohOptions,
+    stop_on_signals,
+)
 from uav_node.node import NodeOptions, UavNode, parse_ids
 
 app = typer.Typer(add_completion=False)
+
+
+def check_overrides(overrides: list[str] | None) -> None:
+    """``--set`` over the defaults, before connecting: a malformed pair, an unknown field or a
+    bad value fails at once. They apply for real over the server's config once it is fetched;
+    only rules across fields (env.step_min ≤ env.step_max, ...) wait for that config."""
+    if not overrides:
+        return
+    try:
+        cfg = build_config(RunConfig, overrides=overrides)
+    except ConfigError as err:
+        if not _only_cross_field_errors(overrides):
+            raise fail(str(err)) from None
+        return
+    check_device("agent.device", cfg.agent.device)
+
+
+def _only_cross_field_errors(overrides: list[str]) -> bool:
+    """Whether the defaults + ``overrides`` break only model-level (cross-field) rules."""
+    from pydantic import ValidationError
+
+    try:
+        RunConfig.model_validate(parse_overrides(overrides))
+    except ValidationError as err:
+        return all(len(e["loc"]) <= 1 and e["type"] == "value_error" for e in err.errors())
+    except ConfigError:
+        return False
+    return True
 
 
 @app.command()
@@ -43,6 +82,7 @@ def main(
         ),
     ] = None,
     connect: ConnectOpt = None,
+    connect_timeout: ConnectTimeoutOpt = None,
     run_id: RunIdOpt = "default",
     set_: SetOpt = None,
     linger: Annotated[
@@ -69,17 +109,24 @@ def main(
     --set overrides the server's config for this node (e.g. --set decentralized.episodes=50).
     """
     setup_logging(log_level)
-    set_threads(threads)
-    zconf = str(zenoh_config) if zenoh_config else None
     try:
         ids = parse_ids(uav_ids)
     except ValueError as err:
         raise fail(str(err)) from None
+    keys = keys_for(run_id)  # every bad argument fails here, before connecting
+    check_endpoints("--connect", connect)
+    zconf = check_zenoh_config(zenoh_config)
+    check_overrides(set_)
+    set_threads(threads)
     name = node_id or f"node-{ids[0]}"
+    try:
+        check_chunk(name, "--node-id")
+    except ValueError as err:
+        raise fail(str(err)) from None
     opts = NodeOptions(
-        node_id=name, uav_ids=ids, out=out or Path("runs") / name, keys=keys_for(run_id),
+        node_id=name, uav_ids=ids, out=out or Path("runs") / name, keys=keys,
         zenoh=ZenohOptions(mode="client", connect=connect or [DEFAULT_LISTEN], lease_ms=lease_ms,
-                           config_file=zconf),
+                           config_file=zconf, connect_timeout_s=connect_timeout),
         overrides=set_, linger_s=linger, checkpoint_every=checkpoint_every,
     )  # fmt: skip
     stop = StopFlag()
@@ -87,7 +134,7 @@ def main(
     try:
         node = UavNode(opts)
         episodes = node.run(stop)
-    except (ConfigError, ValueError) as err:
+    except (ConfigError, ValueError, ZenohOpenError) as err:
         raise fail(str(err)) from None
     console.print(f"{name}: {episodes} episodes" + (f" (stopped: {stop.reason})" if stop else ""))
 
