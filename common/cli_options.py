@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import re
 from pathlib import Path
 from typing import Annotated
 
@@ -14,6 +13,7 @@ from rich.text import Text
 from common.config import ConfigError, RunConfig, build_config, check_device_name
 from common.default_scenarios import BUILTIN_SCENARIOS
 from common.scenario import Scenario, ScenarioError, load_scenario
+from common.transport import HOST_PORT_PROTOCOLS, ZENOH_PROTOCOLS, split_endpoint, zenoh_reason
 
 console = Console()
 err_console = Console(stderr=True)
@@ -134,24 +134,6 @@ ZenohConfigOpt = Annotated[
 ]
 
 
-def short_zenoh_reason(err: BaseException) -> str:
-    """Zenoh's error text on one short line: no Rust source locations, no JSON5 error wrapper."""
-    text = re.sub(r"\s+at /\S+\.rs:\d+\.?", "", str(err)).strip()
-    m = re.search(r'msg: "(.*?)", location: Some\(Location \{ line: (\d+), column: (\d+)', text)
-    if m:  # serde error of a config (file): the message and where it is
-        return f"{m[1]} (line {m[2]}, column {m[3]})"
-    m = re.search(r"-->\s*(\d+):(\d+).*=\s*(.+)$", text, re.S)
-    if m:  # JSON5 syntax error of a file
-        return f"line {m[1]}, column {m[2]}: {' '.join(m[3].split())}"
-    return " ".join(text.split())
-
-
-# Zenoh's link protocols; those with an address of the form <host>:<port>.
-_HOST_PORT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
-ZENOH_PROTOCOLS = (*_HOST_PORT_PROTOCOLS, "unixsock-stream", "unixpipe", "serial", "vsock")
-_HOST_PORT = re.compile(r"^(\[[0-9A-Fa-f:.]+(%\w+)?\]|[^\s:/\[\]]+):(\d{1,5})$")
-
-
 def check_endpoints(option: str, endpoints: list[str] | None) -> None:
     """Fail on an endpoint Zenoh would refuse (``--listen`` / ``--connect`` = ``option``).
 
@@ -166,20 +148,15 @@ def check_endpoints(option: str, endpoints: list[str] | None) -> None:
         try:
             zenoh.Config().insert_json5(key, json.dumps([ep]))
         except zenoh.ZError as err:
-            reason = short_zenoh_reason(err).split(" (line ")[0]
+            reason = zenoh_reason(err).split(" (line ")[0]
             raise fail(f"{option} = {ep!r}: {reason.removesuffix(': ' + ep)}") from None
-        proto, _, address = ep.partition("/")
-        address = re.split(r"[?#]", address, maxsplit=1)[0]
+        proto, host, _ = split_endpoint(ep)
         if proto not in ZENOH_PROTOCOLS:
             raise fail(
                 f"{option} = {ep!r}: unknown protocol {proto!r} (use {', '.join(ZENOH_PROTOCOLS)})"
             )
-        if proto in _HOST_PORT_PROTOCOLS:
-            m = _HOST_PORT.match(address)
-            if not m or int(m[3]) > 65535:
-                raise fail(
-                    f"{option} = {ep!r}: use {proto}/<host>:<port>, e.g. {proto}/10.0.0.5:7447"
-                )
+        if proto in HOST_PORT_PROTOCOLS and host is None:
+            raise fail(f"{option} = {ep!r}: use {proto}/<host>:<port>, e.g. {proto}/10.0.0.5:7447")
 
 
 def check_listen_free(option: str, endpoints: list[str] | None) -> None:
@@ -188,13 +165,12 @@ def check_listen_free(option: str, endpoints: list[str] | None) -> None:
     import socket
 
     for ep in endpoints or []:
-        proto, _, address = ep.partition("/")
-        m = _HOST_PORT.match(re.split(r"[?#]", address, maxsplit=1)[0])
-        if proto not in ("tcp", "tls") or not m or not 0 < int(m[3]) <= 65535:
+        proto, host, port = split_endpoint(ep)
+        if proto not in ("tcp", "tls") or host is None or port == 0:
             continue  # port 0: any free port
         try:
             family, kind, _, _, addr = socket.getaddrinfo(
-                m[1].strip("[]"), int(m[3]), type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE
+                host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE
             )[0]
         except (OSError, UnicodeError):
             continue  # not resolvable here: left to Zenoh
@@ -220,7 +196,7 @@ def check_zenoh_config(path: Path | str | None) -> str | None:
     try:
         zenoh.Config.from_file(name)
     except zenoh.ZError as err:
-        raise fail(f"--zenoh-config = {name!r}: {short_zenoh_reason(err)}") from None
+        raise fail(f"--zenoh-config = {name!r}: {zenoh_reason(err)}") from None
     return name
 
 

@@ -74,9 +74,31 @@ class ZenohOptions:
 
 
 def zenoh_reason(err: BaseException) -> str:
-    """Zenoh's message without its Rust source locations."""
-    text = str(err).strip()
-    return re.sub(r"\s+at /\S+\.rs:\d+\.?", "", text).strip()
+    """Zenoh's error text on one short line: no Rust source locations, no JSON5 error wrapper."""
+    text = re.sub(r"\s+at /\S+\.rs:\d+\.?", "", str(err)).strip()
+    m = re.search(r'msg: "(.*?)", location: Some\(Location \{ line: (\d+), column: (\d+)', text)
+    if m:  # serde error of a config (file): the message and where it is
+        return f"{m[1]} (line {m[2]}, column {m[3]})"
+    m = re.search(r"-->\s*(\d+):(\d+).*=\s*(.+)$", text, re.S)
+    if m:  # JSON5 syntax error of a file
+        return f"line {m[1]}, column {m[2]}: {' '.join(m[3].split())}"
+    return " ".join(text.split())
+
+
+# Zenoh's link protocols; those with an address of the form <host>:<port>.
+HOST_PORT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
+ZENOH_PROTOCOLS = (*HOST_PORT_PROTOCOLS, "unixsock-stream", "unixpipe", "serial", "vsock")
+_HOST_PORT = re.compile(r"^(\[[0-9A-Fa-f:.]+(%\w+)?\]|[^\s:/\[\]]+):(\d{1,5})$")
+
+
+def split_endpoint(endpoint: str) -> tuple[str, str | None, int | None]:
+    """``tcp/10.0.0.5:7447?x#y`` → ``("tcp", "10.0.0.5", 7447)``; host and port are None where
+    the address is not ``<host>:<port>`` (other protocols, or a malformed one)."""
+    proto, _, address = endpoint.partition("/")
+    m = _HOST_PORT.match(re.split(r"[?#]", address, maxsplit=1)[0])
+    if not m or int(m[3]) > 65535:
+        return proto, None, None
+    return proto, m[1].strip("[]"), int(m[3])
 
 
 ATTEMPT_MS = 1000  # one connection attempt: how often a waiting client looks at its StopFlag
@@ -86,12 +108,11 @@ def _tcp_reachable(endpoints: list[str]) -> list[str]:
     """The ``tcp/`` and ``tls/`` endpoints that accept a TCP connection right now."""
     up = []
     for ep in endpoints:
-        m = re.match(r"^(?:tcp|tls)/(\[[^\]]+\]|[^:/?#]+):(\d+)", ep)
-        if not m:
+        proto, host, port = split_endpoint(ep)
+        if proto not in ("tcp", "tls") or host is None:
             continue
-        host = m.group(1).strip("[]")
         try:
-            with socket.create_connection((host, int(m.group(2))), timeout=0.5):
+            with socket.create_connection((host, port), timeout=0.5):
                 up.append(ep)
         except OSError:
             pass

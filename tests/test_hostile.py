@@ -90,7 +90,9 @@ def test_a_hostile_client_cannot_write_forge_bloat_or_stop_the_swarm(swarm: Swar
         with open_session(ZenohOptions(mode="client", connect=[swarm.endpoint])) as s:
             stage, _ = stage_of(s, swarm)
             assert stage.stage == "serving" and stage.epoch
-            # 1. final weights whose node names a path outside the server folder
+            # 1. a stop command that the server never sent
+            s.put(k.control, encode(ControlMsg(run=run, command="stop", reason="hostile")))
+            # 2. final weights whose node names a path outside the server folder
             state = {"actor": {}, "critics": {}}
             for node in ("../../../../" + str(swarm.tmp / "evil").lstrip("/"), "../common"):
                 raw = FinalWeightsMsg.model_construct(run=run, node=node, uav_ids=[0],
@@ -101,19 +103,16 @@ def test_a_hostile_client_cannot_write_forge_bloat_or_stop_the_swarm(swarm: Swar
                                                                 epoch=stage.epoch, state=state)))  # fmt: skip
             s.put(k.final_weights("ghost"), encode(FinalWeightsMsg(
                 run=run, node="ghost", uav_ids=[0], epoch=stage.epoch, state=state)))  # fmt: skip
-            # 2. a forged evaluation (never joined; then joined but claiming others' UAVs)
+            # 3. a forged evaluation (never joined; then joined but claiming others' UAVs)
             s.put(k.evaluation("ghost"), forged_goal_eval(swarm, stage.epoch))
             token = s.liveliness().declare_token(k.alive_node("ghost"))
             wait_until(lambda: "ghost" in obs.update().alive_nodes(), 30, "the ghost's token")
             s.put(k.evaluation("ghost"), forged_goal_eval(swarm, stage.epoch))
             token.undeclare()
-            # 3. 3,500 junk puts, each with another 20 kB kind
+            # 4. 3,500 junk puts, each with another 20 kB kind
             for i in range(3500):
                 junk = {"kind": f"{i}-" + "k" * 20_000, "v": 1, "run": run}
                 s.put(k.metrics("na"), msgpack.packb(junk), congestion_control=BLOCK)
-            # 4. a stop command that the server never sent
-            before = {n: node_episodes(swarm, n) for n in ("na", "nb")}
-            s.put(k.control, encode(ControlMsg(run=run, command="stop", reason="hostile")))
 
             def counted() -> dict:
                 drops = stage_of(s, swarm)[0].dropped
@@ -125,9 +124,10 @@ def test_a_hostile_client_cannot_write_forge_bloat_or_stop_the_swarm(swarm: Swar
             stage, size = stage_of(s, swarm)
             assert size < 2048, size  # bounded, whatever was received
             assert set(stage.dropped) <= set(Drop)
-            assert not stage.evaluated  # the forged evaluations were refused
-        wait_until(lambda: all(node_episodes(swarm, n) > before[n] + 5 for n in before), 120,
-                   "the nodes training on after the foreign stop")  # fmt: skip
+            # the forged evaluations were refused: only UAVs of nodes done training are in
+            done = {0} if node_episodes(swarm, "na") == 1500 else set()
+            done |= {1, 2} if node_episodes(swarm, "nb") == 1500 else set()
+            assert set(stage.evaluated) <= done
 
         def refused_stop() -> bool:
             snap = obs.update(0.1).snapshot()
@@ -138,7 +138,9 @@ def test_a_hostile_client_cannot_write_forge_bloat_or_stop_the_swarm(swarm: Swar
     assert server.wait(240) == 0, server.text()[-3000:]
     for n in nodes:
         assert n.wait(60) == 0, n.text()[-3000:]
-    assert "stopped" not in nodes[0].text().splitlines()[-1]
+    for n in ("na", "nb"):  # never stopped by the foreign command: every episode flown
+        assert node_episodes(swarm, n) == 1500
+        assert "stopped" not in (swarm.tmp / f"{n}.0.log").read_text().splitlines()[-1]
     assert not (swarm.tmp / "evil").exists() and not Path("/evil").exists()
     assert sorted(p.name for p in (out / "final").iterdir()) == ["na", "nb"]
     assert load_checkpoint(out / "common") is not None  # its own checkpoint intact
