@@ -15,6 +15,7 @@ the TD errors for the caller to update priorities.
 from __future__ import annotations
 
 import copy
+from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
@@ -108,62 +109,15 @@ class EnsembleDDPG:
         optional: actions the actor is pulled towards (weight ``bc_weight``) where finite.
         ``train_actor=False``: critic only (actor and target networks left as they are).
         """
-        cfg = self.config
         d = batch.data
         obs, act = self._tensor(d.obs), self._tensor(d.action)
-        rew, nxt = self._tensor(d.reward), self._tensor(d.next_obs)
-        disc, term = self._tensor(d.discount), self._tensor(d.terminal)
-        weight = self._tensor(batch.weight)
-        with torch.no_grad():
-            next_act = self.actor_target(nxt)
-            if cfg.target_noise > 0:
-                noise = torch.randn(next_act.shape, generator=self.noise_gen, device=self.device)
-                noise = (noise * cfg.target_noise).clamp(
-                    -cfg.target_noise_clip, cfg.target_noise_clip
-                )
-                next_act = (next_act + noise).clamp(-1.0, 1.0)
-            nxt_in = self.critic_input(nxt, next_act)
-            q_next = self.critic_targets[0](nxt_in).squeeze(-1)
-            for c in self.critic_targets[1:]:
-                q_next = torch.minimum(q_next, c(nxt_in).squeeze(-1))
-            y = rew + (~term).float() * disc * q_next
-            if targets is not None:
-                fixed = self._tensor(targets)
-                y = torch.where(torch.isfinite(fixed), fixed, y)
-        sa = self.critic_input(obs, act)
-        qs = [c(sa).squeeze(-1) for c in self.critics]
-        td = y - qs[0]
-        per_agent = sum((weight * (q - y) ** 2).mean(1) for q in qs)
-        self.critic_opt.zero_grad(set_to_none=True)
-        per_agent.sum().backward()
-        self.critic_opt.step()
-
+        y = self._critic_target(batch, targets)
+        critic_loss, q, td = self._critic_step(obs, act, y, self._tensor(batch.weight))
         actor_loss = torch.full((self.k,), float("nan"))
         self.updates += 1
-        if train_actor and self.updates % cfg.actor_delay == 0:
+        if train_actor and self.updates % self.config.actor_delay == 0:
             self._freeze_critics(True)  # the actor loss needs dQ/da only, not the critic's grads
-            pre = self.actor.preactivation(obs)
-            pi = torch.tanh(pre)
-            q_pi = self.critics[0](self.critic_input(obs, pi)).squeeze(-1)
-            graph_bc = bc_actions is not None and bc_weight > 0
-            if cfg.bc_weight > 0 or graph_bc:  # TD3+BC: Q term normalised by its mean |Q|
-                scale = q_pi.abs().mean(1, keepdim=True).detach().clamp_min(1e-6)
-                loss_k = -(q_pi / scale).mean(1)
-            else:
-                loss_k = -q_pi.mean(1)
-            if cfg.bc_weight > 0:  # behaviour cloning of the batch's own actions
-                loss_k = loss_k + cfg.bc_weight * ((pi - act) ** 2).mean((1, 2))
-            if graph_bc:
-                target_a = self._tensor(bc_actions)
-                ok = torch.isfinite(target_a[..., 0])
-                diff = torch.where(
-                    ok[..., None], pi - torch.nan_to_num(target_a), torch.zeros_like(pi)
-                )
-                loss_k = loss_k + bc_weight * (diff**2).sum(-1).sum(1) / ok.sum(1).clamp_min(1)
-            if cfg.length_bonus > 0:  # tie-break towards longer steps (the return is unchanged)
-                loss_k = loss_k - cfg.length_bonus * pi[..., 0].mean(1)
-            if cfg.action_reg > 0:  # keeps the actor out of tanh saturation, where it cannot learn
-                loss_k = loss_k + cfg.action_reg * (pre**2).mean((1, 2))
+            loss_k = self._actor_loss(obs, act, bc_actions, bc_weight)
             self.actor_opt.zero_grad(set_to_none=True)
             loss_k.sum().backward()
             self._freeze_critics(False)
@@ -171,9 +125,75 @@ class EnsembleDDPG:
             actor_loss = loss_k.detach()
             self._polyak()
         return UpdateStats(
-            per_agent.detach().cpu().numpy(), actor_loss.cpu().numpy(),
-            qs[0].detach().mean(1).cpu().numpy(), td.detach().cpu().numpy(),
+            critic_loss.detach().cpu().numpy(), actor_loss.cpu().numpy(),
+            q.detach().mean(1).cpu().numpy(), td.detach().cpu().numpy(),
         )  # fmt: skip
+
+    @torch.no_grad()
+    def _critic_target(self, batch: Batch, targets: np.ndarray | None) -> torch.Tensor:
+        """``y = r + (1 − terminal)·γ_k·Q'(s', μ'(s'))``: the TD target of eq. 9 with the step's
+        own γ_k (eq. 15), the minimum of the target critics with TD3; ``targets`` replace it
+        where they are finite."""
+        cfg, d = self.config, batch.data
+        rew, nxt = self._tensor(d.reward), self._tensor(d.next_obs)
+        disc, term = self._tensor(d.discount), self._tensor(d.terminal)
+        next_act = self.actor_target(nxt)
+        if cfg.target_noise > 0:
+            noise = torch.randn(next_act.shape, generator=self.noise_gen, device=self.device)
+            noise = (noise * cfg.target_noise).clamp(-cfg.target_noise_clip, cfg.target_noise_clip)
+            next_act = (next_act + noise).clamp(-1.0, 1.0)
+        nxt_in = self.critic_input(nxt, next_act)
+        q_next = self.critic_targets[0](nxt_in).squeeze(-1)
+        for c in self.critic_targets[1:]:
+            q_next = torch.minimum(q_next, c(nxt_in).squeeze(-1))
+        y = rew + (~term).float() * disc * q_next
+        if targets is not None:
+            fixed = self._tensor(targets)
+            y = torch.where(torch.isfinite(fixed), fixed, y)
+        return y
+
+    def _critic_step(
+        self, obs: torch.Tensor, act: torch.Tensor, y: torch.Tensor, weight: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One Adam step on the importance-weighted squared TD error of every critic; the
+        per-agent loss, Q(s, a) of the first critic and the TD errors δ = y − Q(s, a)."""
+        sa = self.critic_input(obs, act)
+        qs = [c(sa).squeeze(-1) for c in self.critics]
+        td = y - qs[0]
+        per_agent = sum((weight * (q - y) ** 2).mean(1) for q in qs)
+        self.critic_opt.zero_grad(set_to_none=True)
+        per_agent.sum().backward()
+        self.critic_opt.step()
+        return per_agent, qs[0], td
+
+    def _actor_loss(
+        self, obs: torch.Tensor, act: torch.Tensor, bc_actions: np.ndarray | None,
+        bc_weight: float,
+    ) -> torch.Tensor:  # fmt: skip
+        """Per-agent actor loss: ``−Q(s, μ(s))`` (the DDPG policy gradient), normalised by the
+        batch's mean |Q| when a behaviour term is on, plus the optional terms of AgentConfig."""
+        cfg = self.config
+        pre = self.actor.preactivation(obs)
+        pi = torch.tanh(pre)
+        q_pi = self.critics[0](self.critic_input(obs, pi)).squeeze(-1)
+        graph_bc = bc_actions is not None and bc_weight > 0
+        if cfg.bc_weight > 0 or graph_bc:  # TD3+BC: Q term normalised by its mean |Q|
+            scale = q_pi.abs().mean(1, keepdim=True).detach().clamp_min(1e-6)
+            loss_k = -(q_pi / scale).mean(1)
+        else:
+            loss_k = -q_pi.mean(1)
+        if cfg.bc_weight > 0:  # behaviour cloning of the batch's own actions
+            loss_k = loss_k + cfg.bc_weight * ((pi - act) ** 2).mean((1, 2))
+        if graph_bc:
+            target_a = self._tensor(bc_actions)
+            ok = torch.isfinite(target_a[..., 0])
+            diff = torch.where(ok[..., None], pi - torch.nan_to_num(target_a), torch.zeros_like(pi))
+            loss_k = loss_k + bc_weight * (diff**2).sum(-1).sum(1) / ok.sum(1).clamp_min(1)
+        if cfg.length_bonus > 0:  # tie-break towards longer steps (the return is unchanged)
+            loss_k = loss_k - cfg.length_bonus * pi[..., 0].mean(1)
+        if cfg.action_reg > 0:  # keeps the actor out of tanh saturation, where it cannot learn
+            loss_k = loss_k + cfg.action_reg * (pre**2).mean((1, 2))
+        return loss_k
 
     def _freeze_critics(self, frozen: bool) -> None:
         for p in self.critics.parameters():
@@ -211,6 +231,50 @@ class EnsembleDDPG:
         self.noise_gen.set_state(state["noise_gen"])
         self.updates = int(state["updates"])
 
+    @classmethod
+    def from_state(
+        cls, state: dict, config: AgentConfig, k: int | None = None, seed: int = 0
+    ) -> EnsembleDDPG:
+        """The ensemble a state dict describes (its shape read from the actor's weights).
+
+        ``k`` (default: the state's own number of agents) may be larger than the state's K
+        of 1: every member is then a copy of that agent (Algorithm 1 line 29). A state of the
+        networks only (``actor`` and ``critics``, as a node's final weights) loads those.
+        """
+        first, last = state["actor"]["weights.0"], state["actor"][f"weights.{len(config.hidden)}"]
+        k_state, obs_dim, act_dim = first.shape[0], first.shape[1], last.shape[2]
+        agent = cls(k_state, obs_dim, act_dim, config, seed)
+        if "actor_opt" in state:
+            agent.load_state_dict(state)
+        else:
+            agent.actor.load_state_dict(state["actor"])
+            agent.critics.load_state_dict(state["critics"])
+        if k is None or k == k_state:
+            return agent
+        return agent.replicate(k, seed, config)
+
+    def networks(self) -> dict[str, dict]:
+        """The online networks alone (what a node sends back: actors and critics)."""
+        return {"actor": self.actor.state_dict(), "critics": self.critics.state_dict()}
+
+    @staticmethod
+    def stack(members: list[tuple[dict, int]]) -> dict[str, dict]:
+        """The networks of a swarm from its members: ``(networks state, j)`` picks agent ``j``
+        of that state (e.g. of a node's final weights); the result has one agent per member."""
+
+        def pick(path: tuple[str, ...]) -> torch.Tensor:
+            parts = []
+            for tree, j in members:
+                for key in path:
+                    tree = tree[key]
+                parts.append(tree[j : j + 1])
+            return torch.cat(parts)
+
+        first = members[0][0]
+        return {
+            net: {name: pick((net, name)) for name in first[net]} for net in ("actor", "critics")
+        }
+
     def replicate(self, k: int, seed: int = 0, config: AgentConfig | None = None) -> EnsembleDDPG:
         """A K-agent ensemble whose every member is a copy of agent 0 (Agent_j ← Agent_com).
 
@@ -235,3 +299,18 @@ def map_stacked(state, k: int, fn):
 def _tile_state(state, k_old: int, k_new: int):
     """Repeat agent 0 of every stacked tensor (leading dim k_old) k_new times."""
     return map_stacked(state, k_old, lambda t: t[:1].repeat(k_new, *([1] * (t.dim() - 1))).clone())
+
+
+SWARM_FOLDERS = ("decentralized", "swarm")  # a training run's checkpoint, a server's assembly
+
+
+def load_swarm(run: Path, config: AgentConfig) -> EnsembleDDPG:
+    """The trained swarm of a run folder: its decentralized-stage checkpoint, or the networks a
+    ground server assembled from its nodes (``swarm/``)."""
+    from common.checkpoint import load_checkpoint
+
+    for name in SWARM_FOLDERS:
+        found = load_checkpoint(run / name)
+        if found is not None:
+            return EnsembleDDPG.from_state(found[0]["agent"], config)
+    raise FileNotFoundError(f"{run}: no decentralized-stage checkpoint yet")

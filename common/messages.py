@@ -21,6 +21,7 @@ from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
+    PrivateAttr,
     ValidationError,
     field_validator,
     model_validator,
@@ -171,6 +172,24 @@ def state_digest(tree: Any) -> str:
     return h.hexdigest()[:32]
 
 
+class _WeightsMessage(BaseModel):
+    """A message with a ``state`` tree, decoded into tensors once, while it is validated."""
+
+    _torch: dict[str, Any] | None = PrivateAttr(None)
+
+    @model_validator(mode="after")
+    def _decode_state(self) -> _WeightsMessage:
+        self._torch = tree_from_wire(self.state)  # validates every array, rejects NaN weights
+        return self
+
+    def torch_state(self) -> dict[str, Any]:
+        """The state as torch tensors (decoded by the validation)."""
+        return self._torch
+
+
+WireState = dict[str, Any]
+
+
 # --------------------------------------------------------------------- messages
 class Message(BaseModel):
     """Base of every message: schema version, kind, run id."""
@@ -211,22 +230,13 @@ class StageMsg(Message):
     dropped: dict[Drop, int] = Field({}, description="The server's dropped messages by reason.")
 
 
-class WeightsMsg(Message):
+class WeightsMsg(_WeightsMessage, Message):
     """The common agent's full state (weights, targets, optimisers), with a version."""
 
     kind: ClassVar[str] = "weights"
-    version: int = Field(ge=1)
+    version: int = Field(ge=1, description="Counts the server's publications of weights.")
     epoch: Epoch = Field(description="``state_digest(state)``: checked by the receiver.")
-    state: dict[str, Any]
-
-    @field_validator("state")
-    @classmethod
-    def _tree(cls, state: dict[str, Any]) -> dict[str, Any]:
-        tree_from_wire(state)  # validates every array and rejects NaN weights
-        return state
-
-    def torch_state(self) -> dict[str, Any]:
-        return tree_from_wire(self.state)
+    state: WireState = Field(description="``EnsembleDDPG.state_dict()`` as a wire tree.")
 
 
 TRANSITION_FIELDS = Transitions._fields
@@ -328,20 +338,14 @@ class EvalMsg(Message):
     evaluation: dict[str, Any]
 
 
-class FinalWeightsMsg(Message):
+class FinalWeightsMsg(_WeightsMessage, Message):
     """A node's trained actors and critics (one ensemble member per UAV id)."""
 
     kind: ClassVar[str] = "final_weights"
     node: NodeId
     uav_ids: UavIds
     epoch: Epoch = Field("", description="The common agent these UAVs trained from.")
-    state: dict[str, Any]
-
-    @field_validator("state")
-    @classmethod
-    def _tree(cls, state: dict[str, Any]) -> dict[str, Any]:
-        tree_from_wire(state)
-        return state
+    state: WireState = Field(description="``EnsembleDDPG.networks()`` as a wire tree.")
 
 
 # ------------------------------------------------------------------ encoding

@@ -42,6 +42,13 @@ METRICS_FILE = "common.jsonl"
 COMMON_DROP = ("decentralized", "agent.device", "common.checkpoint_every")
 
 
+def common_agent(scenario: Scenario, config: RunConfig) -> EnsembleDDPG:
+    """A new common agent (Algorithm 1 line 3) for ``scenario``: observations the position,
+    actions the step length and direction. Seeded by ``config.seed``."""
+    d = scenario.dim
+    return EnsembleDDPG(1, d, d + 1, config.agent, seed=config.seed)
+
+
 class CommonStage:
     """State and one-iteration step of the common training stage."""
 
@@ -57,7 +64,7 @@ class CommonStage:
             d, d + 1, 1, prioritized=rc.prioritized, alpha=rc.alpha, beta0=rc.beta0,
             beta_steps=rc.beta_steps, rerank_fraction=rc.rerank_fraction,
         )  # fmt: skip
-        self.agent = EnsembleDDPG(1, d, d + 1, config.agent, seed=config.seed)
+        self.agent = common_agent(scenario, config)
         self.rng = np.random.default_rng(config.seed)
         self.iteration = 0
         self.updates = 0

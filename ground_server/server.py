@@ -48,7 +48,6 @@ from common.messages import (
     WeightsMsg,
     encode,
     state_digest,
-    tree_from_wire,
     tree_to_wire,
 )
 from common.replay import TransitionStore
@@ -64,7 +63,7 @@ from common.transport import (
     query,
 )
 from common.types import Guidance
-from ground_server.common_stage import run_common_stage
+from ground_server.common_stage import common_agent, run_common_stage
 from ground_server.eval_check import check_uav
 
 log = logging.getLogger("rvsdrl.server")
@@ -198,11 +197,7 @@ class GroundServer:
         d = sc.dim
         if not cfg.common.enabled:
             none = Guidance(np.zeros(0, np.float32), np.zeros((0, d + 1), np.float32))
-            return (
-                EnsembleDDPG(1, d, d + 1, cfg.agent, seed=cfg.seed),
-                TransitionStore(d, d + 1),
-                none,
-            )
+            return common_agent(sc, cfg), TransitionStore(d, d + 1), none
         self.stage = "common"
         last = [0.0]
 
@@ -262,7 +257,7 @@ class GroundServer:
         elif isinstance(msg, EvalMsg):
             self._take_eval(item.key, msg)
         elif isinstance(msg, FinalWeightsMsg):
-            save_checkpoint(self.opt.out / "final" / msg.node, {"agent": tree_from_wire(msg.state)},
+            save_checkpoint(self.opt.out / "final" / msg.node, {"agent": msg.torch_state()},
                             {"node": msg.node, "uav_ids": msg.uav_ids, "epoch": msg.epoch})  # fmt: skip
 
     def _trusted(self, key: str, msg: Message) -> bool:
@@ -451,8 +446,6 @@ def write_swarm_curve(out: Path) -> Path:
 
 def assemble_swarm(out: Path, n_uavs: int) -> Path | None:
     """Stack the nodes' final networks in UAV order into ``OUT/swarm`` (for the report)."""
-    import torch
-
     from common.checkpoint import load_checkpoint
 
     members: dict[int, tuple[dict, int]] = {}
@@ -465,17 +458,6 @@ def assemble_swarm(out: Path, n_uavs: int) -> Path | None:
                 members[uid] = (state["agent"], j)
     if sorted(members) != list(range(n_uavs)):
         return None
-
-    def stack(path: tuple[str, ...]) -> torch.Tensor:
-        parts = []
-        for uid in range(n_uavs):
-            tree, j = members[uid]
-            for key in path:
-                tree = tree[key]
-            parts.append(tree[j : j + 1])
-        return torch.cat(parts)
-
-    first = members[0][0]
-    agent = {net: {name: stack((net, name)) for name in first[net]} for net in first}
+    agent = EnsembleDDPG.stack([members[uid] for uid in range(n_uavs)])
     save_checkpoint(out / "swarm", {"agent": agent}, {"stage": "swarm", "agents": n_uavs})
     return out / "swarm"

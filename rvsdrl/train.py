@@ -12,13 +12,17 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from common.agent import EnsembleDDPG
+from common.agent import EnsembleDDPG, load_swarm
 from common.config import RunConfig
 from common.eval_file import EvalFile, eval_file_from_rollout, write_eval_file
 from common.evaluation import fly
 from common.scenario import Scenario, save_scenario
-from ground_server.common_stage import run_common_stage
-from uav_node.decentralized import DecentralizedStage, run_decentralized_stage
+from ground_server.common_stage import common_agent, run_common_stage
+from uav_node.decentralized import (
+    DecentralizedStage,
+    evaluate,
+    run_decentralized_stage,
+)
 
 
 def build_swarm(
@@ -28,24 +32,17 @@ def build_swarm(
 ) -> DecentralizedStage | None:  # fmt: skip
     """Run (or resume) the common stage if enabled, then give every UAV a copy (line 29).
     None if ``should_stop`` ended the common stage (checkpointed) before its end."""
-    d, n = scenario.dim, len(scenario.starts)
-    if config.common.enabled:
-        common = run_common_stage(scenario, config, out / "common", fresh,
-                                  on_iteration=on_iteration, should_stop=should_stop)  # fmt: skip
-        if common.iteration < config.common.iterations:
-            return None
-        agent, store = common.agent, common.replay.store
-        guidance = common.guidance() if config.decentralized.graph_guidance else None
-    else:
-        agent, store, guidance = (
-            EnsembleDDPG(1, d, d + 1, config.agent, seed=config.seed),
-            None,
-            None,
-        )
-    swarm = agent.replicate(n, seed=config.seed, config=config.swarm_agent())
-    starts = scenario.start_points[:, None, :]
-    return DecentralizedStage(scenario, config, swarm, starts, common=store, seed=config.seed + 1,
-                              guidance=guidance)  # fmt: skip
+    n = len(scenario.starts)
+    if not config.common.enabled:
+        common = common_agent(scenario, config).state_dict()
+        return DecentralizedStage.from_common(scenario, config, common, list(range(n)))
+    stage = run_common_stage(scenario, config, out / "common", fresh, on_iteration=on_iteration,
+                             should_stop=should_stop)  # fmt: skip
+    if stage.iteration < config.common.iterations:
+        return None
+    guidance = stage.guidance() if config.decentralized.graph_guidance else None
+    return DecentralizedStage.from_common(scenario, config, stage.agent.state_dict(),
+                                          list(range(n)), stage.replay.store, guidance)  # fmt: skip
 
 
 def run_training(
@@ -69,43 +66,18 @@ def run_training(
                             should_stop)  # fmt: skip
     if stage.episodes < config.decentralized.episodes:
         return stage, None
-    return stage, evaluate_stage(stage, scenario_name=scenario.name or "scenario", out=out)
-
-
-def evaluate_stage(
-    stage: DecentralizedStage, scenario_name: str, out: Path | None = None
-) -> EvalFile:
-    """Greedy episode of every UAV from its start; FORMATS.md evaluation (written to out)."""
-    roll = fly(stage.scenario, stage.config.env, stage.agent, stage.starts)
-    ev = eval_file_from_rollout(roll, stage.starts.reshape(-1, stage.scenario.dim), scenario_name,
-                                stage.config.variant)  # fmt: skip
-    if out is not None:
-        write_eval_file(ev, out / "eval.json")
-    return ev
+    ev = evaluate(stage)
+    write_eval_file(ev, out / "eval.json")
+    return stage, ev
 
 
 def load_swarm_agent(run: Path) -> tuple[RunConfig, EnsembleDDPG]:
     """The trained swarm (config and K-agent ensemble) of a finished or interrupted run."""
-    from common.checkpoint import load_checkpoint
-
     cfg_file = run / "config.json"
     if not cfg_file.is_file():
         raise FileNotFoundError(f"{run}: not a training run (no config.json)")
     config = RunConfig.model_validate_json(cfg_file.read_text())
-    # a training run's checkpoint, or the networks a ground server assembled from its nodes
-    found = load_checkpoint(run / "decentralized") or load_checkpoint(run / "swarm")
-    if found is None:
-        raise FileNotFoundError(f"{run}: no decentralized-stage checkpoint yet")
-    state, meta = found
-    actor_w = state["agent"]["actor"]["weights.0"]
-    agent = EnsembleDDPG(meta["agents"], actor_w.shape[1], state["agent"]["actor"][
-        f"weights.{len(config.agent.hidden)}"].shape[2], config.agent)  # fmt: skip
-    if "actor_opt" in state["agent"]:
-        agent.load_state_dict(state["agent"])
-    else:
-        agent.actor.load_state_dict(state["agent"]["actor"])
-        agent.critics.load_state_dict(state["agent"]["critics"])
-    return config, agent
+    return config, load_swarm(run, config.agent)
 
 
 def evaluate_run(run: Path, scenario: Scenario) -> EvalFile:

@@ -20,6 +20,7 @@ from common.agent import EnsembleDDPG
 from common.checkpoint import check_identity, load_checkpoint, save_checkpoint
 from common.config import RunConfig, config_identity
 from common.env import normalize_states, world_states
+from common.eval_file import EvalFile, eval_file_from_rollout
 from common.evaluation import Rollout, fly
 from common.graph_lookahead import GraphLookahead
 from common.replay import MixedReplay, SwarmReplay, TransitionStore
@@ -53,6 +54,22 @@ class _Column:
 class DecentralizedStage:
     """K agents, their shared-common replay, and one episode + updates per ``episode()``."""
 
+    @classmethod
+    def from_common(
+        cls, scenario: Scenario, config: RunConfig, common: dict[str, Any],
+        uav_ids: list[int], store: TransitionStore | None = None,
+        guidance: Guidance | None = None,
+    ) -> DecentralizedStage:  # fmt: skip
+        """The stage of UAVs ``uav_ids``, each agent a copy of the common agent's state
+        ``common`` (Algorithm 1 line 29); the one seed rule of the swarm, wherever it runs.
+        ``store`` and ``guidance``: what the common stage left (ignored without one)."""
+        agent = EnsembleDDPG.from_state(common, config.agent, seed=config.seed)
+        swarm = agent.replicate(len(uav_ids), seed=config.seed, config=config.swarm_agent())
+        starts = scenario.start_points[uav_ids][:, None, :]
+        has_common = config.common.enabled and store is not None and store.size > 0
+        return cls(scenario, config, swarm, starts, store if has_common else None,
+                   seed=config.seed + 1 + uav_ids[0], guidance=guidance, uav_ids=uav_ids)  # fmt: skip
+
     def __init__(
         self,
         scenario: Scenario,
@@ -62,12 +79,14 @@ class DecentralizedStage:
         common: TransitionStore | None = None,
         seed: int = 0,
         guidance: Guidance | None = None,
+        uav_ids: list[int] | None = None,
     ) -> None:
         self.scenario, self.config, self.agent = scenario, config, agent
         use = config.decentralized.graph_guidance and common is not None
         self.guidance = guidance if use else None
         self.starts = np.asarray(starts, np.float64)  # (K, M, d)
         k, m, d = self.starts.shape
+        self.uav_ids = list(range(k * m)) if uav_ids is None else list(uav_ids)
         rc = config.replay
 
         def replay(shared: TransitionStore | None) -> SwarmReplay:
@@ -235,6 +254,14 @@ class DecentralizedStage:
             "updates": self.updates,
             "env_steps": self.env_steps,
         }
+
+
+def evaluate(stage: DecentralizedStage) -> EvalFile:
+    """Greedy episode of every UAV of the stage from its start: its FORMATS.md evaluation."""
+    roll = fly(stage.scenario, stage.config.env, stage.agent, stage.starts)
+    starts = stage.starts.reshape(-1, stage.scenario.dim)
+    name = stage.scenario.name or "scenario"
+    return eval_file_from_rollout(roll, starts, name, stage.config.variant, stage.uav_ids)
 
 
 TRAIN_LOG = "train.jsonl"

@@ -26,11 +26,9 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from common.agent import EnsembleDDPG
 from common.checkpoint import load_checkpoint, save_checkpoint
 from common.config import RunConfig, build_config
-from common.eval_file import eval_file_from_rollout, write_eval_file
-from common.evaluation import fly
+from common.eval_file import write_eval_file
 from common.keys import Keys, check_chunk
 from common.messages import (
     GUIDANCE_FIELDS,
@@ -65,7 +63,7 @@ from common.transport import (
     query_until,
 )
 from common.types import Guidance
-from uav_node.decentralized import DecentralizedStage, run_decentralized_stage
+from uav_node.decentralized import DecentralizedStage, evaluate, run_decentralized_stage
 
 log = logging.getLogger("rvsdrl.node")
 BLOCK = zenoh.CongestionControl.BLOCK
@@ -116,11 +114,6 @@ class Fetched:
     agent_state: dict[str, Any]
     store: TransitionStore | None = None
     guidance: Guidance | None = None
-
-
-def stage_seed(config: RunConfig, uav_ids: list[int]) -> int:
-    """The decentralized stage's RNG seed: the same rule as the single-process ``rvsdrl train``."""
-    return config.seed + 1 + uav_ids[0]
 
 
 class UavNode:
@@ -292,16 +285,8 @@ class UavNode:
 
     # ------------------------------------------------------------------ train
     def build_stage(self, f: Fetched) -> DecentralizedStage:
-        d, ids = f.scenario.dim, self.opt.uav_ids
-        common = EnsembleDDPG(1, d, d + 1, f.config.agent, seed=f.config.seed)
-        common.load_state_dict(f.agent_state)
-        starts = f.scenario.start_points[ids][:, None, :]
-        store = (
-            f.store if f.config.common.enabled and f.store is not None and f.store.size else None
-        )
-        swarm = common.replicate(len(ids), seed=f.config.seed, config=f.config.swarm_agent())
-        return DecentralizedStage(f.scenario, f.config, swarm, starts, store,
-                                  seed=stage_seed(f.config, ids), guidance=f.guidance)  # fmt: skip
+        return DecentralizedStage.from_common(f.scenario, f.config, f.agent_state,
+                                              self.opt.uav_ids, f.store, f.guidance)  # fmt: skip
 
     def train(self, stop: StopFlag) -> None:
         self.state = "training"
@@ -325,19 +310,13 @@ class UavNode:
 
     def evaluate(self) -> None:
         self.state = "evaluating"
-        st, f = self.stage, self.stage.config
-        roll = fly(st.scenario, f.env, st.agent, st.starts)
-        ev = eval_file_from_rollout(roll, st.starts.reshape(-1, st.scenario.dim),
-                                    st.scenario.name or "scenario", f.variant, self.opt.uav_ids)  # fmt: skip
+        st = self.stage
+        ev = evaluate(st)
         write_eval_file(ev, self.opt.out / "eval.json")
-        actors = {
-            "actor": st.agent.state_dict()["actor"],
-            "critics": st.agent.state_dict()["critics"],
-        }
         self._eval_msg = self._msg(EvalMsg, node=self.opt.node_id, epoch=self.epoch,
                                    evaluation=ev.model_dump(by_alias=True))  # fmt: skip
         self._weights_msg = self._msg(FinalWeightsMsg, node=self.opt.node_id, epoch=self.epoch,
-                                      uav_ids=self.opt.uav_ids, state=tree_to_wire(actors))  # fmt: skip
+                                      uav_ids=self.opt.uav_ids, state=tree_to_wire(st.agent.networks()))  # fmt: skip
         self.session.put(
             self.keys.evaluation(self.opt.node_id), self._eval_msg, congestion_control=BLOCK
         )
