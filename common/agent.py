@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from common.config import AgentConfig
+from common.config import AgentConfig, CriticInput
 from common.stacked_mlp import StackedMLP
 from common.types import Batch
 
@@ -87,7 +87,7 @@ class EnsembleDDPG:
         unit direction, so that every direction of a step of length → 0 is the same input: the
         SCMDP's ``Q(s, ℓ → 0, u) → V(s)`` for all ``u`` holds by continuity, and the actor
         cannot exploit the critic's errors over directions of vanishing steps."""
-        if self.config.critic_input == "action":
+        if self.config.critic_input is CriticInput.ACTION:
             return torch.cat([obs, act], -1)
         length = (act[..., :1] + 1.0) * 0.5
         u = act[..., 1:]

@@ -86,10 +86,10 @@ LogLevelOpt = Annotated[
 def keys_for(run_id: str):
     """The key expressions of ``run_id``: one key chunk (``common.keys.check_chunk``: letters,
     digits, ``_`` and ``-``, at most 64 characters), so ``a/b`` or ``*`` is refused."""
-    from common.keys import Keys, check_chunk
+    from common.keys import Keys
 
     try:
-        return Keys(f"rvsdrl/{check_chunk(run_id, '--run-id')}")
+        return Keys.of_run(run_id)
     except ValueError as err:
         raise fail(str(err)) from None
 

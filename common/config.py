@@ -44,6 +44,27 @@ class StepMode(StrEnum):
     FIXED = "fixed"  # Δs = fixed_step; the first actor output is ignored
 
 
+class CriticInput(StrEnum):
+    """What the critic sees of an action."""
+
+    ACTION = "action"  # the actor's output a
+    DISPLACEMENT = "displacement"  # [a_0, ℓ·u]: all directions of a vanishing step look alike
+
+
+class StepDist(StrEnum):
+    """How the RRG draws its random step length Δs_rand."""
+
+    UNIFORM = "uniform"
+    LOGUNIFORM = "loguniform"
+
+
+class OwnTargets(StrEnum):
+    """Critic targets of a UAV's own transitions."""
+
+    BOOTSTRAP = "bootstrap"  # the paper: r + γ·Q'(s', μ'(s'))
+    GRAPH = "graph"  # r + γ·V_G(s'), the graph lookahead (beyond the paper)
+
+
 class StrictModel(BaseModel):
     """Base for config models: unknown keys are errors, assignments are validated."""
 
@@ -220,8 +241,8 @@ class AgentConfig(StrictModel):
     noise_std_length: float | None = Field(
         None, ge=0, description="Exploration noise of the step-length output; None = noise_std."
     )
-    critic_input: str = Field(
-        "action", pattern="^(action|displacement)$",
+    critic_input: CriticInput = Field(
+        CriticInput.ACTION,
         description="What the critic sees of an action: 'action' = the actor's output a;"
         " 'displacement' (variable steps only) = [a_0, ℓ·u], the step's length share times its"
         " unit direction, so that all directions of a vanishing step look alike to the critic.",
@@ -262,9 +283,7 @@ class CommonStageConfig(StrictModel):
         description="s_rand from the box grown by this share of its extent per side: edges that"
         " leave the box become out-of-bounds transitions (the paper samples the box: 0).",
     )  # fmt: skip
-    step_dist: str = Field(
-        "uniform", pattern="^(uniform|loguniform)$", description="Δs_rand: uniform or loguniform."
-    )
+    step_dist: StepDist = Field(StepDist.UNIFORM, description="Δs_rand: uniform or loguniform.")
     checkpoint_every: int = Field(2_000, ge=1, description="Iterations between checkpoints.")
     graph_targets: bool = Field(
         True,
@@ -313,12 +332,12 @@ class DecentralizedConfig(StrictModel):
         description="Beyond the paper: keep the common stage's graph targets and graph behaviour"
         " term (common.graph_targets / common.graph_bc) on the common rows of every batch.",
     )
-    own_targets: str = Field(
-        "graph", pattern="^(bootstrap|graph)$",
+    own_targets: OwnTargets = Field(
+        OwnTargets.GRAPH,
         description="Critic targets of the UAV's own transitions: 'bootstrap' = the paper's"
         " r + γ·Q'(s', μ'(s')); 'graph' (beyond the paper, needs graph_guidance) ="
         " r + γ·V_G(s'), V_G = one straight step from s' into the RRG then the graph's best path"
-        " (common/graph_lookahead.py). Bootstrapped short steps carry the critic's over-estimate"
+        " (uav_node/graph_lookahead.py). Bootstrapped short steps carry the critic's over-estimate"
         " back with discount → 1: the step length collapsed to Δs_min here.",
     )  # fmt: skip
     length_bonus: float | None = Field(
@@ -361,7 +380,10 @@ class RunConfig(StrictModel):
 
     @model_validator(mode="after")
     def _check(self) -> RunConfig:
-        if self.agent.critic_input == "displacement" and self.env.step_mode is StepMode.FIXED:
+        if (
+            self.agent.critic_input is CriticInput.DISPLACEMENT
+            and self.env.step_mode is StepMode.FIXED
+        ):
             raise ValueError(
                 "agent.critic_input = 'displacement' needs env.step_mode = 'variable' (a fixed"
                 " step ignores the length output): use agent.critic_input = 'action'"

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 ROOT = "rvsdrl"
 DEFAULT_PREFIX = f"{ROOT}/default"
 MAX_CHUNK = 64
+CHUNK_PARAMETER = "i"  # buffer-chunk queries: <prefix>/server/buffer/chunk?i=N
 _CHUNK = re.compile(r"^[A-Za-z0-9_\-]+$")
 
 
@@ -75,8 +76,18 @@ class Keys:
 
     @property
     def buffer_chunk(self) -> str:
-        """Queryable with ``?i=N``: rows of chunk N of the common buffer (BufferChunkMsg)."""
+        """Queryable with ``?i=N`` (``chunk_selector``): rows of chunk N of the common buffer
+        (BufferChunkMsg)."""
         return f"{self.prefix}/server/buffer/chunk"
+
+    def chunk_selector(self, index: int) -> str:
+        """The query for chunk ``index`` of the common buffer."""
+        return f"{self.buffer_chunk}?{CHUNK_PARAMETER}={index}"
+
+    @staticmethod
+    def chunk_index(parameters: object) -> int:
+        """The chunk index a buffer-chunk query asks for (``ValueError`` if none or not a number)."""
+        return int(parameters.get(CHUNK_PARAMETER) or "")  # type: ignore[attr-defined]
 
     @property
     def control(self) -> str:

@@ -26,6 +26,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from common.config import ReplayConfig
 from common.types import Batch, Transitions
 
 _FIELDS = Transitions._fields
@@ -253,6 +254,19 @@ def _mark_stale(prio, stale, n_stale, index, td):
 
 class SwarmReplay:
     """Replay of K agents over a shared common store; each agent has its own priorities."""
+
+    @classmethod
+    def from_config(
+        cls, config: ReplayConfig, obs_dim: int, n_agents: int = 1,
+        common: TransitionStore | None = None,
+    ) -> SwarmReplay:  # fmt: skip
+        """The replay that ``config`` (``RunConfig.replay``) describes, for actions of
+        ``obs_dim + 1`` (step length and direction)."""
+        return cls(
+            obs_dim, obs_dim + 1, n_agents, common, prioritized=config.prioritized,
+            alpha=config.alpha, beta0=config.beta0, beta_steps=config.beta_steps,
+            rerank_fraction=config.rerank_fraction,
+        )  # fmt: skip
 
     def __init__(
         self,

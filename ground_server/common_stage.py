@@ -59,11 +59,7 @@ class CommonStage:
         cs = config.common
         self.zeta = cs.zeta if cs.zeta is not None else kf_zeta(scenario) * cs.zeta_scale
         self.rrg = RRG(scenario, env.step_min, env.step_max, self.zeta, margin=cs.sample_margin)
-        rc = config.replay
-        self.replay = SwarmReplay(
-            d, d + 1, 1, prioritized=rc.prioritized, alpha=rc.alpha, beta0=rc.beta0,
-            beta_steps=rc.beta_steps, rerank_fraction=rc.rerank_fraction,
-        )  # fmt: skip
+        self.replay = SwarmReplay.from_config(config.replay, d)
         self.agent = common_agent(scenario, config)
         self.rng = np.random.default_rng(config.seed)
         self.iteration = 0

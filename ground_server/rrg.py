@@ -20,6 +20,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from common.config import StepDist
 from common.scenario import Scenario
 
 MAX_CELLS = 1 << 22
@@ -275,7 +276,7 @@ class RRG:
         return out[:m].copy()
 
     # ----------------------------------------------------------------- grow
-    def sample(self, count: int, rng: np.random.Generator, step_dist: str = "uniform"):
+    def sample(self, count: int, rng: np.random.Generator, step_dist: StepDist = StepDist.UNIFORM):
         """Draw ``count`` (s_rand ~ U(χ_free), Δs_rand) pairs; χ_free = box minus obstacles.
 
         With ``margin`` > 0, s_rand comes from the box grown by that share of its extent: the
@@ -288,9 +289,9 @@ class RRG:
             size = (max(2 * (count - len(pts)), 8), self.dim)
             cand = rng.uniform(sc.low - grow, sc.high + grow, size=size)
             pts = np.concatenate([pts, cand[~sc.in_obstacle(cand)]])
-        if step_dist == "uniform":
+        if step_dist == StepDist.UNIFORM:
             steps = rng.uniform(self.step_min, self.step_max, size=count)
-        elif step_dist == "loguniform":
+        elif step_dist == StepDist.LOGUNIFORM:
             steps = np.exp(
                 rng.uniform(math.log(self.step_min), math.log(self.step_max), size=count)
             )

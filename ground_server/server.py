@@ -139,7 +139,7 @@ class GroundServer:
 
     def _answer_chunk(self, q: zenoh.Query) -> bytes | None:
         try:
-            i = int(q.parameters.get("i") or "")
+            i = self.keys.chunk_index(q.parameters)
         except ValueError:
             self.inbox.drop(
                 str(q.key_expr), Drop.BAD_SELECTOR, f"chunk selector {str(q.parameters)[:80]!r}"

@@ -83,7 +83,7 @@ def scenario_show(
     ),
 ) -> None:
     """Draw a scenario (obstacles, goal, starts) to a PNG file."""
-    from common.drawing import draw_scenario, new_axes, save_figure
+    from rvsdrl.drawing import draw_scenario, new_axes, save_figure
 
     sc = get_scenario(file)
     fig, ax = new_axes(sc)
@@ -126,7 +126,7 @@ def rollout(
     set_: SetOpt = None,
 ) -> None:
     """Roll out a scripted policy from every start; print outcomes and draw the paths."""
-    from common.drawing import draw_paths, draw_scenario, new_axes, save_figure
+    from rvsdrl.drawing import draw_paths, draw_scenario, new_axes, save_figure
     from rvsdrl.rollout import outcome_counts, random_policy, straight_policy
     from rvsdrl.rollout import rollout as run_rollout
 

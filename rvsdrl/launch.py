@@ -186,7 +186,7 @@ def launch(plan: LaunchPlan, stop: StopFlag) -> EvalFile | None:
                 if stop:
                     return None
         with session:
-            obs = SwarmObserver(session, Keys(f"rvsdrl/{run_id}"))
+            obs = SwarmObserver(session, Keys.of_run(run_id))
             try:
                 with Live(render(obs.view.snapshot()), console=console, refresh_per_second=4,
                           transient=False, auto_refresh=plan.monitor) as live:  # fmt: skip

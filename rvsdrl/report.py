@@ -23,10 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
-from common.drawing import draw_paths, draw_scenario, new_axes, save_figure
 from common.env import normalize_states
 from common.eval_file import EvalFile, read_eval_file
 from common.scenario import Scenario, load_scenario
+from rvsdrl.drawing import draw_paths, draw_scenario, new_axes, save_figure
 
 
 def _read_jsonl(path: Path) -> list[dict]:

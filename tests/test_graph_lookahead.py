@@ -1,4 +1,4 @@
-"""V_G: one straight step into the graph, then the graph's best path (common/graph_lookahead.py)."""
+"""V_G: one straight step into the graph, then the graph's best path (uav_node/graph_lookahead.py)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,6 @@ import pytest
 from common.config import EnvConfig
 from common.default_scenarios import default_2d
 from common.env import Dynamics, world_states
-from common.graph_lookahead import GraphLookahead
 from common.reward import path_return
 from common.scenario import Scenario
 from common.types import Guidance
@@ -19,6 +18,7 @@ from ground_server.graph_transitions import edge_transitions
 from ground_server.graph_values import edge_targets, graph_backup
 from tests.test_common_stage import small_config
 from uav_node.decentralized import DecentralizedStage
+from uav_node.graph_lookahead import GraphLookahead
 
 
 def corridor(dim: int, obstacles: list[dict] | None = None) -> tuple[Scenario, np.ndarray]:

@@ -18,14 +18,14 @@ import torch
 
 from common.agent import EnsembleDDPG
 from common.checkpoint import check_identity, load_checkpoint, save_checkpoint
-from common.config import RunConfig, config_identity
+from common.config import OwnTargets, RunConfig, config_identity
 from common.env import normalize_states, world_states
 from common.eval_file import EvalFile, eval_file_from_rollout
 from common.evaluation import Rollout, fly
-from common.graph_lookahead import GraphLookahead
 from common.replay import MixedReplay, SwarmReplay, TransitionStore
 from common.scenario import Scenario
 from common.types import Guidance, Outcome, Transitions
+from uav_node.graph_lookahead import GraphLookahead
 
 # config fields a decentralized-stage checkpoint does not depend on (a resume may extend the
 # episodes or change how often it checkpoints, or the device)
@@ -87,25 +87,18 @@ class DecentralizedStage:
         self.starts = np.asarray(starts, np.float64)  # (K, M, d)
         k, m, d = self.starts.shape
         self.uav_ids = list(range(k * m)) if uav_ids is None else list(uav_ids)
-        rc = config.replay
-
-        def replay(shared: TransitionStore | None) -> SwarmReplay:
-            return SwarmReplay(
-                d, d + 1, k, common=shared, prioritized=rc.prioritized, alpha=rc.alpha,
-                beta0=rc.beta0, beta_steps=rc.beta_steps, rerank_fraction=rc.rerank_fraction,
-            )  # fmt: skip
-
-        own_fraction = config.decentralized.own_fraction
-        if own_fraction is None or common is None:
-            self.replay: SwarmReplay | MixedReplay = replay(common)
+        rc, own_fraction = config.replay, config.decentralized.own_fraction
+        if own_fraction is None or common is None:  # line 33: B_j = B ∪ own
+            self.replay: SwarmReplay | MixedReplay = SwarmReplay.from_config(rc, d, k, common)
         else:
-            self.replay = MixedReplay(replay(common), replay(None), own_fraction)
+            mine = SwarmReplay.from_config(rc, d, k)
+            self.replay = MixedReplay(SwarmReplay.from_config(rc, d, k, common), mine, own_fraction)
         self.owner = np.repeat(np.arange(k), m)
         dc = config.decentralized
         self.lookahead = (
             GraphLookahead(scenario, config.env, common.view(), self.guidance,
                            dc.lookahead_neighbours)
-            if dc.own_targets == "graph" and self.guidance is not None
+            if dc.own_targets is OwnTargets.GRAPH and self.guidance is not None
             else None
         )  # fmt: skip
         self._own_value = _Column(())  # V_G(s') of each own transition, in add order

@@ -258,7 +258,7 @@ class UavNode:
         f.store = TransitionStore(d, d + 1, max(info.size, 1))
         targets, actions = [np.zeros(0, np.float32)], [np.zeros((0, d + 1), np.float32)]
         for i in range(info.n_chunks):
-            chunk = get(f"{self.keys.buffer_chunk}?i={i}", BufferChunkMsg,
+            chunk = get(self.keys.chunk_selector(i), BufferChunkMsg,
                         lambda x, i=i: x.version == version and x.index == i)  # fmt: skip
             if chunk.start != f.store.size:
                 raise RuntimeError(f"buffer chunk {i} starts at {chunk.start}, have {f.store.size}")
