@@ -33,9 +33,14 @@ from uav_node.decentralized import DecentralizedStage
 def graph_values(stage) -> np.ndarray:
     """The graph's own vertex values (Bellman backup over its transitions)."""
     t = stage.replay.store.view()
-    n = len(stage.edge_src)
+    n = len(stage.guide.edge_src)
     return graph_backup(
-        stage.edge_src, stage.edge_dst, t.reward[:n], t.discount[:n], t.terminal[:n], stage.rrg.n
+        stage.guide.edge_src,
+        stage.guide.edge_dst,
+        t.reward[:n],
+        t.discount[:n],
+        t.terminal[:n],
+        stage.rrg.n,
     )
 
 
@@ -123,7 +128,7 @@ def main() -> None:
         },
     }
     print(json.dumps(report, indent=1), flush=True)
-    guidance = stage.guidance() if cfg.decentralized.graph_guidance else None
+    guidance = stage.guidance() if cfg.guidance.swarm else None
     uav = stage.agent.replicate(1, seed=cfg.seed, config=cfg.swarm_agent())  # Agent_j ← Agent_com
     report["online_after_rrg"] = online(sc, cfg, uav, stage.replay.store, args.minutes, 1, guidance)
     print(json.dumps({"online_after_rrg": report["online_after_rrg"]}, indent=1), flush=True)

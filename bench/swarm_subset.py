@@ -40,7 +40,7 @@ def main() -> None:
     common_cfg = RunConfig.model_validate(base)  # the common stage exactly as it was run
     common = run_common_stage(scenario, common_cfg, args.run / "common")
     ids = np.arange(0, len(scenario.starts), args.every)
-    guidance = common.guidance() if config.decentralized.graph_guidance else None
+    guidance = common.guidance() if config.guidance.swarm else None
     swarm = common.agent.replicate(len(ids), seed=config.seed, config=config.swarm_agent())
     starts = scenario.start_points[ids, None, :]
     stage = DecentralizedStage(scenario, config, swarm, starts, common=common.replay.store,

@@ -23,6 +23,7 @@ import torch
 from torch import nn
 
 from common.config import AgentConfig, CriticInput
+from common.guide import GuideOutput
 from common.stacked_mlp import StackedMLP
 from common.types import Batch
 
@@ -99,18 +100,17 @@ class EnsembleDDPG:
         return torch.as_tensor(a, device=self.device)
 
     def update(
-        self, batch: Batch, targets: np.ndarray | None = None, bc_actions: np.ndarray | None = None,
-        bc_weight: float = 0.0, train_actor: bool = True,
-    ) -> UpdateStats:  # fmt: skip
+        self, batch: Batch, guide: GuideOutput | None = None, train_actor: bool = True
+    ) -> UpdateStats:
         """One critic update (and actor + target update every ``actor_delay``) of all K agents.
 
-        ``targets`` (K, B), optional: fixed critic targets replacing the bootstrapped ones
-        where finite (the graph backup of the common stage). ``bc_actions`` (K, B, d+1),
-        optional: actions the actor is pulled towards (weight ``bc_weight``) where finite.
+        ``guide`` (``common.guide``), optional: critic targets replacing the bootstrapped ones
+        where finite, and actions the actor is pulled towards (its ``weight``) where finite.
         ``train_actor=False``: critic only (actor and target networks left as they are).
         """
         d = batch.data
         obs, act = self._tensor(d.obs), self._tensor(d.action)
+        targets, bc_actions, bc_weight = guide if guide is not None else (None, None, 0.0)
         y = self._critic_target(batch, targets)
         critic_loss, q, td = self._critic_step(obs, act, y, self._tensor(batch.weight))
         actor_loss = torch.full((self.k,), float("nan"))

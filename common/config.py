@@ -187,13 +187,13 @@ def build_config(
     base: dict[str, Any] | None = None,
 ) -> M:
     """Build ``model`` from ``base``, then a file, then ``key=value`` overrides (last wins)."""
-    data: dict[str, Any] = dict(base or {})
+    data: dict[str, Any] = migrate_config(dict(base or {}))
     source = "config"
     if path is not None:
-        data = _deep_update(data, read_config_file(path))
+        data = _deep_update(data, migrate_config(read_config_file(path)))
         source = str(path)
     if overrides:
-        data = _deep_update(data, parse_overrides(overrides))
+        data = _deep_update(data, migrate_config(parse_overrides(overrides)))
         source = f"{source} + overrides"
     try:
         return model.model_validate(data)
@@ -285,27 +285,6 @@ class CommonStageConfig(StrictModel):
     )  # fmt: skip
     step_dist: StepDist = Field(StepDist.UNIFORM, description="Δs_rand: uniform or loguniform.")
     checkpoint_every: int = Field(2_000, ge=1, description="Iterations between checkpoints.")
-    graph_targets: bool = Field(
-        True,
-        description="Beyond the paper: critic targets of graph transitions from a Bellman backup"
-        " over the graph itself (refreshed every graph_backup_every iterations). False = the"
-        " paper's bootstrapped targets (its common agent then reached 0 of 100 starts here).",
-    )
-    graph_backup_every: int = Field(500, ge=1, description="Iterations between graph backups.")
-    graph_bc: float = Field(
-        1.0, ge=0,
-        description="Beyond the paper: weight of an actor term pulling μ(s) towards the graph's"
-        " own best action at the transition's start vertex; with it the actor's Q term is"
-        " divided by its mean |Q| (as in TD3+BC). 0 = the paper's plain DDPG actor.",
-    )  # fmt: skip
-    shortcut_hops: int = Field(
-        0, ge=0,
-        description="> 0: the graph's best action at a vertex is the longest straight step along"
-        " its greedy graph path (up to this many edges, ≤ Δs_max, collision-free, no value lost:"
-        " ground_server/graph_values.shortcut_actions); 0 = the single best edge (median length"
-        " ~0.24 here). With 16 the common agent chose steps of 1.2 and collided from 97 of 100"
-        " starts (0.51 with single edges): off by default.",
-    )  # fmt: skip
 
 
 class DecentralizedConfig(StrictModel):
@@ -327,19 +306,6 @@ class DecentralizedConfig(StrictModel):
         " 0.5 let the swarm's actors drift from the graph's guidance here);"
         " None = one buffer B_j = B ∪ own, as the paper reads.",
     )  # fmt: skip
-    graph_guidance: bool = Field(
-        True,
-        description="Beyond the paper: keep the common stage's graph targets and graph behaviour"
-        " term (common.graph_targets / common.graph_bc) on the common rows of every batch.",
-    )
-    own_targets: OwnTargets = Field(
-        OwnTargets.GRAPH,
-        description="Critic targets of the UAV's own transitions: 'bootstrap' = the paper's"
-        " r + γ·Q'(s', μ'(s')); 'graph' (beyond the paper, needs graph_guidance) ="
-        " r + γ·V_G(s'), V_G = one straight step from s' into the RRG then the graph's best path"
-        " (uav_node/graph_lookahead.py). Bootstrapped short steps carry the critic's over-estimate"
-        " back with discount → 1: the step length collapsed to Δs_min here.",
-    )  # fmt: skip
     length_bonus: float | None = Field(
         0.3, ge=0,
         description="agent.length_bonus of the UAVs' agents in this stage (None = the common"
@@ -357,14 +323,79 @@ class DecentralizedConfig(StrictModel):
         description="Episodes whose updates train the critics only (the copied actor waits for"
         " the critic to fit the UAV's own transitions). 0 = the paper's joint updates.",
     )  # fmt: skip
-    own_bc: bool = Field(
+
+
+class GuidanceConfig(StrictModel):
+    """Beyond the paper: what the agents learn from the RRG besides its transitions (DESIGN.md
+    §10). All off (``guidance.off()``) is Algorithm 1 as written."""
+
+    graph_targets: bool = Field(
+        True,
+        description="Critic targets of the graph's transitions from a Bellman backup over the"
+        " graph itself (refreshed every backup_every iterations) instead of bootstrapped ones.",
+    )
+    backup_every: int = Field(500, ge=1, description="Common-stage iterations between backups.")
+    behaviour_weight: float = Field(
+        1.0, ge=0,
+        description="Weight of an actor term pulling μ(s) towards the graph's best action at the"
+        " transition's start vertex; with it the actor's Q term is divided by its mean |Q| (as"
+        " in TD3+BC). 0: the plain DDPG actor loss −Q(s, μ(s)).",
+    )  # fmt: skip
+    shortcut_hops: int = Field(
+        0, ge=0,
+        description="> 0: the graph's best action at a vertex is the longest straight step along"
+        " its greedy graph path (up to this many edges, ≤ Δs_max, collision-free, no value lost:"
+        " ground_server/graph_values.shortcut_actions); 0: the single best edge.",
+    )  # fmt: skip
+    swarm: bool = Field(
+        True,
+        description="Keep the graph targets and the behaviour term on the common rows of every"
+        " batch of the decentralized stage (the server sends them with the buffer).",
+    )
+    own_targets: OwnTargets = Field(
+        OwnTargets.GRAPH,
+        description="Critic targets of a UAV's own transitions: 'bootstrap' = r + γ·Q'(s', μ'(s'));"
+        " 'graph' (needs swarm) = r + γ·V_G(s'), V_G = one straight step from s' into the RRG,"
+        " then the graph's best path (uav_node/graph_lookahead.py).",
+    )
+    own_behaviour: bool = Field(
         False,
-        description="Beyond the paper: the behaviour term (weight common.graph_bc) also on own"
-        " rows, towards the graph's best step from the row's state (needs own_targets = 'graph').",
+        description="The behaviour term also on own rows, towards the graph's best step from the"
+        " row's state (needs own_targets = 'graph').",
     )
     lookahead_neighbours: int = Field(
         16, ge=1, description="Graph vertices nearest to s' tried by own_targets = 'graph'."
     )
+
+
+# Fields that moved into ``guidance`` (old section, old name) → new name: old config files,
+# --set pairs and checkpoints keep loading.
+MOVED_TO_GUIDANCE = {
+    ("common", "graph_targets"): "graph_targets",
+    ("common", "graph_backup_every"): "backup_every",
+    ("common", "graph_bc"): "behaviour_weight",
+    ("common", "shortcut_hops"): "shortcut_hops",
+    ("decentralized", "graph_guidance"): "swarm",
+    ("decentralized", "own_targets"): "own_targets",
+    ("decentralized", "own_bc"): "own_behaviour",
+    ("decentralized", "lookahead_neighbours"): "lookahead_neighbours",
+}
+
+
+def migrate_config(data: dict[str, Any]) -> dict[str, Any]:
+    """A run config's data with the fields of ``MOVED_TO_GUIDANCE`` under their new names (an
+    old name wins over a new one given in the same data)."""
+    if not isinstance(data, dict) or not any(
+        isinstance(data.get(sec), dict) and old in data[sec] for sec, old in MOVED_TO_GUIDANCE
+    ):
+        return data
+    data = copy.deepcopy(data)
+    guidance = data.setdefault("guidance", {})
+    for (section, old), new in MOVED_TO_GUIDANCE.items():
+        part = data.get(section)
+        if isinstance(part, dict) and old in part and isinstance(guidance, dict):
+            guidance[new] = part.pop(old)
+    return data
 
 
 class RunConfig(StrictModel):
@@ -377,6 +408,12 @@ class RunConfig(StrictModel):
     replay: ReplayConfig = Field(default_factory=ReplayConfig)
     common: CommonStageConfig = Field(default_factory=CommonStageConfig)
     decentralized: DecentralizedConfig = Field(default_factory=DecentralizedConfig)
+    guidance: GuidanceConfig = Field(default_factory=GuidanceConfig)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _moved_fields(cls, data: Any) -> Any:
+        return migrate_config(data)
 
     @model_validator(mode="after")
     def _check(self) -> RunConfig:

@@ -28,18 +28,17 @@ from common.env import Dynamics
 from common.replay import SwarmReplay
 from common.scenario import Scenario
 from common.types import Guidance
+from ground_server.graph_guide import GraphGuide
 from ground_server.graph_transitions import edge_transitions
-from ground_server.graph_values import (
-    edge_targets,
-    graph_backup,
-    greedy_edges,
-    shortcut_actions,
-)
 from ground_server.rrg import RRG, kf_zeta
 
 METRICS_FILE = "common.jsonl"
 # config fields a common-stage checkpoint does not depend on (its resume may change them)
-COMMON_DROP = ("decentralized", "agent.device", "common.checkpoint_every")
+# (guidance.swarm stays: with it the stage keeps the graph's edges even without graph targets)
+COMMON_DROP = (
+    "decentralized", "agent.device", "common.checkpoint_every", "guidance.own_targets",
+    "guidance.own_behaviour", "guidance.lookahead_neighbours",
+)  # fmt: skip
 
 
 def common_agent(scenario: Scenario, config: RunConfig) -> EnsembleDDPG:
@@ -65,25 +64,22 @@ class CommonStage:
         self.iteration = 0
         self.updates = 0
         self.collisions = 0
-        # per stored transition: the edge it came from (for the graph backup)
-        self._edge_chunks: list[tuple[np.ndarray, np.ndarray]] = []  # merged on demand
-        self._edges = (np.zeros(0, np.int64), np.zeros(0, np.int64))
-        self._target_src = np.zeros(0, np.int64)  # edge_src as of the last graph backup
-        self.vertex_values = np.zeros(0)
-        self.targets = np.zeros(0, np.float32)
-        self.best_actions = np.zeros((0, scenario.dim + 1), np.float32)  # per vertex
+        g = config.guidance
+        self.guide = GraphGuide(g, self.dynamics) if g.graph_targets or g.swarm else None
 
     def step(self) -> dict[str, Any]:
-        """One RRG iteration, its transitions, and ``updates_per_iteration`` agent updates."""
+        """One iteration of lines 5–28: grow the RRG (6–15), its new edges as transitions into
+        ``B`` (16–26), then ``updates_per_iteration`` updates of the common agent (27)."""
         cs = self.config.common
         pts, steps = self.rrg.sample(1, self.rng, cs.step_dist)
         edges = self.rrg.grow(pts, steps)
         t, stats = edge_transitions(self.dynamics, self.rrg.vertices, edges.src, edges.dst)
         if stats.transitions:
             self.replay.add(np.zeros(stats.transitions, np.int64), t)
-            self._edge_chunks.append((edges.src[stats.kept], edges.dst[stats.kept]))
-        if cs.graph_targets and (self.iteration + 1) % cs.graph_backup_every == 0:
-            self.refresh_targets()
+            if self.guide is not None:
+                self.guide.observe(edges.src[stats.kept], edges.dst[stats.kept])
+        if self.guide is not None and self.guide.due(self.iteration + 1):
+            self.guide.refresh(self.replay.store, self.rrg)
         self.collisions += stats.collisions
         metrics: dict[str, Any] = {
             "iteration": self.iteration + 1, "vertices": self.rrg.n,
@@ -93,8 +89,8 @@ class CommonStage:
             losses, qs = [], []
             for _ in range(cs.updates_per_iteration):
                 batch = self.replay.sample(self.config.agent.batch_size, self.rng)
-                fixed, bc = self.graph_guidance(batch.index)
-                st = self.agent.update(batch, fixed, bc, cs.graph_bc)
+                guide = self.guide.targets(batch) if self.guide is not None else None
+                st = self.agent.update(batch, guide)
                 self.replay.update_priorities(batch.index, st.td_error)
                 losses.append(float(st.critic_loss[0]))
                 qs.append(float(st.q_mean[0]))
@@ -105,75 +101,12 @@ class CommonStage:
         self.iteration += 1
         return metrics
 
-    def _merged_edges(self) -> tuple[np.ndarray, np.ndarray]:
-        """(src, dst) vertex of every stored transition (appending per iteration is O(1))."""
-        if self._edge_chunks:
-            src, dst = zip(*self._edge_chunks, strict=True)
-            self._edges = (
-                np.concatenate([self._edges[0], *src]),
-                np.concatenate([self._edges[1], *dst]),
-            )
-            self._edge_chunks = []
-        return self._edges
-
-    @property
-    def edge_src(self) -> np.ndarray:
-        return self._merged_edges()[0]
-
-    @property
-    def edge_dst(self) -> np.ndarray:
-        return self._merged_edges()[1]
-
-    def graph_guidance(self, idx: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
-        """Graph-backup critic targets and graph-greedy actions for sampled store indices."""
-        cs = self.config.common
-        if not cs.graph_targets or not len(self.targets):
-            return None, None
-        known = idx < len(self.targets)
-        safe = np.minimum(idx, len(self.targets) - 1)
-        fixed = np.where(known, self.targets[safe], np.nan)
-        bc = None
-        if cs.graph_bc > 0 and len(self.best_actions):
-            v = self._target_src[safe]
-            bc = np.where((known & (v < len(self.best_actions)))[..., None],
-                          self.best_actions[np.minimum(v, len(self.best_actions) - 1)], np.nan)  # fmt: skip
-        return fixed, bc
-
     def guidance(self) -> Guidance:
-        """The graph's targets and best actions for every stored row (a fresh backup first)."""
-        if len(self.targets) < self.replay.store.size:
-            self.refresh_targets()
-        n = self.replay.store.size
-        action = np.full((n, self.scenario.dim + 1), np.nan, np.float32)
-        m = len(self._target_src)
-        if len(self.best_actions):
-            action[:m] = self.best_actions[self._target_src]
-        target = np.full(n, np.nan, np.float32)
-        target[: len(self.targets)] = self.targets
-        return Guidance(target, action)
-
-    def refresh_targets(self) -> None:
-        """Back up the graph (warm-started from the last values) and recompute edge targets."""
-        t = self.replay.store.view()
-        n = len(self.edge_src)
-        self.vertex_values = graph_backup(
-            self.edge_src, self.edge_dst, t.reward[:n], t.discount[:n], t.terminal[:n],
-            self.rrg.n, self.vertex_values,
-        )  # fmt: skip
-        self.targets = edge_targets(
-            self.vertex_values, self.edge_dst, t.reward[:n], t.discount[:n], t.terminal[:n]
-        )
-        best = greedy_edges(self.vertex_values, self.edge_src, self.edge_dst, t.reward[:n],
-                            t.discount[:n], t.terminal[:n], self.rrg.n)  # fmt: skip
-        hops = self.config.common.shortcut_hops
-        if hops > 0:
-            actions = shortcut_actions(self.dynamics, self.rrg.vertices, self.vertex_values,
-                                       best, self.edge_dst, hops)  # fmt: skip
-        else:
-            actions = np.full((self.rrg.n, self.scenario.dim + 1), np.nan, np.float32)
-            actions[best >= 0] = t.action[best[best >= 0]]
-        self.best_actions = actions
-        self._target_src = self.edge_src.copy()
+        """The graph's target and best action of every stored row, for the swarm (NaN: none)."""
+        if self.guide is not None:
+            return self.guide.rows(self.replay.store, self.rrg)
+        n, a = self.replay.store.size, self.scenario.dim + 1
+        return Guidance(np.full(n, np.nan, np.float32), np.full((n, a), np.nan, np.float32))
 
     # ------------------------------------------------------------ persistence
     def _identity(self) -> dict[str, Any]:
@@ -185,9 +118,8 @@ class CommonStage:
     def save(self, folder: Path) -> None:
         state = self.rrg.state_dict() | self.replay.state_dict()
         state["agent"] = self.agent.state_dict()
-        state |= {"graph.edge_src": self.edge_src, "graph.edge_dst": self.edge_dst,
-                  "graph.values": self.vertex_values, "graph.targets": self.targets,
-                  "graph.best_actions": self.best_actions}  # fmt: skip
+        if self.guide is not None:
+            state |= self.guide.state_dict()
         meta = self._identity() | {
             "stage": "common", "iteration": self.iteration, "updates": self.updates,
             "collisions": self.collisions, "zeta": self.zeta, "rng": self.rng.bit_generator.state,
@@ -205,11 +137,8 @@ class CommonStage:
         self.rrg.load_state_dict(numpy_of(state, "rrg."))
         self.replay.load_state_dict(numpy_of(state, "replay.") | numpy_of(state, "store."))
         self.agent.load_state_dict(state["agent"])
-        g = numpy_of(state, "graph.")
-        self._edges, self._edge_chunks = (g["graph.edge_src"], g["graph.edge_dst"]), []
-        self.vertex_values, self.targets = g["graph.values"], g["graph.targets"]
-        self.best_actions = g["graph.best_actions"]
-        self._target_src = self._edges[0][: len(self.targets)].copy()
+        if self.guide is not None:
+            self.guide.load_state_dict(numpy_of(state, "graph."))
         self.rng.bit_generator.state = meta["rng"]
         self.iteration, self.updates = meta["iteration"], meta["updates"]
         self.collisions, self.zeta = meta["collisions"], meta["zeta"]

@@ -40,7 +40,7 @@ def build_swarm(
                              should_stop=should_stop)  # fmt: skip
     if stage.iteration < config.common.iterations:
         return None
-    guidance = stage.guidance() if config.decentralized.graph_guidance else None
+    guidance = stage.guidance() if config.guidance.swarm else None
     return DecentralizedStage.from_common(scenario, config, stage.agent.state_dict(),
                                           list(range(n)), stage.replay.store, guidance)  # fmt: skip
 

@@ -22,7 +22,7 @@ TINY_SCENARIO = """{"name": "tiny", "dim": 2, "bounds": [[0, 4], [0, 4]],
 
 TINY = [
     "common.iterations=150", "common.warmup_transitions=100", "common.checkpoint_every=50",
-    "common.graph_backup_every=50", "decentralized.episodes=6", "decentralized.updates_per_episode=2",
+    "guidance.backup_every=50", "decentralized.episodes=6", "decentralized.updates_per_episode=2",
     "decentralized.warmup_transitions=10", "agent.hidden=[16, 16]", "agent.batch_size=32",
     "env.max_steps=20",
 ]  # fmt: skip

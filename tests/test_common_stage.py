@@ -73,19 +73,21 @@ def test_stage_trains_on_collision_and_goal_transitions(tmp_path: Path) -> None:
 def test_graph_backup_targets_are_the_graph_values(tmp_path: Path) -> None:
     from ground_server.graph_values import graph_backup
 
-    cfg = small_config("common.graph_targets=true", "common.graph_backup_every=30")
+    cfg = small_config("guidance.graph_targets=true", "guidance.backup_every=30")
     stage = run_common_stage(default_2d(10), cfg, tmp_path)
     t = stage.replay.store.view()
-    assert len(stage.targets) > 0
-    assert len(stage.edge_src) == t.reward.shape[0]
-    v = graph_backup(stage.edge_src, stage.edge_dst, t.reward, t.discount, t.terminal, stage.rrg.n)
+    assert len(stage.guide.row_targets) > 0
+    assert len(stage.guide.edge_src) == t.reward.shape[0]
+    v = graph_backup(
+        stage.guide.edge_src, stage.guide.edge_dst, t.reward, t.discount, t.terminal, stage.rrg.n
+    )
     # fixed point: V(v) = max_e r_e + γ_e V(dst_e); the goal vertex's neighbours see C_goal
-    n = len(stage.targets)
+    n = len(stage.guide.row_targets)
     y = np.where(
-        t.terminal[:n], t.reward[:n], t.reward[:n] + t.discount[:n] * v[stage.edge_dst[:n]]
+        t.terminal[:n], t.reward[:n], t.reward[:n] + t.discount[:n] * v[stage.guide.edge_dst[:n]]
     )
     best = np.full(stage.rrg.n, -np.inf)
-    np.maximum.at(best, stage.edge_src[:n], y)
+    np.maximum.at(best, stage.guide.edge_src[:n], y)
     reached = v > -1e8
     np.testing.assert_allclose(best[reached], v[reached], rtol=1e-5, atol=1e-4)
     assert v[reached].max() > 50  # paths into the goal earn C_goal

@@ -56,3 +56,29 @@ def test_assignment_is_validated() -> None:
     cfg = EnvConfig()
     with pytest.raises(ValueError, match="greater than 0"):
         cfg.step_min = -1.0
+
+
+def test_guidance_fields_keep_their_old_names(tmp_path: Path) -> None:
+    """Fields that moved into ``guidance`` load under their old names from files, ``--set``
+    pairs and recorded configs; a later layer wins whichever name it uses."""
+    from common.config import MOVED_TO_GUIDANCE, OwnTargets, RunConfig
+
+    old = tmp_path / "old.toml"
+    old.write_text("[common]\ngraph_bc = 0.5\ngraph_backup_every = 7\n"
+                   "[decentralized]\nown_targets = 'bootstrap'\ngraph_guidance = false\n")  # fmt: skip
+    cfg = build_config(RunConfig, old)
+    g = cfg.guidance
+    assert (g.behaviour_weight, g.backup_every, g.own_targets, g.swarm) == (
+        0.5, 7, OwnTargets.BOOTSTRAP, False,
+    )  # fmt: skip
+    assert (
+        build_config(RunConfig, old, ["guidance.behaviour_weight=2"]).guidance.behaviour_weight == 2
+    )
+    assert (
+        build_config(RunConfig, overrides=["common.graph_targets=false"]).guidance.graph_targets
+        is False
+    )
+    recorded = RunConfig().model_dump(mode="json")
+    recorded["common"]["graph_bc"] = recorded["guidance"].pop("behaviour_weight")
+    assert RunConfig.model_validate(recorded) == RunConfig()
+    assert len({new for new in MOVED_TO_GUIDANCE.values()}) == len(MOVED_TO_GUIDANCE)

@@ -74,11 +74,11 @@ def test_no_free_step_into_the_graph_gives_nan() -> None:
 
 
 def test_own_rows_get_graph_targets_and_actions(tmp_path: Path) -> None:
-    """decentralized.own_targets / own_bc reach the update: own rows of a batch get
+    """guidance.own_targets / own_behaviour reach the update: own rows of a batch get
     r + (1 − terminal)·γ·V_G(s') and the graph's best action at s; 'bootstrap' leaves them NaN."""
     sc = default_2d(2)
     cfg = small_config("decentralized.warmup_transitions=1", "decentralized.updates_per_episode=2",
-                       "decentralized.own_bc=true")  # fmt: skip
+                       "guidance.own_behaviour=true")  # fmt: skip
     common = run_common_stage(sc, cfg, tmp_path)
     store, guidance = common.replay.store, common.guidance()
     dec = DecentralizedStage(sc, cfg, common.agent.replicate(2), sc.start_points[:, None, :],
@@ -86,7 +86,7 @@ def test_own_rows_get_graph_targets_and_actions(tmp_path: Path) -> None:
     for _ in range(3):
         dec.episode()
     batch = dec.replay.sample(64, dec.rng)
-    target, action, _ = dec._guide(batch)
+    target, action, _ = dec.guide.targets(batch)
     own = dec.replay.own_rows(batch.index) >= 0
     assert own.any() and (~own).any()
     d = batch.data
@@ -97,11 +97,11 @@ def test_own_rows_get_graph_targets_and_actions(tmp_path: Path) -> None:
     _, best = look(world_states(sc, d.obs[own]))
     np.testing.assert_allclose(action[own], best, atol=1e-4)
 
-    plain = small_config("decentralized.own_targets=bootstrap")
+    plain = small_config("guidance.own_targets=bootstrap")
     boot = DecentralizedStage(sc, plain, common.agent.replicate(2), sc.start_points[:, None, :],
                               store, seed=1, guidance=guidance)  # fmt: skip
-    assert boot.lookahead is None
+    assert boot.guide.lookahead is None
     boot.episode()
     b = boot.replay.sample(64, boot.rng)
-    t_boot, _, _ = boot._guide(b)
+    t_boot, _, _ = boot.guide.targets(b)
     assert np.isnan(t_boot[boot.replay.own_rows(b.index) >= 0]).all()

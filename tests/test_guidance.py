@@ -10,6 +10,7 @@ import torch
 from common.agent import EnsembleDDPG
 from common.config import AgentConfig
 from common.default_scenarios import default_2d
+from common.guide import GuideOutput
 from common.replay import MixedReplay, SwarmReplay, TransitionStore
 from common.types import Guidance, Transitions
 from ground_server.common_stage import run_common_stage
@@ -25,7 +26,7 @@ def test_behaviour_term_pulls_the_actor_to_the_given_actions(rng) -> None:
         batch = random_batch(rng, 2, 64)
         bc = np.broadcast_to(target, (2, 64, 3)).copy()
         bc[1] = np.nan  # agent 1 has no guidance: it must not move towards the target
-        agent.update(batch, bc_actions=bc, bc_weight=50.0)
+        agent.update(batch, GuideOutput(None, bc, 50.0))
     obs = rng.uniform(-1, 1, (2, 100, 2)).astype(np.float32)
     act = agent.act(obs)
     assert np.abs(act[0] - target).max() < 0.1
@@ -50,8 +51,8 @@ def test_guidance_rows_map_common_indices_only() -> None:
 
 def test_graph_bc_reaches_the_common_stage_actor(tmp_path: Path) -> None:
     """With a strong graph behaviour term the actor copies the graph's best actions."""
-    cfg = small_config("common.graph_targets=true", "common.graph_backup_every=20",
-                       "common.graph_bc=50", "common.iterations=200")  # fmt: skip
+    cfg = small_config("guidance.graph_targets=true", "guidance.backup_every=20",
+                       "guidance.behaviour_weight=50", "common.iterations=200")  # fmt: skip
     stage = run_common_stage(default_2d(10), cfg, tmp_path)
     g = stage.guidance()
     ok = np.isfinite(g.action[:, 0])
@@ -64,7 +65,7 @@ def test_graph_bc_reaches_the_common_stage_actor(tmp_path: Path) -> None:
 
 def test_decentralized_graph_guidance_fixes_common_targets(tmp_path: Path) -> None:
     sc = default_2d(2)
-    cfg = small_config("common.graph_targets=true", "common.graph_bc=1", "decentralized.graph_guidance=true",
+    cfg = small_config("guidance.graph_targets=true", "guidance.behaviour_weight=1", "guidance.swarm=true",
                        "decentralized.warmup_transitions=1", "decentralized.updates_per_episode=40",
                        "decentralized.own_fraction=none")  # fmt: skip
     stage = run_common_stage(sc, cfg, tmp_path)
@@ -83,10 +84,10 @@ def test_decentralized_graph_guidance_fixes_common_targets(tmp_path: Path) -> No
     with torch.no_grad():
         q = agent.critics[0](sa).numpy()
     assert abs(np.median(q) - 7.0) < 2.0  # the fixed targets won over the bootstrapped ones
-    off = small_config("decentralized.graph_guidance=false")
+    off = small_config("guidance.swarm=false")
     plain = DecentralizedStage(sc, off, stage.agent.replicate(2), sc.start_points[:, None, :], store,
                                guidance=const)  # fmt: skip
-    assert plain.guidance is None  # decentralized.graph_guidance=false switches it off
+    assert plain.guide is None  # guidance.swarm=false switches it off
 
 
 def test_actor_warmup_trains_the_critic_only(tmp_path: Path) -> None:

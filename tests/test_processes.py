@@ -154,7 +154,7 @@ def test_hostile_messages_are_dropped_and_change_nothing(swarm: Swarm, tmp_path:
     from common.scenario import load_scenario
     from rvsdrl.train import run_training
 
-    cfg = [*TINY, "common.graph_targets=true", "common.graph_bc=1", "decentralized.graph_guidance=true",
+    cfg = [*TINY, "guidance.graph_targets=true", "guidance.behaviour_weight=1", "guidance.swarm=true",
            "decentralized.episodes=30"]  # fmt: skip
     server = swarm.server(cfg)
     node = swarm.node("0-2", "nall")

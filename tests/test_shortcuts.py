@@ -43,8 +43,8 @@ def test_cuts_stay_free_and_lose_no_value(tmp_path: Path) -> None:
     one-step value r + γ·V(end) is at least the vertex's graph value."""
     sc = default_2d(5)
     stage = run_common_stage(sc, small_config("common.iterations=300"), tmp_path)
-    stage.refresh_targets()
-    acts = stage.best_actions
+    stage.guide.refresh(stage.replay.store, stage.rrg)
+    acts = stage.guide.best_actions
     ok = np.isfinite(acts[:, 0])
     assert ok.sum() > 100
     dyn = stage.dynamics
@@ -55,14 +55,14 @@ def test_cuts_stay_free_and_lose_no_value(tmp_path: Path) -> None:
     dist, end = cKDTree(stage.rrg.vertices).query(res.next_state)
     moved = res.outcome == Outcome.MOVED
     assert dist[moved].max() < 1e-6  # a cut ends on a vertex of the greedy path
-    v = stage.vertex_values
+    v = stage.guide.vertex_values
     q = res.reward + np.where(res.terminal, 0.0, res.discount * v[end])
     v_u = v[ok]
     assert (q >= v_u - 1e-3 * np.abs(v_u) - 1e-6).all()
     _, lengths = dyn.decode(acts[ok])
     t = stage.replay.store.view()
     edge_len = np.linalg.norm(
-        stage.rrg.vertices[stage.edge_dst] - stage.rrg.vertices[stage.edge_src], axis=1
+        stage.rrg.vertices[stage.guide.edge_dst] - stage.rrg.vertices[stage.guide.edge_src], axis=1
     )
     assert np.median(lengths) > np.median(edge_len)  # longer than the graph's edges
-    assert t.reward.size >= len(stage.edge_src)
+    assert t.reward.size >= len(stage.guide.edge_src)

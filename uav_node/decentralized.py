@@ -14,41 +14,23 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from common.agent import EnsembleDDPG
 from common.checkpoint import check_identity, load_checkpoint, save_checkpoint
-from common.config import OwnTargets, RunConfig, config_identity
-from common.env import normalize_states, world_states
+from common.config import RunConfig, config_identity
+from common.env import normalize_states
 from common.eval_file import EvalFile, eval_file_from_rollout
 from common.evaluation import Rollout, fly
 from common.replay import MixedReplay, SwarmReplay, TransitionStore
 from common.scenario import Scenario
 from common.types import Guidance, Outcome, Transitions
-from uav_node.graph_lookahead import GraphLookahead
+from uav_node.swarm_guide import SwarmGuide
 
 # config fields a decentralized-stage checkpoint does not depend on (a resume may extend the
 # episodes or change how often it checkpoints, or the device)
 DECENTRALIZED_DROP = (
     "decentralized.episodes", "decentralized.checkpoint_every", "agent.device",
 )  # fmt: skip
-
-
-class _Column:
-    """An append-only float32 column: appended every step, read (concatenated) per batch."""
-
-    def __init__(self, width: tuple[int, ...], values: np.ndarray | None = None) -> None:
-        self.width = width
-        self._parts = [np.zeros((0, *width), np.float32) if values is None else values]
-
-    def append(self, rows: np.ndarray) -> None:
-        self._parts.append(np.asarray(rows, np.float32))
-
-    @property
-    def values(self) -> np.ndarray:
-        if len(self._parts) > 1:
-            self._parts = [np.concatenate(self._parts)]
-        return self._parts[0]
 
 
 class DecentralizedStage:
@@ -82,8 +64,6 @@ class DecentralizedStage:
         uav_ids: list[int] | None = None,
     ) -> None:
         self.scenario, self.config, self.agent = scenario, config, agent
-        use = config.decentralized.graph_guidance and common is not None
-        self.guidance = guidance if use else None
         self.starts = np.asarray(starts, np.float64)  # (K, M, d)
         k, m, d = self.starts.shape
         self.uav_ids = list(range(k * m)) if uav_ids is None else list(uav_ids)
@@ -94,15 +74,8 @@ class DecentralizedStage:
             mine = SwarmReplay.from_config(rc, d, k)
             self.replay = MixedReplay(SwarmReplay.from_config(rc, d, k, common), mine, own_fraction)
         self.owner = np.repeat(np.arange(k), m)
-        dc = config.decentralized
-        self.lookahead = (
-            GraphLookahead(scenario, config.env, common.view(), self.guidance,
-                           dc.lookahead_neighbours)
-            if dc.own_targets is OwnTargets.GRAPH and self.guidance is not None
-            else None
-        )  # fmt: skip
-        self._own_value = _Column(())  # V_G(s') of each own transition, in add order
-        self._own_action = _Column((d + 1,))  # the graph's best action at s (own_bc)
+        guided = config.guidance.swarm and common is not None and guidance is not None
+        self.guide = SwarmGuide(scenario, config, common, guidance, self.replay) if guided else None
         self.rng = np.random.default_rng(seed)
         self.episodes = 0
         self.updates = 0
@@ -120,14 +93,8 @@ class DecentralizedStage:
             (res.terminal | (step.truncated & self.config.env.timeout_terminal))[a],
         )  # fmt: skip
         self.replay.add(self.owner[a], t)
-        if self.lookahead is not None:
-            v = np.full(len(t.reward), np.nan, np.float32)
-            go_on = ~t.terminal
-            v[go_on] = self.lookahead(res.next_state[a][go_on])[0]
-            self._own_value.append(v)
-            if self.config.decentralized.own_bc:
-                _, act_g = self.lookahead(world_states(self.scenario, obs[a]))
-                self._own_action.append(act_g)
+        if self.guide is not None:
+            self.guide.observe(t, res.next_state[a])
         self.env_steps += int(a.sum())
 
     def episode(self) -> dict[str, Any]:
@@ -141,7 +108,8 @@ class DecentralizedStage:
             for _ in range(dc.updates_per_episode):
                 batch = self.replay.sample(self.config.agent.batch_size, self.rng)
                 warm = self.episodes < dc.actor_warmup_episodes
-                st = self.agent.update(batch, *self._guide(batch), train_actor=not warm)
+                guide = self.guide.targets(batch) if self.guide is not None else None
+                st = self.agent.update(batch, guide, train_actor=not warm)
                 self.replay.update_priorities(batch.index, st.td_error)
                 losses.append(st.critic_loss)
                 self.updates += 1
@@ -149,31 +117,6 @@ class DecentralizedStage:
         m = self.metrics(roll, losses)
         m |= {"rollout_s": round(t1 - t0, 4), "update_s": round(time.perf_counter() - t1, 4)}
         return m
-
-    def _guide(self, batch) -> tuple:
-        """Graph targets / behaviour actions for the batch (decentralized.graph_guidance).
-
-        Common rows get the graph's targets and best actions; own rows, with
-        ``own_targets = 'graph'``, the target ``r + (1 − terminal)·γ·V_G(s')``.
-        """
-        if self.guidance is None:
-            return None, None, 0.0
-        cs = self.config.common
-        target, action = self.guidance.at(self.replay.common_rows(batch.index))
-        if not cs.graph_targets:
-            target = None
-        if self.lookahead is not None:
-            pos = self.replay.own_rows(batch.index)
-            mine = pos >= 0
-            safe = np.where(mine, pos, 0)
-            v = np.where(mine, self._own_value.values[safe], np.nan)
-            d = batch.data
-            own_y = np.where(d.terminal, d.reward, d.reward + d.discount * v)
-            own_y = np.where(mine, own_y, np.nan).astype(np.float32)
-            target = own_y if target is None else np.where(mine, own_y, target)
-            if self.config.decentralized.own_bc:
-                action = np.where(mine[..., None], self._own_action.values[safe], action)
-        return target, action, cs.graph_bc
 
     # ------------------------------------------------------------ persistence
     def _replays(self) -> dict[str, SwarmReplay]:
@@ -183,11 +126,9 @@ class DecentralizedStage:
 
     def save(self, folder: Path) -> None:
         """Checkpoint agents, own transitions, priorities and RNG (not the shared common rows)."""
-        state: dict[str, Any] = {
-            "agent": self.agent.state_dict(),
-            "own_value": torch.from_numpy(self._own_value.values),
-            "own_action": torch.from_numpy(self._own_action.values),
-        }  # fmt: skip
+        state: dict[str, Any] = {"agent": self.agent.state_dict()}
+        if self.guide is not None:
+            state |= self.guide.state_dict()
         for name, rep in self._replays().items():
             state |= {f"{name}.{k}": v for k, v in rep.state_dict(include_common=False).items()}
         meta = self._identity() | {
@@ -216,9 +157,8 @@ class DecentralizedStage:
                 f"{folder}: checkpoint of {meta.get('agents')} agents, this stage has {self.starts.shape[0]}"
             )
         self.agent.load_state_dict(state["agent"])
-        if "own_value" in state:
-            self._own_value = _Column((), state["own_value"].numpy().copy())
-            self._own_action = _Column(self._own_action.width, state["own_action"].numpy().copy())
+        if self.guide is not None:
+            self.guide.load_state_dict(state)
         for name, rep in self._replays().items():
             part = {
                 k.removeprefix(f"{name}."): v.numpy()
