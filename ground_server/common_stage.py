@@ -8,8 +8,6 @@ bit-identically to one that was never interrupted.
 
 from __future__ import annotations
 
-import json
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -26,6 +24,7 @@ from common.checkpoint import (
 from common.config import RunConfig, config_identity
 from common.env import Dynamics
 from common.replay import SwarmReplay
+from common.run_loop import run_resumable
 from common.scenario import Scenario
 from common.types import Guidance
 from ground_server.graph_guide import GraphGuide
@@ -66,6 +65,10 @@ class CommonStage:
         self.collisions = 0
         g = config.guidance
         self.guide = GraphGuide(g, self.dynamics) if g.graph_targets or g.swarm else None
+
+    @property
+    def progress(self) -> int:
+        return self.iteration
 
     def step(self) -> dict[str, Any]:
         """One iteration of lines 5–28: grow the RRG (6–15), its new edges as transitions into
@@ -145,15 +148,6 @@ class CommonStage:
         return True
 
 
-def _trim_log(path: Path, iteration: int) -> None:
-    """Keep the metric lines up to ``iteration`` (those after it are redone on resume)."""
-    if not path.exists():
-        return
-    lines = path.read_text().splitlines()
-    kept = [ln for ln in lines if ln.strip() and json.loads(ln).get("iteration", 0) <= iteration]
-    path.write_text("".join(ln + "\n" for ln in kept))
-
-
 def run_common_stage(
     scenario: Scenario,
     config: RunConfig,
@@ -169,35 +163,12 @@ def run_common_stage(
     splitting long runs); the stage then resumes from its last checkpoint. ``should_stop`` is
     asked after every iteration: a stop checkpoints the iterations done so far and returns.
     """
-    out.mkdir(parents=True, exist_ok=True)
     stage = CommonStage(scenario, config)
-    if not fresh:
-        stage.restore(out)
-    log = out / METRICS_FILE
-    if fresh and log.exists():
-        log.unlink()
-    _trim_log(log, stage.iteration)
     total = (
         config.common.iterations
         if stop_after is None
         else min(stop_after, config.common.iterations)
     )
-    t0 = time.perf_counter()
-    with log.open("a") as f:
-        while stage.iteration < total:
-            m = stage.step()
-            m["wall_s"] = round(time.perf_counter() - t0, 4)
-            f.write(json.dumps(m) + "\n")
-            if on_iteration:
-                on_iteration(m)
-            stopping = should_stop is not None and should_stop()
-            if (
-                stage.iteration % config.common.checkpoint_every == 0
-                or stage.iteration == total
-                or stopping
-            ):
-                f.flush()
-                stage.save(out)
-            if stopping:
-                break
+    run_resumable(stage, out, out / METRICS_FILE, "iteration", total, config.common.checkpoint_every,
+                  fresh, on_iteration, should_stop)  # fmt: skip
     return stage

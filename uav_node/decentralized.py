@@ -7,7 +7,6 @@ plus its own transitions), samples by eq. 10 and trains. All K agents are one en
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -22,6 +21,7 @@ from common.env import normalize_states
 from common.eval_file import EvalFile, eval_file_from_rollout
 from common.evaluation import Rollout, fly
 from common.replay import MixedReplay, SwarmReplay, TransitionStore
+from common.run_loop import run_resumable
 from common.scenario import Scenario
 from common.types import Guidance, Outcome, Transitions
 from uav_node.swarm_guide import SwarmGuide
@@ -96,6 +96,14 @@ class DecentralizedStage:
         if self.guide is not None:
             self.guide.observe(t, res.next_state[a])
         self.env_steps += int(a.sum())
+
+    @property
+    def progress(self) -> int:
+        return self.episodes
+
+    def step(self) -> dict[str, Any]:
+        """One episode (``episode``): the run loop's step."""
+        return self.episode()
 
     def episode(self) -> dict[str, Any]:
         """Roll out every UAV with exploration noise, store, then train every agent."""
@@ -200,13 +208,6 @@ def evaluate(stage: DecentralizedStage) -> EvalFile:
 TRAIN_LOG = "train.jsonl"
 
 
-def _trim_log(path: Path, upto: int) -> None:
-    """Keep the episode lines up to ``upto`` (later ones are redone after a resume)."""
-    if path.exists():
-        lines = [ln for ln in path.read_text().splitlines() if ln.strip()]
-        path.write_text("".join(ln + "\n" for ln in lines if json.loads(ln)["episode"] <= upto))
-
-
 def run_decentralized_stage(
     stage: DecentralizedStage, out: Path, fresh: bool = False,
     on_episode: Callable[[dict[str, Any]], None] | None = None,
@@ -217,29 +218,8 @@ def run_decentralized_stage(
 
     ``should_stop`` is asked after every episode; a stop checkpoints the episodes done so far.
     """
-    out.mkdir(parents=True, exist_ok=True)
-    if not fresh:
-        stage.restore(out / "decentralized")
-    log = out / TRAIN_LOG
-    if fresh and log.exists():
-        log.unlink()
-    _trim_log(log, stage.episodes)
-    total = stage.config.decentralized.episodes
-    every = checkpoint_every or stage.config.decentralized.checkpoint_every
-    if stop_after is not None:
-        total = min(total, stop_after)
-    t0 = time.perf_counter()
-    with log.open("a") as f:
-        while stage.episodes < total:
-            m = stage.episode()
-            m["wall_s"] = round(time.perf_counter() - t0, 3)
-            f.write(json.dumps(m) + "\n")
-            if on_episode:
-                on_episode(m)
-            stopping = should_stop is not None and should_stop()
-            if stage.episodes % every == 0 or stage.episodes == total or stopping:
-                f.flush()
-                stage.save(out / "decentralized")
-            if stopping:
-                break
+    dc = stage.config.decentralized
+    total = dc.episodes if stop_after is None else min(dc.episodes, stop_after)
+    run_resumable(stage, out / "decentralized", out / TRAIN_LOG, "episode", total,
+                  checkpoint_every or dc.checkpoint_every, fresh, on_episode, should_stop)  # fmt: skip
     return stage

@@ -1,0 +1,62 @@
+"""The one resumable loop both training stages run in: resume, log, checkpoint, stop.
+
+A stage counts its steps (``progress``: RRG iterations or episodes), takes one with ``step()``
+(its metrics, with ``key`` = the new count) and saves / restores itself in a folder. The loop
+restores it unless ``fresh``, trims the metrics log to the checkpoint (the steps after it are
+redone), appends one JSON line a step, checkpoints every ``every`` steps, at the end and when
+``should_stop()`` says so.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, Protocol
+
+
+class Resumable(Protocol):
+    @property
+    def progress(self) -> int: ...
+
+    def step(self) -> dict[str, Any]: ...
+
+    def save(self, folder: Path) -> None: ...
+
+    def restore(self, folder: Path) -> bool: ...
+
+
+def trim_log(path: Path, key: str, upto: int) -> None:
+    """Keep the lines of a JSON-lines log whose ``key`` is at most ``upto``."""
+    if path.exists():
+        lines = [ln for ln in path.read_text().splitlines() if ln.strip()]
+        path.write_text("".join(ln + "\n" for ln in lines if json.loads(ln).get(key, 0) <= upto))
+
+
+def run_resumable(
+    stage: Resumable, folder: Path, log: Path, key: str, total: int, every: int,
+    fresh: bool = False, on_step: Callable[[dict[str, Any]], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+) -> None:  # fmt: skip
+    """Step ``stage`` until its ``progress`` reaches ``total`` (or a stop), resumably."""
+    folder.mkdir(parents=True, exist_ok=True)
+    if not fresh:
+        stage.restore(folder)
+    if fresh and log.exists():
+        log.unlink()
+    trim_log(log, key, stage.progress)
+    t0 = time.perf_counter()
+    with log.open("a") as f:
+        while stage.progress < total:
+            m = stage.step()
+            m["wall_s"] = round(time.perf_counter() - t0, 4)
+            f.write(json.dumps(m) + "\n")
+            if on_step:
+                on_step(m)
+            stopping = should_stop is not None and should_stop()
+            if stage.progress % every == 0 or stage.progress == total or stopping:
+                f.flush()
+                stage.save(folder)
+            if stopping:
+                return
