@@ -252,6 +252,10 @@ def _mark_stale(prio, stale, n_stale, index, td):
             prio[k, i] = abs(td[k, j])
 
 
+def _index(sampled: Batch | np.ndarray) -> np.ndarray:
+    return sampled.index if isinstance(sampled, Batch) else sampled
+
+
 class SwarmReplay:
     """Replay of K agents over a shared common store; each agent has its own priorities."""
 
@@ -409,20 +413,25 @@ class SwarmReplay:
         local, rows, weight = self.draw(batch_size, rng)
         return Batch(self.store.gather(rows), weight, local)
 
-    def common_rows(self, index: np.ndarray) -> np.ndarray:
-        """Store row of each sampled index that is a common transition, else −1."""
+    def common_rows(self, sampled: Batch | np.ndarray) -> np.ndarray:
+        """Store row of each sampled index (a batch's, or indices) that is a common transition,
+        else −1."""
+        index = _index(sampled)
         return np.where(index < self.n_common, index, -1)
 
-    def own_rows(self, index: np.ndarray) -> np.ndarray:
+    def own_rows(self, sampled: Batch | np.ndarray) -> np.ndarray:
         """Position among the rows added after the common ones (``add`` order), else −1."""
+        index = _index(sampled)
         rows = np.arange(self.k)[:, None]
         own = np.clip(index - self.n_common, 0, None)
         return np.where(index < self.n_common, -1, self.own[rows, own] - self.n_common)
 
-    def update_priorities(self, index: np.ndarray, td_error: np.ndarray) -> None:
-        """Set |δ| of the sampled transitions (K, B); re-rank agents whose ranks grew stale."""
+    def update_priorities(self, sampled: Batch | np.ndarray, td_error: np.ndarray) -> None:
+        """Set |δ| of the sampled transitions (K, B) (of a batch, or at indices); re-rank the
+        agents whose ranks grew stale."""
         if not self.prioritized:
             return
+        index = _index(sampled)
         _mark_stale(self.prio, self.stale, self.n_stale, np.ascontiguousarray(index, np.int64),
                     np.ascontiguousarray(td_error, np.float64))  # fmt: skip
         due = self.n_stale + self.n_fresh >= np.maximum(self.rerank_fraction * self.size, 1)
@@ -510,12 +519,12 @@ class MixedReplay:
 
     ``own_fraction`` of every batch comes from the agents' own transitions and the rest from
     the shared common part; within each part sampling follows eq. 10 and the IS weights are
-    those of the part. (The paper's reading is one buffer ``B_j = B ∪ own``: ``SwarmReplay``.)
+    those of the part. A batch records its split (``Batch.split``: its first columns are the
+    common part). (The paper's reading is one buffer ``B_j = B ∪ own``: ``SwarmReplay``.)
     """
 
     def __init__(self, common: SwarmReplay, own: SwarmReplay, own_fraction: float) -> None:
         self.common, self.own, self.own_fraction = common, own, own_fraction
-        self._split = 0
 
     @property
     def size(self) -> np.ndarray:
@@ -530,35 +539,34 @@ class MixedReplay:
 
     def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
         n_own = round(self.own_fraction * batch_size) if self.own.size.min() > 0 else 0
-        self._split = batch_size - n_own
+        split = batch_size - n_own
         if n_own == 0:
-            return self.common.sample(batch_size, rng)
-        if self._split == 0:
-            return self.own.sample(batch_size, rng)
-        a, b = self.common.sample(self._split, rng), self.own.sample(n_own, rng)
+            return self.common.sample(batch_size, rng)._replace(split=split)
+        if split == 0:
+            return self.own.sample(batch_size, rng)._replace(split=0)
+        a, b = self.common.sample(split, rng), self.own.sample(n_own, rng)
         data = Transitions(
             *(np.concatenate([x, y], axis=1) for x, y in zip(a.data, b.data, strict=True))
         )
-        return Batch(
-            data, np.concatenate([a.weight, b.weight], 1), np.concatenate([a.index, b.index], 1)
-        )
+        weight = np.concatenate([a.weight, b.weight], 1)
+        return Batch(data, weight, np.concatenate([a.index, b.index], 1), split)
 
-    def common_rows(self, index: np.ndarray) -> np.ndarray:
+    def common_rows(self, batch: Batch) -> np.ndarray:
         """Store row of each sampled index that is a common transition, else −1."""
-        s = self._split
+        s, index = batch.split, batch.index
         return np.concatenate(
             [self.common.common_rows(index[:, :s]), np.full_like(index[:, s:], -1)], axis=1
         )
 
-    def own_rows(self, index: np.ndarray) -> np.ndarray:
+    def own_rows(self, batch: Batch) -> np.ndarray:
         """Position of each sampled own transition in ``add`` order, else −1."""
-        s = self._split
+        s, index = batch.split, batch.index
         return np.concatenate(
             [np.full_like(index[:, :s], -1), self.own.own_rows(index[:, s:])], axis=1
         )
 
-    def update_priorities(self, index: np.ndarray, td_error: np.ndarray) -> None:
-        s = self._split
+    def update_priorities(self, batch: Batch, td_error: np.ndarray) -> None:
+        s, index = batch.split, batch.index
         self.common.update_priorities(index[:, :s], td_error[:, :s])
         if index.shape[1] > s:
             self.own.update_priorities(index[:, s:], td_error[:, s:])

@@ -94,7 +94,7 @@ class CommonStage:
                 batch = self.replay.sample(self.config.agent.batch_size, self.rng)
                 guide = self.guide.targets(batch) if self.guide is not None else None
                 st = self.agent.update(batch, guide)
-                self.replay.update_priorities(batch.index, st.td_error)
+                self.replay.update_priorities(batch, st.td_error)
                 losses.append(float(st.critic_loss[0]))
                 qs.append(float(st.q_mean[0]))
                 self.updates += 1

@@ -87,7 +87,7 @@ def test_own_rows_get_graph_targets_and_actions(tmp_path: Path) -> None:
         dec.episode()
     batch = dec.replay.sample(64, dec.rng)
     target, action, _ = dec.guide.targets(batch)
-    own = dec.replay.own_rows(batch.index) >= 0
+    own = dec.replay.own_rows(batch) >= 0
     assert own.any() and (~own).any()
     d = batch.data
     look = GraphLookahead(sc, cfg.env, store.view(), guidance)
@@ -104,4 +104,4 @@ def test_own_rows_get_graph_targets_and_actions(tmp_path: Path) -> None:
     boot.episode()
     b = boot.replay.sample(64, boot.rng)
     t_boot, _, _ = boot.guide.targets(b)
-    assert np.isnan(t_boot[boot.replay.own_rows(b.index) >= 0]).all()
+    assert np.isnan(t_boot[boot.replay.own_rows(b) >= 0]).all()

@@ -45,8 +45,12 @@ def test_guidance_rows_map_common_indices_only() -> None:
     rep = SwarmReplay(2, 3, 1, common=store)
     assert rep.common_rows(np.array([[1, 4, 5, 9]])).tolist() == [[1, 4, -1, -1]]
     mixed = MixedReplay(rep, SwarmReplay(2, 3, 1), 0.5)
-    mixed._split = 2  # the first two columns of a batch come from the common part
-    assert mixed.common_rows(np.array([[1, 4, 0, 1]])).tolist() == [[1, 4, -1, -1]]
+    mixed.add(np.zeros(3, np.int64), Transitions(*(x[0] for x in store.gather(np.arange(3)[None]))))
+    batch = mixed.sample(4, np.random.default_rng(0))
+    assert batch.split == 2  # the first two columns of the batch come from the common part
+    rows = mixed.common_rows(batch)
+    assert (rows[0, :2] == batch.index[0, :2]).all() and (rows[0, 2:] == -1).all()
+    assert (mixed.own_rows(batch)[0, :2] == -1).all() and (mixed.own_rows(batch)[0, 2:] >= 0).all()
 
 
 def test_graph_bc_reaches_the_common_stage_actor(tmp_path: Path) -> None:

@@ -175,5 +175,6 @@ def test_mixed_replay_takes_the_own_share_from_own_transitions(rng) -> None:
         tail = b.data.obs[k, 12:]  # the last 4 of 16 come from agent k's own transitions
         mine = own_obs[[0]] if k == 0 else own_obs[[1, 2]]
         assert all(any(np.array_equal(row, m) for m in mine) for row in tail)
-    mixed.update_priorities(b.index, rng.normal(size=b.index.shape))
+    assert b.split == 12
+    mixed.update_priorities(b, rng.normal(size=b.index.shape))
     assert np.isfinite(mixed.own.prio[0, :1]).all()

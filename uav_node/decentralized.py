@@ -118,7 +118,7 @@ class DecentralizedStage:
                 warm = self.episodes < dc.actor_warmup_episodes
                 guide = self.guide.targets(batch) if self.guide is not None else None
                 st = self.agent.update(batch, guide, train_actor=not warm)
-                self.replay.update_priorities(batch.index, st.td_error)
+                self.replay.update_priorities(batch, st.td_error)
                 losses.append(st.critic_loss)
                 self.updates += 1
         self.episodes += 1

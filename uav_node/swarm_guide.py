@@ -73,11 +73,11 @@ class SwarmGuide:
         """Common rows: the graph's targets (with ``graph_targets``) and best actions; own rows,
         with the lookahead: ``r + (1 − terminal)·γ·V_G(s')`` (and its best action)."""
         g = self.config.guidance
-        target, action = self.guidance.at(self.replay.common_rows(batch.index))
+        target, action = self.guidance.at(self.replay.common_rows(batch))
         if not g.graph_targets:
             target = None
         if self.lookahead is not None:
-            pos = self.replay.own_rows(batch.index)
+            pos = self.replay.own_rows(batch)
             mine = pos >= 0
             safe = np.where(mine, pos, 0)
             v = np.where(mine, self._own_value.values[safe], np.nan)
