@@ -17,9 +17,9 @@ import time
 import numpy as np
 
 from common.config import RunConfig, build_config
+from common.default_scenarios import load_scenario
 from common.evaluation import fly
 from common.gym_env import UavEnv
-from common.scenario import load_scenario
 from common.types import Outcome
 
 

@@ -20,9 +20,9 @@ from pathlib import Path
 import numpy as np
 
 from common.config import RunConfig, build_config
+from common.default_scenarios import load_scenario
 from common.env import normalize_states
 from common.evaluation import fly
-from common.scenario import load_scenario
 from ground_server.common_stage import run_common_stage
 from uav_node.decentralized import DecentralizedStage
 

@@ -11,8 +11,8 @@ from rich.console import Console
 from rich.text import Text
 
 from common.config import ConfigError, RunConfig, build_config, check_device_name
-from common.default_scenarios import BUILTIN_SCENARIOS
-from common.scenario import Scenario, ScenarioError, load_scenario
+from common.default_scenarios import BUILTIN_SCENARIOS, load_scenario
+from common.scenario import Scenario, ScenarioError
 from common.transport import HOST_PORT_PROTOCOLS, ZENOH_PROTOCOLS, split_endpoint, zenoh_reason
 
 console = Console()

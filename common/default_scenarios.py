@@ -9,10 +9,11 @@ once from a fixed seed in the lower-left corner region, away from the goal in th
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 
-from common.scenario import Scenario
+from common.scenario import Scenario, ScenarioError, read_scenario_file
 
 _OBSTACLES_2D = [
     ((3.2, 3.3), 0.7),
@@ -103,3 +104,15 @@ BUILTIN_SCENARIOS: dict[str, Callable[[], Scenario]] = {
     "random-2d-1": lambda: random_2d(1),
     "random-2d-2": lambda: random_2d(2),
 }
+
+
+def load_scenario(path_or_name: str | Path) -> Scenario:
+    """A scenario from a JSON or TOML file, or a built-in by name (``default-2d``...)."""
+    key = str(path_or_name)
+    if key in BUILTIN_SCENARIOS and not Path(key).exists():
+        return BUILTIN_SCENARIOS[key]()
+    if not Path(key).is_file():
+        raise ScenarioError(
+            f"{key}: no such file, and not a built-in scenario ({', '.join(BUILTIN_SCENARIOS)})"
+        )
+    return read_scenario_file(key)

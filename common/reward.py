@@ -18,17 +18,15 @@ that point; eq. 19 then holds exactly: the return of a path is the discounted li
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
-
-import numpy as np
 
 from common.config import DiscountMode, EnvConfig, RewardMode
 from common.scenario import Scenario
-from common.types import Outcome
 
 
 class RewardModel:
-    """Reward and discount constants of one scenario and config (DESIGN.md §2)."""
+    """Reward and discount constants of one scenario and config (DESIGN.md §2). The formulas
+    themselves are the kernels of ``common.kernels``: ``path_integral`` and ``step_reward``
+    (eqs. 12–14, ρ(s) = −rho_scale·‖s − g‖) and ``step_batch`` (eq. 15, γ_k = exp(−decay·L))."""
 
     def __init__(self, scenario: Scenario, config: EnvConfig) -> None:
         self.scenario = scenario
@@ -38,66 +36,3 @@ class RewardModel:
         self.decay = -math.log(config.gamma0) / config.kappa  # λ: γ0^(u/κ) = exp(−λu)
         self.pointwise = config.reward_mode is RewardMode.POINTWISE
         self.fixed_discount = config.discount_mode is DiscountMode.FIXED
-
-    def density(self, points: np.ndarray) -> np.ndarray:
-        """ρ(s) of eq. 13 (DESIGN.md reading) without the region part; points (..., d)."""
-        return -self.rho_scale * np.linalg.norm(points - self.scenario.goal_center, axis=-1)
-
-    def discount(self, lengths: np.ndarray) -> np.ndarray:
-        """γ_k of steps: γ0^(L/κ) (eq. 15) with the travelled length, or the fixed γ."""
-        if self.fixed_discount:
-            return np.full(np.shape(lengths), self.config.gamma_fixed)
-        return np.exp(-self.decay * np.asarray(lengths))
-
-
-class PathScore(NamedTuple):
-    """The score of a polyline under the SCMDP (eq. 16)."""
-
-    ret: float  # discounted return R_0 (eq. 16)
-    reward_sum: float  # undiscounted sum of step rewards
-    outcome: Outcome  # goal / collision / out_of_bounds, or MOVED if the path ends in free space
-    path: np.ndarray  # (K'+1, d) the cut path: visited points up to the first event
-    length: float  # total travelled length of the cut path
-    steps: int  # number of steps taken (up to and including the terminal one)
-
-
-def path_return(points: np.ndarray, scenario: Scenario, config: EnvConfig) -> PathScore:
-    """Score a polyline ``points`` (K+1, d) from any planner: eq. 16 return, outcome, cut path.
-
-    Each segment is one step (no step-range clipping: this scores geometry); zero-length
-    segments are skipped. The segments go through the environment's own batched step, and the
-    path ends at the first entry into the goal or an obstacle, or exit from the box.
-    """
-    from common.env import Dynamics
-
-    pts = np.asarray(points, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] != scenario.dim or len(pts) < 1:
-        raise ValueError(f"points must have shape (K+1, {scenario.dim}), got {pts.shape}")
-    if not np.isfinite(pts).all():
-        raise ValueError("points must be finite")
-    first = pts[:1]
-    if (
-        not scenario.in_bounds(first)[0]
-        or scenario.in_obstacle(first)[0]
-        or scenario.in_goal(first)[0]
-    ):
-        raise ValueError(f"points[0] = {pts[0].tolist()} must lie in free space outside the goal")
-    seg = np.diff(pts, axis=0)
-    seg_len = np.linalg.norm(seg, axis=1)
-    keep = seg_len > 0
-    starts, seg, seg_len = pts[:-1][keep], seg[keep], seg_len[keep]
-    if len(seg_len) == 0:
-        return PathScore(0.0, 0.0, Outcome.MOVED, first.copy(), 0.0, 0)
-    res = Dynamics(scenario, config).move(starts, seg / seg_len[:, None], seg_len)
-    n = int(np.argmax(res.terminal)) + 1 if res.terminal.any() else len(seg_len)
-    rewards = res.reward[:n]
-    weights = np.concatenate([[1.0], np.cumprod(res.discount[: n - 1])])
-    path = np.vstack([starts[:n], res.next_state[n - 1 : n]])
-    return PathScore(
-        ret=float(weights @ rewards),
-        reward_sum=float(rewards.sum()),
-        outcome=Outcome(int(res.outcome[n - 1])),
-        path=path,
-        length=float(res.length[:n].sum()),
-        steps=n,
-    )

@@ -195,18 +195,11 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<dict>") -> Scenario
         raise ScenarioError(f"{source}: {_format_validation_error(err)}") from None
 
 
-def load_scenario(path_or_name: str | Path) -> Scenario:
-    """Load a scenario from a JSON or TOML file, or a built-in by name (``default-2d``...)."""
-    from common.default_scenarios import BUILTIN_SCENARIOS
-
-    key = str(path_or_name)
-    if key in BUILTIN_SCENARIOS and not Path(key).exists():
-        return BUILTIN_SCENARIOS[key]()
-    path = Path(path_or_name)
+def read_scenario_file(path: str | Path) -> Scenario:
+    """Load a scenario from a JSON or TOML file (built-in names: ``default_scenarios``)."""
+    path = Path(path)
     if not path.is_file():
-        raise ScenarioError(
-            f"{path}: no such file, and not a built-in scenario ({', '.join(BUILTIN_SCENARIOS)})"
-        )
+        raise ScenarioError(f"{path}: no such file")
     text = path.read_text(encoding="utf-8")
     try:
         data = tomllib.loads(text) if path.suffix.lower() == ".toml" else json.loads(text)

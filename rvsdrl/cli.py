@@ -43,7 +43,7 @@ app.add_typer(scenario_app, name="scenario")
 
 def scenario_summary(sc: Scenario) -> Table:
     """A one-screen rich table describing a scenario."""
-    from common.reward import path_return
+    from common.path_score import path_return
 
     table = Table(title=f"scenario {sc.name or ''}", show_header=False)
     table.add_row("dim", str(sc.dim))

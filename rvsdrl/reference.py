@@ -19,7 +19,7 @@ from typing import NamedTuple
 import numpy as np
 
 from common.config import EnvConfig
-from common.reward import path_return
+from common.path_score import path_return
 from common.scenario import Scenario
 from common.types import Outcome
 

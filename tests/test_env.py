@@ -10,7 +10,7 @@ from common.config import EnvConfig, StepMode
 from common.default_scenarios import default_2d, default_3d
 from common.env import Dynamics, SwarmEnv, normalize_states
 from common.gym_env import UavEnv
-from common.reward import path_return
+from common.path_score import path_return
 from common.scenario import Scenario
 from common.types import Outcome
 

@@ -12,7 +12,7 @@ from pydantic import ValidationError
 from common.config import EnvConfig
 from common.eval_file import EvalFile, eval_file_from_rollout, read_eval_file, write_eval_file
 from common.evaluation import fly
-from common.reward import path_return
+from common.path_score import path_return
 from common.scenario import Scenario
 
 

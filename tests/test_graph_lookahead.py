@@ -10,7 +10,7 @@ import pytest
 from common.config import EnvConfig
 from common.default_scenarios import default_2d
 from common.env import Dynamics, world_states
-from common.reward import path_return
+from common.path_score import path_return
 from common.scenario import Scenario
 from common.types import Guidance
 from ground_server.common_stage import run_common_stage

@@ -14,6 +14,7 @@ import zenoh
 from common.agent import EnsembleDDPG
 from common.checkpoint import load_checkpoint
 from common.config import AgentConfig, EnvConfig
+from common.default_scenarios import load_scenario
 from common.eval_file import EvalUAV, read_eval_file
 from common.messages import (
     BufferInfoMsg,
@@ -28,7 +29,6 @@ from common.messages import (
     state_digest,
     tree_to_wire,
 )
-from common.scenario import load_scenario
 from common.transport import ZenohOptions, open_session, query
 from ground_server.eval_check import check_uav
 from tests.swarm import TINY, Swarm, wait_until

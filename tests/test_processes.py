@@ -151,7 +151,7 @@ def test_hostile_messages_are_dropped_and_change_nothing(swarm: Swarm, tmp_path:
     import torch
 
     from common.config import RunConfig, build_config
-    from common.scenario import load_scenario
+    from common.default_scenarios import load_scenario
     from rvsdrl.train import run_training
 
     cfg = [*TINY, "guidance.graph_targets=true", "guidance.behaviour_weight=1", "guidance.swarm=true",

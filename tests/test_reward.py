@@ -10,8 +10,9 @@ import pytest
 
 from common.config import DiscountMode, EnvConfig, RewardMode
 from common.env import Dynamics
-from common.kernels import path_integral
-from common.reward import RewardModel, path_return
+from common.kernels import path_integral, step_reward
+from common.path_score import path_return
+from common.reward import RewardModel
 from common.scenario import Scenario
 from common.types import Outcome
 from tests.conftest import random_scenario
@@ -85,8 +86,15 @@ def test_pointwise_reward_breaks_step_consistency(dim: int) -> None:
 
 
 def trapezoid_integral(model: RewardModel, s, d, length, n=100_001) -> float:
+    """The reference: ρ(s) = −C_ρ‖s − g‖/D_ref (eq. 13 as read here) times γ0^(u/κ), densely."""
     u = np.linspace(0.0, length, n)
-    f = model.density(s + u[:, None] * d) * np.exp(-model.decay * u)
+    points = s + u[:, None] * d
+    rho = (
+        -model.config.c_rho
+        / model.d_ref
+        * np.linalg.norm(points - model.scenario.goal_center, axis=1)
+    )
+    f = rho * model.config.gamma0 ** (u / model.config.kappa)
     return float(np.trapezoid(f, u))
 
 
@@ -138,10 +146,15 @@ def test_density_and_discount_formulas() -> None:
     cfg = EnvConfig(c_rho=2.0, gamma0=0.95, kappa=0.25)
     model = RewardModel(sc, cfg)
     assert model.d_ref == pytest.approx(5.0)  # arena diagonal
-    assert model.density(np.array([3.5, 4.5]))[()] == pytest.approx(-2.0 * 5.0 / 5.0)
-    assert model.discount(np.array([0.5]))[0] == pytest.approx(0.95**2)
-    fixed = RewardModel(sc, EnvConfig(discount_mode=DiscountMode.FIXED, gamma_fixed=0.9))
-    assert fixed.discount(np.array([0.5, 1.7])).tolist() == [0.9, 0.9]
+    # eq. 13 (pointwise mode rewards ρ at the step's end: here s' = (3.5, 4.5), ‖s' − g‖ = 5)
+    rho = step_reward(np.array([2.0, 4.5]), np.array([1.0, 0.0]), 1.5, int(Outcome.MOVED),
+                      sc.goal_center, model.rho_scale, model.decay, 0.0, 0.0, True)  # fmt: skip
+    assert rho == pytest.approx(-2.0 * 5.0 / 5.0)
+    # eq. 15: γ_k = γ0^(L/κ) of the travelled length, or the fixed γ
+    one = (np.array([[2.0, 2.0]]), np.array([[1.0, 0.0]]), np.array([0.5]))
+    assert Dynamics(sc, cfg).move(*one).discount[0] == pytest.approx(0.95**2)
+    fixed = EnvConfig(discount_mode=DiscountMode.FIXED, gamma_fixed=0.9)
+    assert Dynamics(sc, fixed).move(*one).discount[0] == 0.9
     # a straight step of length L with ρ linear along it: closed form of ∫ (a + u) e^{-λu} du
     s, d, L = np.array([1.0, 0.5]), np.array([1.0, 0.0]), 1.5
     lam = model.decay
