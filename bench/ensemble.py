@@ -24,8 +24,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from common.agent import EnsembleDDPG
 from common.config import AgentConfig
+from common.learning.agent import EnsembleDDPG
 from common.types import Batch, Transitions
 
 

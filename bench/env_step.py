@@ -27,8 +27,8 @@ def pin_one_core() -> None:
 def measure(mode: str, n: int, seconds: float) -> float:
     """UAV-steps per second; UAVs that finish are put back on their start."""
     from common.config import EnvConfig
-    from common.default_scenarios import default_2d
-    from common.env import Dynamics
+    from common.sim.default_scenarios import default_2d
+    from common.sim.env import Dynamics
 
     sc = default_2d(n)
     dyn = Dynamics(sc, EnvConfig())
@@ -51,7 +51,7 @@ def measure(mode: str, n: int, seconds: float) -> float:
 
 def loop_step(dyn, pos: np.ndarray, actions: np.ndarray):
     """One UAV at a time: decode, sweep, reward and discount, as scalar Python."""
-    from common import kernels as k
+    from common.sim import kernels as k
 
     sc, rm, cfg = dyn.scenario, dyn.reward, dyn.config
     nxt = np.empty_like(pos)

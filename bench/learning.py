@@ -20,11 +20,11 @@ from pathlib import Path
 
 import numpy as np
 
-from common.agent import EnsembleDDPG
 from common.config import RunConfig, build_config
-from common.default_scenarios import default_2d
-from common.env import normalize_states
-from common.evaluation import fly
+from common.learning.agent import EnsembleDDPG
+from common.sim.default_scenarios import default_2d
+from common.sim.env import normalize_states
+from common.sim.evaluation import fly
 from ground_server.common_stage import run_common_stage
 from ground_server.graph_values import graph_backup
 from uav_node.decentralized import DecentralizedStage

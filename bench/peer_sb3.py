@@ -2,7 +2,7 @@
 
 One SB3 agent for all starts (``UavEnv`` draws a start per episode), this task's reward (the
 SCMDP env config of the run), then evaluated greedily from every start by the project's own
-evaluation code (``common.evaluation.fly``), exactly as our agents are.
+evaluation code (``common.sim.evaluation.fly``), exactly as our agents are.
 
     pip install -e .[bench]        # stable-baselines3 (not a runtime dependency)
     python bench/peer_sb3.py [--minutes 5] [--scenario default-2d] [--set section.key=value ...]
@@ -17,9 +17,9 @@ import time
 import numpy as np
 
 from common.config import RunConfig, build_config
-from common.default_scenarios import load_scenario
-from common.evaluation import fly
-from common.gym_env import UavEnv
+from common.sim.default_scenarios import load_scenario
+from common.sim.evaluation import fly
+from common.sim.gym_env import UavEnv
 from common.types import Outcome
 
 

@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from common.replay import SwarmReplay, TransitionStore
+from common.learning.replay import SwarmReplay, TransitionStore
 from common.types import Transitions
 
 

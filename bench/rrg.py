@@ -16,8 +16,8 @@ import time
 import numpy as np
 
 from common.config import EnvConfig
-from common.default_scenarios import default_2d
-from common.env import Dynamics
+from common.sim.default_scenarios import default_2d
+from common.sim.env import Dynamics
 from ground_server.graph_transitions import edge_transitions
 from ground_server.rrg import RRG, kf_zeta
 

@@ -20,9 +20,9 @@ from pathlib import Path
 import numpy as np
 
 from common.config import RunConfig, build_config
-from common.default_scenarios import load_scenario
-from common.env import normalize_states
-from common.evaluation import fly
+from common.sim.default_scenarios import load_scenario
+from common.sim.env import normalize_states
+from common.sim.evaluation import fly
 from ground_server.common_stage import run_common_stage
 from uav_node.decentralized import DecentralizedStage
 
@@ -41,9 +41,9 @@ def main() -> None:
     common = run_common_stage(scenario, common_cfg, args.run / "common")
     ids = np.arange(0, len(scenario.starts), args.every)
     guidance = common.guidance() if config.guidance.swarm else None
-    swarm = common.agent.replicate(len(ids), seed=config.seed, config=config.swarm_agent())
+    swarm = common.learning.agent.replicate(len(ids), seed=config.seed, config=config.swarm_agent())
     starts = scenario.start_points[ids, None, :]
-    stage = DecentralizedStage(scenario, config, swarm, starts, common=common.replay.store,
+    stage = DecentralizedStage(scenario, config, swarm, starts, common=common.learning.replay.store,
                                seed=config.seed + 1, guidance=guidance)  # fmt: skip
     print(f"{len(ids)} UAVs {ids.tolist()}, overrides {args.sets}")
     t0 = time.perf_counter()

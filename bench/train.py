@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common.default_scenarios import default_2d
+from common.sim.default_scenarios import default_2d
 from common.variants import variant_config
 from rvsdrl.train import build_swarm
 

@@ -26,12 +26,12 @@ import msgpack
 import numpy as np
 import zenoh
 
-from common.agent import EnsembleDDPG
 from common.config import AgentConfig, RunConfig
-from common.default_scenarios import default_2d
-from common.keys import Keys
-from common.messages import MetricsMsg, WeightsMsg, decode, encode, tree_to_wire
-from common.transport import StopFlag, ZenohOptions, open_session
+from common.learning.agent import EnsembleDDPG
+from common.sim.default_scenarios import default_2d
+from common.wire.keys import Keys
+from common.wire.messages import MetricsMsg, WeightsMsg, decode, encode, tree_to_wire
+from common.wire.transport import StopFlag, ZenohOptions, open_session
 
 RUN = "rvsdrl/bench"
 BLOCK = zenoh.CongestionControl.BLOCK

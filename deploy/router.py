@@ -14,8 +14,14 @@ import sys
 
 import typer
 
-from common.cli_options import check_endpoints, check_listen_free, check_zenoh_config
-from common.transport import StopFlag, ZenohOpenError, ZenohOptions, open_session, stop_on_signals
+from common.cli.options import check_endpoints, check_listen_free, check_zenoh_config
+from common.wire.transport import (
+    StopFlag,
+    ZenohOpenError,
+    ZenohOptions,
+    open_session,
+    stop_on_signals,
+)
 
 
 def main() -> None:

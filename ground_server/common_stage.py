@@ -14,7 +14,6 @@ from typing import Any
 
 import numpy as np
 
-from common.agent import EnsembleDDPG
 from common.checkpoint import (
     check_identity,
     load_checkpoint,
@@ -22,10 +21,11 @@ from common.checkpoint import (
     save_checkpoint,
 )
 from common.config import RunConfig, config_identity
-from common.env import Dynamics
-from common.replay import SwarmReplay
-from common.run_loop import run_resumable
-from common.scenario import Scenario
+from common.learning.agent import EnsembleDDPG
+from common.learning.replay import SwarmReplay
+from common.learning.run_loop import run_resumable
+from common.sim.env import Dynamics
+from common.sim.scenario import Scenario
 from common.types import Guidance
 from ground_server.graph_guide import GraphGuide
 from ground_server.graph_transitions import edge_transitions

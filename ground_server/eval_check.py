@@ -2,7 +2,7 @@
 
 A node reports each UAV's greedy path with its outcome, length and return (FORMATS.md). The
 server believes none of it: it re-scores the path with the environment's geometry and reward
-(``common.path_score.path_return``, the same batched step the rollouts use) and accepts the UAV only
+(``common.sim.path_score.path_return``, the same batched step the rollouts use) and accepts the UAV only
 if the start is that UAV's start, no step is longer than the config allows, and the re-scored
 outcome, cut path, length and return agree with the claim.
 """
@@ -12,9 +12,9 @@ from __future__ import annotations
 import numpy as np
 
 from common.config import EnvConfig, StepMode
-from common.eval_file import EvalUAV
-from common.path_score import path_return
-from common.scenario import Scenario
+from common.sim.eval_file import EvalUAV
+from common.sim.path_score import path_return
+from common.sim.scenario import Scenario
 from common.types import Outcome
 
 RTOL = 1e-5  # float32 actions and float64 geometry: re-scoring agrees to ~1e-9 in practice

@@ -13,9 +13,9 @@ from __future__ import annotations
 import numpy as np
 
 from common.config import GuidanceConfig
-from common.env import Dynamics
-from common.guide import GuideOutput
-from common.replay import TransitionStore
+from common.learning.guide import GuideOutput
+from common.learning.replay import TransitionStore
+from common.sim.env import Dynamics
 from common.types import Batch, Guidance
 from ground_server.graph_values import edge_targets, graph_backup, greedy_edges, shortcut_actions
 from ground_server.rrg import RRG

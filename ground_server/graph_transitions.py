@@ -12,7 +12,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from common.env import Dynamics, normalize_states
+from common.sim.env import Dynamics, normalize_states
 from common.types import Outcome, Transitions
 
 

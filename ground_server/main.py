@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from common.checkpoint import CheckpointError
-from common.cli_options import (
+from common.cli.options import (
     ConfigOpt,
     ConnectOpt,
     ConnectTimeoutOpt,
@@ -31,7 +31,7 @@ from common.cli_options import (
     set_threads,
     setup_logging,
 )
-from common.transport import (
+from common.wire.transport import (
     DEFAULT_LISTEN,
     ConnectStopped,
     StopFlag,

@@ -21,7 +21,7 @@ import numpy as np
 from numba import njit
 
 from common.config import StepDist
-from common.scenario import Scenario
+from common.sim.scenario import Scenario
 
 MAX_CELLS = 1 << 22
 

@@ -1,6 +1,6 @@
 """The ground server over Zenoh: common stage, then serving map, weights and buffer to the swarm.
 
-Topics are those of ``common.keys.Keys``. Queryables answer late joiners (map, stage, weights,
+Topics are those of ``common.wire.keys.Keys``. Queryables answer late joiners (map, stage, weights,
 buffer chunks) from the first second on; the common stage runs in the main thread meanwhile.
 Then the server keeps a swarm view from liveliness and metrics, logs every metric to
 ``metrics.jsonl``, and collects the nodes' evaluations (pushed, and pulled by query for the
@@ -26,12 +26,15 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from common.agent import EnsembleDDPG
 from common.checkpoint import save_checkpoint
 from common.config import RunConfig
-from common.eval_file import EvalFile, EvalUAV, summarize, write_eval_file
-from common.keys import Keys
-from common.messages import (
+from common.learning.agent import EnsembleDDPG
+from common.learning.replay import TransitionStore
+from common.sim.eval_file import EvalFile, EvalUAV, summarize, write_eval_file
+from common.sim.scenario import Scenario, save_scenario
+from common.types import Guidance
+from common.wire.keys import Keys
+from common.wire.messages import (
     CHUNK_FIELDS,
     Array,
     BufferChunkMsg,
@@ -50,10 +53,8 @@ from common.messages import (
     state_digest,
     tree_to_wire,
 )
-from common.replay import TransitionStore
-from common.scenario import Scenario, save_scenario
-from common.swarm_view import SwarmView
-from common.transport import (
+from common.wire.swarm_view import SwarmView
+from common.wire.transport import (
     Inbox,
     Presence,
     Received,
@@ -62,7 +63,6 @@ from common.transport import (
     open_session,
     query,
 )
-from common.types import Guidance
 from ground_server.common_stage import common_agent, run_common_stage
 from ground_server.eval_check import check_uav
 

@@ -9,7 +9,7 @@ import numpy as np
 import typer
 from rich.table import Table
 
-from common.cli_options import (
+from common.cli.options import (
     ConfigOpt,
     RunIdOpt,
     ScenarioArg,
@@ -30,7 +30,7 @@ from common.cli_options import (
     stopped,
 )
 from common.config import EnvConfig
-from common.scenario import Scenario, save_scenario
+from common.sim.scenario import Scenario, save_scenario
 
 app = typer.Typer(
     help="RVSDRL swarm planner: scenarios, training (common + decentralized stages), evaluation, reports.",
@@ -43,7 +43,7 @@ app.add_typer(scenario_app, name="scenario")
 
 def scenario_summary(sc: Scenario) -> Table:
     """A one-screen rich table describing a scenario."""
-    from common.path_score import path_return
+    from common.sim.path_score import path_return
 
     table = Table(title=f"scenario {sc.name or ''}", show_header=False)
     table.add_row("dim", str(sc.dim))
@@ -297,7 +297,7 @@ def evaluate(
     ] = None,
 ) -> None:
     """Greedy test episode of every UAV; writes the FORMATS.md evaluation file and prints metrics."""
-    from common.eval_file import write_eval_file
+    from common.sim.eval_file import write_eval_file
     from rvsdrl.train import evaluate_run
 
     sc = get_scenario(scenario if scenario is not None else str(run / "scenario.json"))
@@ -350,7 +350,7 @@ def monitor(
     zenoh_config: ZenohConfigOpt = None,
 ) -> None:
     """Live table of a running swarm: stage, UAVs alive, per-UAV episode/return/completeness."""
-    from common.transport import DEFAULT_LISTEN, StopFlag, ZenohOpenError, stop_on_signals
+    from common.wire.transport import DEFAULT_LISTEN, StopFlag, ZenohOpenError, stop_on_signals
     from rvsdrl.monitor import run_monitor
 
     keys = keys_for(run_id)
@@ -416,7 +416,7 @@ def launch(
     draws the report pictures (learning curves, value map with paths, RRG) into OUT/report.
     """
     from common.config import ConfigError
-    from common.transport import StopFlag, stop_on_signals
+    from common.wire.transport import StopFlag, stop_on_signals
     from rvsdrl.launch import LaunchPlan, launch_overrides, report_launch
     from rvsdrl.launch import launch as run_launch
 

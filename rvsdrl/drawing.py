@@ -11,7 +11,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
 
-from common.scenario import Scenario
+from common.sim.scenario import Scenario
 
 OBSTACLE_COLOR = "#555555"
 GOAL_COLOR = "#2ca02c"

@@ -20,11 +20,11 @@ from pathlib import Path
 from typing import Any
 
 from common.config import ConfigError, read_config_file
-from common.eval_file import EvalFile, read_eval_file
-from common.keys import Keys
-from common.scenario import Scenario, save_scenario
-from common.swarm_view import SwarmObserver
-from common.transport import ConnectStopped, StopFlag, ZenohOpenError, ZenohOptions, zenoh_open
+from common.sim.eval_file import EvalFile, read_eval_file
+from common.sim.scenario import Scenario, save_scenario
+from common.wire.keys import Keys
+from common.wire.swarm_view import SwarmObserver
+from common.wire.transport import ConnectStopped, StopFlag, ZenohOpenError, ZenohOptions, zenoh_open
 
 # Budgets of the presets (``--preset``): ``key=value`` fields under the config file and ``--set``.
 # "default" is the config defaults (common.config.RunConfig), which are not the paper's budget

@@ -11,9 +11,9 @@ from rich.live import Live
 from rich.table import Table
 from rich.text import Text
 
-from common.keys import Keys
-from common.swarm_view import SwarmObserver
-from common.transport import StopFlag, ZenohOptions, open_session
+from common.wire.keys import Keys
+from common.wire.swarm_view import SwarmObserver
+from common.wire.transport import StopFlag, ZenohOptions, open_session
 
 
 def _fmt(x: float | None, spec: str = ".2f") -> str:

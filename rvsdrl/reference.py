@@ -19,8 +19,8 @@ from typing import NamedTuple
 import numpy as np
 
 from common.config import EnvConfig
-from common.path_score import path_return
-from common.scenario import Scenario
+from common.sim.path_score import path_return
+from common.sim.scenario import Scenario
 from common.types import Outcome
 
 

@@ -7,8 +7,8 @@ from collections.abc import Callable
 import numpy as np
 
 from common.config import EnvConfig
-from common.evaluation import Rollout, fly
-from common.scenario import Scenario
+from common.sim.evaluation import Rollout, fly
+from common.sim.scenario import Scenario
 from common.types import Outcome
 
 Policy = Callable[[np.ndarray], np.ndarray]  # positions (N, d) → actor-space actions (N, d+1)

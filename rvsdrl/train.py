@@ -12,11 +12,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from common.agent import EnsembleDDPG, load_swarm
 from common.config import RunConfig
-from common.eval_file import EvalFile, eval_file_from_rollout, write_eval_file
-from common.evaluation import fly
-from common.scenario import Scenario, save_scenario
+from common.learning.agent import EnsembleDDPG, load_swarm
+from common.sim.eval_file import EvalFile, eval_file_from_rollout, write_eval_file
+from common.sim.evaluation import fly
+from common.sim.scenario import Scenario, save_scenario
 from ground_server.common_stage import common_agent, run_common_stage
 from uav_node.decentralized import (
     DecentralizedStage,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from common.scenario import Scenario
+from common.sim.scenario import Scenario
 
 
 def random_scenario(rng: np.random.Generator, dim: int, n_obstacles: int = 8) -> Scenario:

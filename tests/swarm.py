@@ -11,9 +11,9 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from common.keys import Keys
-from common.swarm_view import SwarmObserver
-from common.transport import ZenohOptions, open_session
+from common.wire.keys import Keys
+from common.wire.swarm_view import SwarmObserver
+from common.wire.transport import ZenohOptions, open_session
 from rvsdrl.launch import free_port
 
 TINY_SCENARIO = """{"name": "tiny", "dim": 2, "bounds": [[0, 4], [0, 4]],

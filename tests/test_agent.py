@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from common.agent import EnsembleDDPG, map_stacked
 from common.config import AgentConfig
+from common.learning.agent import EnsembleDDPG, map_stacked
 from common.types import Batch, Transitions
 
 

@@ -23,7 +23,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from common.scenario import ScenarioError, scenario_from_dict
+from common.sim.scenario import ScenarioError, scenario_from_dict
 
 ROUTER = str(Path(__file__).resolve().parents[1] / "deploy" / "router.py")
 CUDA = torch.cuda.is_available()

@@ -11,7 +11,7 @@ import torch
 
 from common.checkpoint import CheckpointMismatch
 from common.config import RunConfig, build_config
-from common.default_scenarios import default_2d
+from common.sim.default_scenarios import default_2d
 from ground_server.common_stage import run_common_stage
 
 SMALL = [

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from common.config import EnvConfig
-from common.env import Dynamics
-from common.scenario import Scenario
+from common.sim.env import Dynamics
+from common.sim.scenario import Scenario
 
 
 def grid_mdp(sc: Scenario, cfg: EnvConfig, spacing: float, step_multiples: list[int]):

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from common.transport import ZenohOpenError, ZenohOptions, open_session
+from common.wire.transport import ZenohOpenError, ZenohOptions, open_session
 from tests.swarm import Proc, free_port, wait_until
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -7,11 +7,11 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from common.config import EnvConfig, StepMode
-from common.default_scenarios import default_2d, default_3d
-from common.env import Dynamics, SwarmEnv, normalize_states
-from common.gym_env import UavEnv
-from common.path_score import path_return
-from common.scenario import Scenario
+from common.sim.default_scenarios import default_2d, default_3d
+from common.sim.env import Dynamics, SwarmEnv, normalize_states
+from common.sim.gym_env import UavEnv
+from common.sim.path_score import path_return
+from common.sim.scenario import Scenario
 from common.types import Outcome
 
 

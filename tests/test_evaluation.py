@@ -10,10 +10,10 @@ import pytest
 from pydantic import ValidationError
 
 from common.config import EnvConfig
-from common.eval_file import EvalFile, eval_file_from_rollout, read_eval_file, write_eval_file
-from common.evaluation import fly
-from common.path_score import path_return
-from common.scenario import Scenario
+from common.sim.eval_file import EvalFile, eval_file_from_rollout, read_eval_file, write_eval_file
+from common.sim.evaluation import fly
+from common.sim.path_score import path_return
+from common.sim.scenario import Scenario
 
 
 class Scripted:

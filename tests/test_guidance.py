@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from common.agent import EnsembleDDPG
 from common.config import AgentConfig
-from common.default_scenarios import default_2d
-from common.guide import GuideOutput
-from common.replay import MixedReplay, SwarmReplay, TransitionStore
+from common.learning.agent import EnsembleDDPG
+from common.learning.guide import GuideOutput
+from common.learning.replay import MixedReplay, SwarmReplay, TransitionStore
+from common.sim.default_scenarios import default_2d
 from common.types import Guidance, Transitions
 from ground_server.common_stage import run_common_stage
 from tests.test_agent import random_batch
@@ -101,8 +101,8 @@ def test_actor_warmup_trains_the_critic_only(tmp_path: Path) -> None:
     cfg = small_config("decentralized.warmup_transitions=1", "decentralized.updates_per_episode=3",
                        "decentralized.actor_warmup_episodes=2")  # fmt: skip
     common = run_common_stage(sc, cfg, tmp_path)
-    agent = common.agent.replicate(2)
-    dec = DecentralizedStage(sc, cfg, agent, sc.start_points[:, None, :], common.replay.store,
+    agent = common.learning.agent.replicate(2)
+    dec = DecentralizedStage(sc, cfg, agent, sc.start_points[:, None, :], common.learning.replay.store,
                              seed=1, guidance=common.guidance())  # fmt: skip
     actor0 = [p.detach().clone() for p in agent.actor.parameters()]
     critic0 = [p.detach().clone() for p in agent.critics.parameters()]
@@ -128,8 +128,8 @@ def test_decentralized_length_bonus_and_action_reg_reach_the_swarm_only(tmp_path
     assert stage.agent.config.length_bonus == 0.7
     assert stage.agent.config.action_reg == 0.05
     common = run_common_stage(sc, cfg, tmp_path / "common")
-    assert common.agent.config.length_bonus == 0.1
-    assert common.agent.config.action_reg == 0
+    assert common.learning.agent.config.length_bonus == 0.1
+    assert common.learning.agent.config.action_reg == 0
     same = small_config(
         "agent.length_bonus=0.2", "decentralized.length_bonus=none",
         "agent.action_reg=0.3", "decentralized.action_reg=none",
@@ -141,8 +141,8 @@ def test_decentralized_length_bonus_and_action_reg_reach_the_swarm_only(tmp_path
 def test_action_reg_pulls_the_actor_out_of_saturation(rng) -> None:
     """agent.action_reg penalises the actor's pre-tanh outputs: from a saturated actor, the
     same updates shrink them with the term and leave them saturated without it."""
-    from common.agent import EnsembleDDPG
     from common.config import AgentConfig
+    from common.learning.agent import EnsembleDDPG
     from tests.test_agent import random_batch
 
     def pre_after(reg: float) -> float:

@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 import zenoh
 
-from common.agent import EnsembleDDPG
 from common.checkpoint import load_checkpoint
 from common.config import AgentConfig, EnvConfig
-from common.default_scenarios import load_scenario
-from common.eval_file import EvalUAV, read_eval_file
-from common.messages import (
+from common.learning.agent import EnsembleDDPG
+from common.sim.default_scenarios import load_scenario
+from common.sim.eval_file import EvalUAV, read_eval_file
+from common.wire.messages import (
     BufferInfoMsg,
     ControlMsg,
     Drop,
@@ -29,7 +29,7 @@ from common.messages import (
     state_digest,
     tree_to_wire,
 )
-from common.transport import ZenohOptions, open_session, query
+from common.wire.transport import ZenohOptions, open_session, query
 from ground_server.eval_check import check_uav
 from tests.swarm import TINY, Swarm, wait_until
 
@@ -199,8 +199,8 @@ def test_a_node_takes_nothing_from_queryables_that_are_not_its_server(swarm: Swa
 
 
 def test_the_server_rescoring_accepts_flown_paths_and_refuses_forged_ones(tmp_path: Path) -> None:
-    from common.eval_file import eval_file_from_rollout
-    from common.evaluation import fly
+    from common.sim.eval_file import eval_file_from_rollout
+    from common.sim.evaluation import fly
 
     swarm = Swarm(tmp_path)
     sc = load_scenario(str(swarm.scenario))

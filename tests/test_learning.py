@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.agent import EnsembleDDPG
 from common.config import RunConfig, build_config
-from common.evaluation import fly
-from common.scenario import Scenario
+from common.learning.agent import EnsembleDDPG
+from common.sim.evaluation import fly
+from common.sim.scenario import Scenario
 from common.types import Outcome
 from uav_node.decentralized import DecentralizedStage
 

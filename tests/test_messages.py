@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import torch
 
-from common.agent import EnsembleDDPG
 from common.config import AgentConfig
-from common.keys import Keys
-from common.messages import (
+from common.learning.agent import EnsembleDDPG
+from common.wire.keys import Keys
+from common.wire.messages import (
     CHUNK_FIELDS,
     MAX_MESSAGE_BYTES,
     Array,

@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.eval_file import read_eval_file
-from common.transport import ZenohOptions, open_session
+from common.sim.eval_file import read_eval_file
+from common.wire.transport import ZenohOptions, open_session
 from tests.swarm import TINY, Swarm, wait_until
 
 pytestmark = pytest.mark.timeout(300)
@@ -121,7 +121,7 @@ def hostile_payloads(swarm: Swarm) -> list[bytes]:
     """Random bytes, wrong versions, foreign runs, huge or NaN arrays (all must be dropped)."""
     import msgpack
 
-    from common.messages import Array, StageMsg, WeightsMsg, encode
+    from common.wire.messages import Array, StageMsg, WeightsMsg, encode
 
     rng = np.random.default_rng(0)
     run = swarm.keys.prefix
@@ -151,7 +151,7 @@ def test_hostile_messages_are_dropped_and_change_nothing(swarm: Swarm, tmp_path:
     import torch
 
     from common.config import RunConfig, build_config
-    from common.default_scenarios import load_scenario
+    from common.sim.default_scenarios import load_scenario
     from rvsdrl.train import run_training
 
     cfg = [*TINY, "guidance.graph_targets=true", "guidance.behaviour_weight=1", "guidance.swarm=true",

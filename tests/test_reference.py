@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from common.scenario import Scenario
+from common.sim.scenario import Scenario
 from rvsdrl.reference import exact_shortest_2d, rrt_star
 
 

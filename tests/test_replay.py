@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.stats import chisquare
 
-from common.replay import SwarmReplay, TransitionStore
+from common.learning.replay import SwarmReplay, TransitionStore
 from common.types import Transitions
 
 
@@ -161,7 +161,7 @@ def test_empty_buffer_refuses_to_sample(rng) -> None:
 
 
 def test_mixed_replay_takes_the_own_share_from_own_transitions(rng) -> None:
-    from common.replay import MixedReplay
+    from common.learning.replay import MixedReplay
 
     store = TransitionStore(2, 3)
     store.append(fake(100, rng))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from common.scenario import Scenario
+from common.sim.scenario import Scenario
 from common.variants import variant_config
 from rvsdrl.report import make_report, run_labels
 from rvsdrl.train import run_training

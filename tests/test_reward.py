@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from common.config import DiscountMode, EnvConfig, RewardMode
-from common.env import Dynamics
-from common.kernels import path_integral, step_reward
-from common.path_score import path_return
-from common.reward import RewardModel
-from common.scenario import Scenario
+from common.sim.env import Dynamics
+from common.sim.kernels import path_integral, step_reward
+from common.sim.path_score import path_return
+from common.sim.reward import RewardModel
+from common.sim.scenario import Scenario
 from common.types import Outcome
 from tests.conftest import random_scenario
 

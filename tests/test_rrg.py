@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from common.config import EnvConfig
-from common.env import Dynamics
+from common.sim.env import Dynamics
 from ground_server.graph_transitions import edge_transitions
 from ground_server.rrg import RRG, kf_zeta, near_radius
 from tests.conftest import random_scenario

@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.default_scenarios import BUILTIN_SCENARIOS, load_scenario
-from common.scenario import ScenarioError, save_scenario, scenario_from_dict
+from common.sim.default_scenarios import BUILTIN_SCENARIOS, load_scenario
+from common.sim.scenario import ScenarioError, save_scenario, scenario_from_dict
 
 
 def base() -> dict:

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 
 from common.config import EnvConfig
-from common.default_scenarios import default_2d
-from common.env import Dynamics
+from common.sim.default_scenarios import default_2d
+from common.sim.env import Dynamics
 from common.types import Outcome
 from ground_server.common_stage import run_common_stage
 from ground_server.graph_transitions import edge_transitions

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from common.stacked_mlp import StackedMLP
+from common.learning.stacked_mlp import StackedMLP
 
 
 def reference(net: StackedMLP, x: torch.Tensor) -> torch.Tensor:

@@ -10,9 +10,9 @@ import pytest
 
 from common.checkpoint import CheckpointMismatch
 from common.config import ConfigError
-from common.eval_file import read_eval_file
-from common.replay import MixedReplay
-from common.scenario import Scenario
+from common.learning.replay import MixedReplay
+from common.sim.eval_file import read_eval_file
+from common.sim.scenario import Scenario
 from common.variants import VARIANTS, variant_config
 from rvsdrl.train import evaluate_run, run_training
 
@@ -107,7 +107,7 @@ def test_resume_with_another_config_is_refused_but_more_episodes_continue(tmp_pa
 
 
 def test_timeout_terminal_option_marks_truncated_steps_terminal() -> None:
-    from common.agent import EnsembleDDPG
+    from common.learning.agent import EnsembleDDPG
     from uav_node.decentralized import DecentralizedStage
 
     open_map = Scenario(dim=2, bounds=[(0, 20), (0, 20)], goal={"center": [19, 19], "radius": 0.5},

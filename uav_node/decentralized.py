@@ -14,15 +14,15 @@ from typing import Any
 
 import numpy as np
 
-from common.agent import EnsembleDDPG
 from common.checkpoint import check_identity, load_checkpoint, save_checkpoint
 from common.config import RunConfig, config_identity
-from common.env import normalize_states
-from common.eval_file import EvalFile, eval_file_from_rollout
-from common.evaluation import Rollout, fly
-from common.replay import MixedReplay, SwarmReplay, TransitionStore
-from common.run_loop import run_resumable
-from common.scenario import Scenario
+from common.learning.agent import EnsembleDDPG
+from common.learning.replay import MixedReplay, SwarmReplay, TransitionStore
+from common.learning.run_loop import run_resumable
+from common.sim.env import normalize_states
+from common.sim.eval_file import EvalFile, eval_file_from_rollout
+from common.sim.evaluation import Rollout, fly
+from common.sim.scenario import Scenario
 from common.types import Guidance, Outcome, Transitions
 from uav_node.swarm_guide import SwarmGuide
 

@@ -20,8 +20,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from common.config import EnvConfig
-from common.env import Dynamics, world_states
-from common.scenario import Scenario
+from common.sim.env import Dynamics, world_states
+from common.sim.scenario import Scenario
 from common.types import Guidance, Outcome, Transitions
 
 

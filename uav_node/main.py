@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from common.cli_options import (
+from common.cli.options import (
     ConnectOpt,
     ConnectTimeoutOpt,
     LogLevelOpt,
@@ -25,8 +25,8 @@ from common.cli_options import (
     setup_logging,
 )
 from common.config import ConfigError, RunConfig, build_config, parse_overrides
-from common.keys import check_chunk
-from common.transport import (
+from common.wire.keys import check_chunk
+from common.wire.transport import (
     DEFAULT_LISTEN,
     StopFlag,
     ZenohOpenError,

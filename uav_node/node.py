@@ -28,9 +28,12 @@ import zenoh
 
 from common.checkpoint import load_checkpoint, save_checkpoint
 from common.config import RunConfig, build_config
-from common.eval_file import write_eval_file
-from common.keys import Keys, check_chunk
-from common.messages import (
+from common.learning.replay import TransitionStore
+from common.sim.eval_file import write_eval_file
+from common.sim.scenario import Scenario
+from common.types import Guidance
+from common.wire.keys import Keys, check_chunk
+from common.wire.messages import (
     GUIDANCE_FIELDS,
     TRANSITION_FIELDS,
     BufferChunkMsg,
@@ -48,9 +51,7 @@ from common.messages import (
     state_digest,
     tree_to_wire,
 )
-from common.replay import TransitionStore
-from common.scenario import Scenario
-from common.transport import (
+from common.wire.transport import (
     ConnectStopped,
     Inbox,
     Presence,
@@ -62,7 +63,6 @@ from common.transport import (
     query,
     query_until,
 )
-from common.types import Guidance
 from uav_node.decentralized import DecentralizedStage, evaluate, run_decentralized_stage
 
 log = logging.getLogger("rvsdrl.node")

@@ -15,10 +15,10 @@ import numpy as np
 import torch
 
 from common.config import OwnTargets, RunConfig
-from common.env import world_states
-from common.guide import GuideOutput
-from common.replay import MixedReplay, SwarmReplay, TransitionStore
-from common.scenario import Scenario
+from common.learning.guide import GuideOutput
+from common.learning.replay import MixedReplay, SwarmReplay, TransitionStore
+from common.sim.env import world_states
+from common.sim.scenario import Scenario
 from common.types import Batch, Guidance, Transitions
 from uav_node.graph_lookahead import GraphLookahead
 

@@ -1,5 +1,5 @@
 """The score of any polyline under the SCMDP (eq. 16): return, outcome and the path cut at its
-first event, through the environment's own batched step (``common.env.Dynamics``)."""
+first event, through the environment's own batched step (``common.sim.env.Dynamics``)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from typing import NamedTuple
 import numpy as np
 
 from common.config import EnvConfig
-from common.env import Dynamics
-from common.scenario import Scenario
+from common.sim.env import Dynamics
+from common.sim.scenario import Scenario
 from common.types import Outcome
 
 

@@ -1,7 +1,7 @@
 """DDPG as an ensemble of K independent agents updated in one batched call.
 
 Each agent has its own actor, critic, target networks and Adam state; their weights are stacked
-along a leading K axis and every layer is one batched product (``common.stacked_mlp``). Losses
+along a leading K axis and every layer is one batched product (``common.learning.stacked_mlp``). Losses
 are summed over agents (each agent's loss is the mean over its own batch), so every agent
 receives exactly the gradient it would get alone, and Adam is elementwise: the ensemble gives
 the same parameters as K separate agents run one by one on the same batches. One agent is the
@@ -23,8 +23,8 @@ import torch
 from torch import nn
 
 from common.config import AgentConfig, CriticInput
-from common.guide import GuideOutput
-from common.stacked_mlp import StackedMLP
+from common.learning.guide import GuideOutput
+from common.learning.stacked_mlp import StackedMLP
 from common.types import Batch
 
 
@@ -104,7 +104,7 @@ class EnsembleDDPG:
     ) -> UpdateStats:
         """One critic update (and actor + target update every ``actor_delay``) of all K agents.
 
-        ``guide`` (``common.guide``), optional: critic targets replacing the bootstrapped ones
+        ``guide`` (``common.learning.guide``), optional: critic targets replacing the bootstrapped ones
         where finite, and actions the actor is pulled towards (its ``weight``) where finite.
         ``train_actor=False``: critic only (actor and target networks left as they are).
         """

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common.scenario import Scenario, ScenarioError, read_scenario_file
+from common.sim.scenario import Scenario, ScenarioError, read_scenario_file
 
 _OBSTACLES_2D = [
     ((3.2, 3.3), 0.7),

@@ -2,7 +2,7 @@
 
 Every message carries ``v`` (``SCHEMA_VERSION``), its ``kind`` and the ``run`` it belongs to.
 ``decode(raw, Kind, run)`` returns a validated message or raises ``WireError`` with the reason;
-receivers drop such a message with a log line and count it (``common.transport.Inbox``). Arrays
+receivers drop such a message with a log line and count it (``common.wire.transport.Inbox``). Arrays
 travel as ``{dtype, shape, data}`` (C order, little-endian); nothing is ever unpickled.
 """
 
@@ -27,8 +27,8 @@ from pydantic import (
     model_validator,
 )
 
-from common.keys import MAX_CHUNK, check_chunk, check_prefix
 from common.types import Guidance, Transitions
+from common.wire.keys import MAX_CHUNK, check_chunk, check_prefix
 
 SCHEMA_VERSION = 1
 MAX_MESSAGE_BYTES = 64 * 2**20  # a buffer chunk or a swarm's weights stays far below this

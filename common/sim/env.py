@@ -12,9 +12,9 @@ from typing import NamedTuple
 import numpy as np
 
 from common.config import EnvConfig, StepMode
-from common.kernels import decode_actions, step_batch
-from common.reward import RewardModel
-from common.scenario import Scenario
+from common.sim.kernels import decode_actions, step_batch
+from common.sim.reward import RewardModel
+from common.sim.scenario import Scenario
 from common.types import Outcome, StepResult
 
 

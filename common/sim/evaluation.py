@@ -6,10 +6,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from common.agent import EnsembleDDPG
 from common.config import EnvConfig
-from common.env import SwarmEnv, normalize_states
-from common.scenario import Scenario
+from common.learning.agent import EnsembleDDPG
+from common.sim.env import SwarmEnv, normalize_states
+from common.sim.scenario import Scenario
 from common.types import Outcome
 
 

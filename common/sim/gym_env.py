@@ -13,8 +13,8 @@ import gymnasium as gym
 import numpy as np
 
 from common.config import EnvConfig
-from common.env import Dynamics, normalize_states
-from common.scenario import Scenario
+from common.sim.env import Dynamics, normalize_states
+from common.sim.scenario import Scenario
 from common.types import Outcome
 
 

@@ -20,12 +20,12 @@ from __future__ import annotations
 import math
 
 from common.config import DiscountMode, EnvConfig, RewardMode
-from common.scenario import Scenario
+from common.sim.scenario import Scenario
 
 
 class RewardModel:
     """Reward and discount constants of one scenario and config (DESIGN.md §2). The formulas
-    themselves are the kernels of ``common.kernels``: ``path_integral`` and ``step_reward``
+    themselves are the kernels of ``common.sim.kernels``: ``path_integral`` and ``step_reward``
     (eqs. 12–14, ρ(s) = −rho_scale·‖s − g‖) and ``step_batch`` (eq. 15, γ_k = exp(−decay·L))."""
 
     def __init__(self, scenario: Scenario, config: EnvConfig) -> None:

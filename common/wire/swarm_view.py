@@ -12,9 +12,9 @@ from typing import Any
 
 import zenoh
 
-from common.keys import Keys
-from common.messages import EvalMsg, Message, MetricsMsg, StageMsg, StatusMsg
-from common.transport import Inbox, Presence, Received
+from common.wire.keys import Keys
+from common.wire.messages import EvalMsg, Message, MetricsMsg, StageMsg, StatusMsg
+from common.wire.transport import Inbox, Presence, Received
 
 
 @dataclass

@@ -24,7 +24,7 @@ from typing import Any
 
 import zenoh
 
-from common.messages import Drop, Message, WireError, decode
+from common.wire.messages import Drop, Message, WireError, decode
 
 log = logging.getLogger("rvsdrl.transport")
 

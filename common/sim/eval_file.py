@@ -10,7 +10,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from common.evaluation import Rollout
+from common.sim.evaluation import Rollout
 from common.types import Outcome
 
 OutcomeLabel = Literal["goal", "collision", "out_of_bounds", "max_steps"]

@@ -11,9 +11,9 @@ from rich.console import Console
 from rich.text import Text
 
 from common.config import ConfigError, RunConfig, build_config, check_device_name
-from common.default_scenarios import BUILTIN_SCENARIOS, load_scenario
-from common.scenario import Scenario, ScenarioError
-from common.transport import HOST_PORT_PROTOCOLS, ZENOH_PROTOCOLS, split_endpoint, zenoh_reason
+from common.sim.default_scenarios import BUILTIN_SCENARIOS, load_scenario
+from common.sim.scenario import Scenario, ScenarioError
+from common.wire.transport import HOST_PORT_PROTOCOLS, ZENOH_PROTOCOLS, split_endpoint, zenoh_reason
 
 console = Console()
 err_console = Console(stderr=True)
@@ -84,9 +84,9 @@ LogLevelOpt = Annotated[
 
 
 def keys_for(run_id: str):
-    """The key expressions of ``run_id``: one key chunk (``common.keys.check_chunk``: letters,
+    """The key expressions of ``run_id``: one key chunk (``common.wire.keys.check_chunk``: letters,
     digits, ``_`` and ``-``, at most 64 characters), so ``a/b`` or ``*`` is refused."""
-    from common.keys import Keys
+    from common.wire.keys import Keys
 
     try:
         return Keys.of_run(run_id)
@@ -241,7 +241,7 @@ def get_variant_config(variant: str, path: Path | None, overrides: list[str] | N
 
 def stop_flag():
     """A ``StopFlag`` set by SIGINT / SIGTERM (a command checkpoints and ends when it is set)."""
-    from common.transport import StopFlag, stop_on_signals
+    from common.wire.transport import StopFlag, stop_on_signals
 
     stop = StopFlag()
     stop_on_signals(stop)

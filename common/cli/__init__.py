@@ -1,0 +1,1 @@
+"""Command-line pieces shared by ``rvsdrl``, ``ground-server``, ``uav-node`` and the router."""

@@ -1,0 +1,1 @@
+"""The wire: key expressions, messages, Zenoh sessions and inboxes, the swarm view."""
