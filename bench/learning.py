@@ -20,7 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from common.config import RunConfig, build_config
+from common.config import RunConfig
+from common.config_files import build_config
 from common.learning.agent import EnsembleDDPG
 from common.sim.default_scenarios import default_2d
 from common.sim.env import normalize_states

@@ -16,7 +16,8 @@ import time
 
 import numpy as np
 
-from common.config import RunConfig, build_config
+from common.config import RunConfig
+from common.config_files import build_config
 from common.sim.default_scenarios import load_scenario
 from common.sim.evaluation import fly
 from common.sim.gym_env import UavEnv

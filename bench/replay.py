@@ -15,7 +15,8 @@ import time
 
 import numpy as np
 
-from common.learning.replay import SwarmReplay, TransitionStore
+from common.learning.replay import SwarmReplay
+from common.learning.transition_store import TransitionStore
 from common.types import Transitions
 
 

@@ -19,7 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from common.config import RunConfig, build_config
+from common.config import RunConfig
+from common.config_files import build_config
 from common.sim.default_scenarios import load_scenario
 from common.sim.env import normalize_states
 from common.sim.evaluation import fly
@@ -41,9 +42,9 @@ def main() -> None:
     common = run_common_stage(scenario, common_cfg, args.run / "common")
     ids = np.arange(0, len(scenario.starts), args.every)
     guidance = common.guidance() if config.guidance.swarm else None
-    swarm = common.learning.agent.replicate(len(ids), seed=config.seed, config=config.swarm_agent())
+    swarm = common.agent.replicate(len(ids), seed=config.seed, config=config.swarm_agent())
     starts = scenario.start_points[ids, None, :]
-    stage = DecentralizedStage(scenario, config, swarm, starts, common=common.learning.replay.store,
+    stage = DecentralizedStage(scenario, config, swarm, starts, common=common.replay.store,
                                seed=config.seed + 1, guidance=guidance)  # fmt: skip
     print(f"{len(ids)} UAVs {ids.tolist()}, overrides {args.sets}")
     t0 = time.perf_counter()

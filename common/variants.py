@@ -9,7 +9,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from common.config import ConfigError, RunConfig, build_config
+from common.config import ConfigError, RunConfig
+from common.config_files import build_config
 
 _PATH = {"reward_mode": "path", "discount_mode": "step"}
 _PLAIN = {"reward_mode": "pointwise", "discount_mode": "fixed"}

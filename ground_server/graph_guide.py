@@ -14,7 +14,7 @@ import numpy as np
 
 from common.config import GuidanceConfig
 from common.learning.guide import GuideOutput
-from common.learning.replay import TransitionStore
+from common.learning.transition_store import TransitionStore
 from common.sim.env import Dynamics
 from common.types import Batch, Guidance
 from ground_server.graph_values import edge_targets, graph_backup, greedy_edges, shortcut_actions

@@ -19,7 +19,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from common.config import ConfigError, read_config_file
+from common.config import ConfigError
+from common.config_files import read_config_file
 from common.sim.eval_file import EvalFile, read_eval_file
 from common.sim.scenario import Scenario, save_scenario
 from common.wire.keys import Keys
@@ -140,75 +141,87 @@ class Children:
 
 def launch(plan: LaunchPlan, stop: StopFlag) -> EvalFile | None:
     """Run the swarm to its end (or ``stop``); the evaluation the server collected."""
+    out = plan.out
+    out.mkdir(parents=True, exist_ok=True)
+    port = plan.port or free_port()
+    run_id = plan.run_id or f"launch-{port}"
+    endpoint = f"tcp/127.0.0.1:{port}"
+    kids = Children()
+    try:
+        server = _start_swarm(plan, kids, run_id, endpoint)
+        session = _watch_session(server, endpoint, stop, out / "logs" / "server.log")
+        if session is None:
+            return None
+        with session:
+            _watch(plan, kids, server, session, run_id, stop)
+    finally:
+        kids.stop()
+    if not (out / "server" / "eval.json").is_file():
+        return None
+    shutil.copy(out / "server" / "eval.json", out / "eval.json")
+    return read_eval_file(out / "eval.json")
+
+
+def _start_swarm(plan: LaunchPlan, kids: Children, run_id: str, endpoint: str):
+    """The ground server (embedded router on ``endpoint``) and the node processes."""
+    out = plan.out
+    scenario_file = out / "scenario.json"
+    save_scenario(plan.scenario, scenario_file)
+    sets = [x for o in plan.overrides for x in ("--set", o)]
+    if plan.config is not None:
+        sets = ["--config", str(plan.config), *sets]
+    common = ["--run-id", run_id, "--threads", "1"]
+    server = kids.start("server", ["-m", "ground_server.main", "-s", str(scenario_file),
+                                   "-o", str(out / "server"), "--variant", plan.variant,
+                                   "--listen", endpoint, *common, *sets], out / "logs" / "server.log")  # fmt: skip
+    for i, ids in enumerate(split_ids(len(plan.scenario.starts), plan.procs)):
+        name = f"node-{i}"
+        kids.start(name, ["-m", "uav_node.main", "--uav-ids", f"{ids[0]}-{ids[-1]}", "--node-id",
+                          name, "-o", str(out / "nodes" / name), "--connect", endpoint, *common],
+                   out / "logs" / f"{name}.log")  # fmt: skip
+    return server
+
+
+def _watch_session(server, endpoint: str, stop: StopFlag, log: Path):
+    """A client session of the launcher, once the server's router is up (None on stop)."""
+    while True:  # the server's router comes up within seconds, unless the server failed
+        if server.poll() is not None:
+            raise RuntimeError(f"the ground server exited at start; see {log}")
+        try:
+            opts = ZenohOptions(mode="client", connect=[endpoint], connect_timeout_s=1.0)
+            return zenoh_open(opts, stop)
+        except ConnectStopped:
+            return None
+        except ZenohOpenError:  # no router yet
+            if stop:
+                return None
+
+
+def _watch(plan: LaunchPlan, kids: Children, server, session, run_id: str, stop: StopFlag):
+    """The live monitor until the server ends (or a timeout, a stop, a failed child)."""
     from rich.console import Console
     from rich.live import Live
 
     from rvsdrl.monitor import render
 
-    out = plan.out
-    out.mkdir(parents=True, exist_ok=True)
-    scenario_file = out / "scenario.json"
-    save_scenario(plan.scenario, scenario_file)
-    port = plan.port or free_port()
-    run_id = plan.run_id or f"launch-{port}"
-    endpoint = f"tcp/127.0.0.1:{port}"
-    sets = [x for o in plan.overrides for x in ("--set", o)]
-    if plan.config is not None:
-        sets = ["--config", str(plan.config), *sets]
-    common = ["--run-id", run_id, "--threads", "1"]
-    kids = Children()
-    console = Console()
-    server_dir = out / "server"
+    deadline = None if plan.timeout_s is None else time.monotonic() + plan.timeout_s
+    obs = SwarmObserver(session, Keys.of_run(run_id))
     try:
-        server = kids.start("server", ["-m", "ground_server.main", "-s", str(scenario_file),
-                                       "-o", str(server_dir), "--variant", plan.variant,
-                                       "--listen", endpoint, *common, *sets], out / "logs" / "server.log")  # fmt: skip
-        for i, ids in enumerate(split_ids(len(plan.scenario.starts), plan.procs)):
-            name = f"node-{i}"
-            spec = f"{ids[0]}-{ids[-1]}"
-            kids.start(name, ["-m", "uav_node.main", "--uav-ids", spec, "--node-id", name,
-                              "-o", str(out / "nodes" / name), "--connect", endpoint, *common],
-                       out / "logs" / f"{name}.log")  # fmt: skip
-        deadline = None if plan.timeout_s is None else time.monotonic() + plan.timeout_s
-        while True:  # the server's router comes up within seconds, unless the server failed
-            if server.poll() is not None:
-                raise RuntimeError(
-                    f"the ground server exited at start; see {out / 'logs' / 'server.log'}"
-                )
-            try:
-                session = zenoh_open(
-                    ZenohOptions(mode="client", connect=[endpoint], connect_timeout_s=1.0), stop
-                )
-                break
-            except ConnectStopped:
-                return None
-            except ZenohOpenError:  # no router yet
-                if stop:
-                    return None
-        with session:
-            obs = SwarmObserver(session, Keys.of_run(run_id))
-            try:
-                with Live(render(obs.view.snapshot()), console=console, refresh_per_second=4,
-                          transient=False, auto_refresh=plan.monitor) as live:  # fmt: skip
-                    while server.poll() is None and not stop:
-                        if deadline is not None and time.monotonic() > deadline:
-                            stop.set("launch timeout")
-                            break
-                        obs.update(0.25)
-                        if plan.monitor:
-                            live.update(render(obs.view.snapshot()))
-                        dead = [n for n, p in kids.procs.items() if p.poll() not in (None, 0)]
-                        if dead:
-                            raise RuntimeError(f"{', '.join(dead)} failed; see {out / 'logs'}")
-                    live.update(render(obs.update(0.1).snapshot()))
-            finally:
-                obs.close()
+        with Live(render(obs.view.snapshot()), console=Console(), refresh_per_second=4,
+                  transient=False, auto_refresh=plan.monitor) as live:  # fmt: skip
+            while server.poll() is None and not stop:
+                if deadline is not None and time.monotonic() > deadline:
+                    stop.set("launch timeout")
+                    break
+                obs.update(0.25)
+                if plan.monitor:
+                    live.update(render(obs.view.snapshot()))
+                dead = [n for n, p in kids.procs.items() if p.poll() not in (None, 0)]
+                if dead:
+                    raise RuntimeError(f"{', '.join(dead)} failed; see {plan.out / 'logs'}")
+            live.update(render(obs.update(0.1).snapshot()))
     finally:
-        kids.stop()
-    if not (server_dir / "eval.json").is_file():
-        return None
-    shutil.copy(server_dir / "eval.json", out / "eval.json")
-    return read_eval_file(out / "eval.json")
+        obs.close()
 
 
 def report_launch(out: Path, rrt_budget: float = 0.2) -> list[Path]:

@@ -129,54 +129,100 @@ def exact_shortest_2d(scenario: Scenario, start: np.ndarray) -> ReferencePath | 
     goal, gr = scenario.goal_center, scenario.goal.radius
     if len(radii) and np.any(np.linalg.norm(centers - goal, axis=1) < radii + gr):
         return None
-    nodes: list[np.ndarray] = [np.asarray(start, float), goal]
-    on_circle: list[int] = [-1, -1]
-    edges: dict[int, list[tuple[int, float]]] = {0: [], 1: []}
+    g = _TangentGraph(np.asarray(start, float), goal, centers, radii)
+    dist, prev = _dijkstra(g.edges, 0, 1)
+    if 1 not in dist:
+        return None
+    chain = [1]
+    while chain[-1] != 0:
+        chain.append(prev[chain[-1]])
+    path = g.polyline(chain[::-1])
+    if not np.all(scenario.in_bounds(path)):
+        return None
+    # the last segment points at the goal centre: the goal disc is entered r_g before it
+    last = path[-1] - path[-2]
+    path[-1] = path[-1] - gr * last / np.linalg.norm(last)
+    return ReferencePath(dist[1] - gr, path)
 
-    def add_node(p: np.ndarray, circle: int) -> int:
-        nodes.append(p)
-        on_circle.append(circle)
-        edges[len(nodes) - 1] = []
-        return len(nodes) - 1
 
-    def link(i: int, j: int, w: float) -> None:
-        edges[i].append((j, w))
-        edges[j].append((i, w))
+class _TangentGraph:
+    """Visibility graph of a disc map: start (node 0), goal centre (1), the free tangent points
+    between them and the discs and between discs, and free arcs along each circle."""
 
-    if not _blocked(nodes[0], goal, centers, radii):
-        link(0, 1, float(np.linalg.norm(goal - nodes[0])))
-    for k, (c, r) in enumerate(zip(centers, radii, strict=True)):
-        for end in (0, 1):
-            for t in _point_tangents(nodes[end], c, r):
-                if not _blocked(nodes[end], t, centers, radii):
-                    link(end, add_node(t, k), float(np.linalg.norm(t - nodes[end])))
-        for m in range(k + 1, len(radii)):
-            for a, b in _circle_tangents(c, r, centers[m], radii[m]):
-                if not _blocked(a, b, centers, radii):
-                    link(add_node(a, k), add_node(b, m), float(np.linalg.norm(b - a)))
-    # arcs between angularly adjacent nodes on each circle (if the arc is free of other discs)
-    for k, (c, r) in enumerate(zip(centers, radii, strict=True)):
-        ids = [i for i, ci in enumerate(on_circle) if ci == k]
+    def __init__(self, start: np.ndarray, goal: np.ndarray, centers: np.ndarray,
+                 radii: np.ndarray) -> None:  # fmt: skip
+        self.centers, self.radii = centers, radii
+        self.nodes: list[np.ndarray] = [start, goal]
+        self.on_circle: list[int] = [-1, -1]
+        self.edges: dict[int, list[tuple[int, float]]] = {0: [], 1: []}
+        if not _blocked(start, goal, centers, radii):
+            self._link(0, 1, float(np.linalg.norm(goal - start)))
+        for k, (c, r) in enumerate(zip(centers, radii, strict=True)):
+            for end in (0, 1):
+                for t in _point_tangents(self.nodes[end], c, r):
+                    if not _blocked(self.nodes[end], t, centers, radii):
+                        self._link(end, self._add(t, k), float(np.linalg.norm(t - self.nodes[end])))
+            for m in range(k + 1, len(radii)):
+                for a, b in _circle_tangents(c, r, centers[m], radii[m]):
+                    if not _blocked(a, b, centers, radii):
+                        self._link(self._add(a, k), self._add(b, m), float(np.linalg.norm(b - a)))
+        for k in range(len(radii)):
+            self._arcs(k)
+
+    def _add(self, p: np.ndarray, circle: int) -> int:
+        self.nodes.append(p)
+        self.on_circle.append(circle)
+        self.edges[len(self.nodes) - 1] = []
+        return len(self.nodes) - 1
+
+    def _link(self, i: int, j: int, w: float) -> None:
+        self.edges[i].append((j, w))
+        self.edges[j].append((i, w))
+
+    def _arcs(self, k: int) -> None:
+        """Arcs between angularly adjacent nodes on circle ``k`` that no other disc covers."""
+        c, r, centers, radii = self.centers[k], self.radii[k], self.centers, self.radii
+        ids = [i for i, ci in enumerate(self.on_circle) if ci == k]
         if len(ids) < 2:
-            continue
-        ang = sorted((math.atan2(*(nodes[i] - c)[::-1]), i) for i in ids)
+            return
+        ang = sorted((math.atan2(*(self.nodes[i] - c)[::-1]), i) for i in ids)
+        others = np.delete(np.arange(len(radii)), k)
         for (a1, i1), (a2, i2) in zip(
             ang, [*ang[1:], (ang[0][0] + 2 * math.pi, ang[0][1])], strict=True
         ):
             da = a2 - a1
             mids = c + r * np.stack([np.cos(a1 + da * np.linspace(0.1, 0.9, 5)),
                                      np.sin(a1 + da * np.linspace(0.1, 0.9, 5))], 1)  # fmt: skip
-            others = np.delete(np.arange(len(radii)), k)
             if len(others) and np.any(
                 np.linalg.norm(mids[:, None] - centers[others][None], axis=2) < radii[others][None]
             ):
                 continue
-            link(i1, i2, r * da)
-    dist, prev = {0: 0.0}, {}
-    heap = [(0.0, 0)]
+            self._link(i1, i2, r * da)
+
+    def polyline(self, chain: list[int]) -> np.ndarray:
+        """The points of a node chain, arcs sampled."""
+        pts = [self.nodes[chain[0]]]
+        for a, b in itertools.pairwise(chain):
+            k = self.on_circle[a]
+            if k >= 0 and k == self.on_circle[b]:  # sample the arc
+                c, r = self.centers[k], self.radii[k]
+                a1 = math.atan2(*(self.nodes[a] - c)[::-1])
+                a2 = math.atan2(*(self.nodes[b] - c)[::-1])
+                da = (a2 - a1 + math.pi) % (2 * math.pi) - math.pi
+                for t in np.linspace(0, 1, 12)[1:]:
+                    pts.append(c + r * np.array([math.cos(a1 + t * da), math.sin(a1 + t * da)]))
+            else:
+                pts.append(self.nodes[b])
+        return np.array(pts)
+
+
+def _dijkstra(edges: dict[int, list[tuple[int, float]]], src: int, dst: int):
+    """Distances from ``src`` (until ``dst`` is settled) and the predecessor of each node."""
+    dist, prev = {src: 0.0}, {}
+    heap = [(0.0, src)]
     while heap:
         du, u = heapq.heappop(heap)
-        if u == 1:
+        if u == dst:
             break
         if du > dist.get(u, math.inf):
             continue
@@ -184,27 +230,4 @@ def exact_shortest_2d(scenario: Scenario, start: np.ndarray) -> ReferencePath | 
             if du + w < dist.get(v, math.inf):
                 dist[v], prev[v] = du + w, u
                 heapq.heappush(heap, (du + w, v))
-    if 1 not in dist:
-        return None
-    chain = [1]
-    while chain[-1] != 0:
-        chain.append(prev[chain[-1]])
-    chain.reverse()
-    pts = [nodes[0]]
-    for a, b in itertools.pairwise(chain):
-        if on_circle[a] >= 0 and on_circle[a] == on_circle[b]:  # sample the arc
-            c, r = centers[on_circle[a]], radii[on_circle[a]]
-            a1 = math.atan2(*(nodes[a] - c)[::-1])
-            a2 = math.atan2(*(nodes[b] - c)[::-1])
-            da = (a2 - a1 + math.pi) % (2 * math.pi) - math.pi
-            for t in np.linspace(0, 1, 12)[1:]:
-                pts.append(c + r * np.array([math.cos(a1 + t * da), math.sin(a1 + t * da)]))
-        else:
-            pts.append(nodes[b])
-    path = np.array(pts)
-    if not np.all(scenario.in_bounds(path)):
-        return None
-    # the last segment points at the goal centre: the goal disc is entered r_g before it
-    last = path[-1] - path[-2]
-    path[-1] = path[-1] - gr * last / np.linalg.norm(last)
-    return ReferencePath(dist[1] - gr, path)
+    return dist, prev

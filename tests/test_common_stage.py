@@ -10,7 +10,8 @@ import pytest
 import torch
 
 from common.checkpoint import CheckpointMismatch
-from common.config import RunConfig, build_config
+from common.config import RunConfig
+from common.config_files import build_config
 from common.sim.default_scenarios import default_2d
 from ground_server.common_stage import run_common_stage
 

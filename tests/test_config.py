@@ -7,7 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from common.config import ConfigError, DiscountMode, EnvConfig, RewardMode, StepMode, build_config
+from common.config import ConfigError, DiscountMode, EnvConfig, RewardMode, StepMode
+from common.config_files import build_config
 
 
 def test_defaults_reproduce_the_paper_step_range() -> None:

@@ -46,7 +46,8 @@ def test_router_admits_known_users_only(tmp_path: Path, monkeypatch) -> None:
 
 
 def test_small_run_config_is_the_launch_preset() -> None:
-    from common.config import RunConfig, build_config
+    from common.config import RunConfig
+    from common.config_files import build_config
     from rvsdrl.launch import PRESETS
 
     from_file = build_config(RunConfig, ROOT / "deploy" / "run-small.toml")

@@ -80,8 +80,8 @@ def test_own_rows_get_graph_targets_and_actions(tmp_path: Path) -> None:
     cfg = small_config("decentralized.warmup_transitions=1", "decentralized.updates_per_episode=2",
                        "guidance.own_behaviour=true")  # fmt: skip
     common = run_common_stage(sc, cfg, tmp_path)
-    store, guidance = common.learning.replay.store, common.guidance()
-    dec = DecentralizedStage(sc, cfg, common.learning.agent.replicate(2), sc.start_points[:, None, :],
+    store, guidance = common.replay.store, common.guidance()
+    dec = DecentralizedStage(sc, cfg, common.agent.replicate(2), sc.start_points[:, None, :],
                              store, seed=1, guidance=guidance)  # fmt: skip
     for _ in range(3):
         dec.episode()
@@ -98,7 +98,7 @@ def test_own_rows_get_graph_targets_and_actions(tmp_path: Path) -> None:
     np.testing.assert_allclose(action[own], best, atol=1e-4)
 
     plain = small_config("guidance.own_targets=bootstrap")
-    boot = DecentralizedStage(sc, plain, common.learning.agent.replicate(2), sc.start_points[:, None, :],
+    boot = DecentralizedStage(sc, plain, common.agent.replicate(2), sc.start_points[:, None, :],
                               store, seed=1, guidance=guidance)  # fmt: skip
     assert boot.guide.lookahead is None
     boot.episode()

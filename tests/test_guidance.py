@@ -10,7 +10,8 @@ import torch
 from common.config import AgentConfig
 from common.learning.agent import EnsembleDDPG
 from common.learning.guide import GuideOutput
-from common.learning.replay import MixedReplay, SwarmReplay, TransitionStore
+from common.learning.replay import MixedReplay, SwarmReplay
+from common.learning.transition_store import TransitionStore
 from common.sim.default_scenarios import default_2d
 from common.types import Guidance, Transitions
 from ground_server.common_stage import run_common_stage
@@ -101,8 +102,8 @@ def test_actor_warmup_trains_the_critic_only(tmp_path: Path) -> None:
     cfg = small_config("decentralized.warmup_transitions=1", "decentralized.updates_per_episode=3",
                        "decentralized.actor_warmup_episodes=2")  # fmt: skip
     common = run_common_stage(sc, cfg, tmp_path)
-    agent = common.learning.agent.replicate(2)
-    dec = DecentralizedStage(sc, cfg, agent, sc.start_points[:, None, :], common.learning.replay.store,
+    agent = common.agent.replicate(2)
+    dec = DecentralizedStage(sc, cfg, agent, sc.start_points[:, None, :], common.replay.store,
                              seed=1, guidance=common.guidance())  # fmt: skip
     actor0 = [p.detach().clone() for p in agent.actor.parameters()]
     critic0 = [p.detach().clone() for p in agent.critics.parameters()]
@@ -128,8 +129,8 @@ def test_decentralized_length_bonus_and_action_reg_reach_the_swarm_only(tmp_path
     assert stage.agent.config.length_bonus == 0.7
     assert stage.agent.config.action_reg == 0.05
     common = run_common_stage(sc, cfg, tmp_path / "common")
-    assert common.learning.agent.config.length_bonus == 0.1
-    assert common.learning.agent.config.action_reg == 0
+    assert common.agent.config.length_bonus == 0.1
+    assert common.agent.config.action_reg == 0
     same = small_config(
         "agent.length_bonus=0.2", "decentralized.length_bonus=none",
         "agent.action_reg=0.3", "decentralized.action_reg=none",

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from common.config import RunConfig, build_config
+from common.config import RunConfig
+from common.config_files import build_config
 from common.learning.agent import EnsembleDDPG
 from common.sim.evaluation import fly
 from common.sim.scenario import Scenario

@@ -150,7 +150,8 @@ def test_hostile_messages_are_dropped_and_change_nothing(swarm: Swarm, tmp_path:
     """A node hosting all 3 UAVs, flooded with garbage, ends as the single-process run does."""
     import torch
 
-    from common.config import RunConfig, build_config
+    from common.config import RunConfig
+    from common.config_files import build_config
     from common.sim.default_scenarios import load_scenario
     from rvsdrl.train import run_training
 

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from scipy.stats import chisquare
 
-from common.learning.replay import SwarmReplay, TransitionStore
+from common.learning.replay import SwarmReplay
+from common.learning.transition_store import TransitionStore
 from common.types import Transitions
 
 

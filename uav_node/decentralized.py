@@ -17,8 +17,9 @@ import numpy as np
 from common.checkpoint import check_identity, load_checkpoint, save_checkpoint
 from common.config import RunConfig, config_identity
 from common.learning.agent import EnsembleDDPG
-from common.learning.replay import MixedReplay, SwarmReplay, TransitionStore
+from common.learning.replay import MixedReplay, SwarmReplay
 from common.learning.run_loop import run_resumable
+from common.learning.transition_store import TransitionStore
 from common.sim.env import normalize_states
 from common.sim.eval_file import EvalFile, eval_file_from_rollout
 from common.sim.evaluation import Rollout, fly

@@ -24,7 +24,8 @@ from common.cli.options import (
     set_threads,
     setup_logging,
 )
-from common.config import ConfigError, RunConfig, build_config, parse_overrides
+from common.config import ConfigError, RunConfig
+from common.config_files import build_config, parse_overrides
 from common.wire.keys import check_chunk
 from common.wire.transport import (
     DEFAULT_LISTEN,

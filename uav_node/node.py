@@ -27,8 +27,9 @@ import numpy as np
 import zenoh
 
 from common.checkpoint import load_checkpoint, save_checkpoint
-from common.config import RunConfig, build_config
-from common.learning.replay import TransitionStore
+from common.config import RunConfig
+from common.config_files import build_config
+from common.learning.transition_store import TransitionStore
 from common.sim.eval_file import write_eval_file
 from common.sim.scenario import Scenario
 from common.types import Guidance

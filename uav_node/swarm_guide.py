@@ -16,7 +16,8 @@ import torch
 
 from common.config import OwnTargets, RunConfig
 from common.learning.guide import GuideOutput
-from common.learning.replay import MixedReplay, SwarmReplay, TransitionStore
+from common.learning.replay import MixedReplay, SwarmReplay
+from common.learning.transition_store import TransitionStore
 from common.sim.env import world_states
 from common.sim.scenario import Scenario
 from common.types import Batch, Guidance, Transitions

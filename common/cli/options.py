@@ -10,7 +10,8 @@ import typer
 from rich.console import Console
 from rich.text import Text
 
-from common.config import ConfigError, RunConfig, build_config, check_device_name
+from common.config import ConfigError, RunConfig, check_device_name
+from common.config_files import build_config
 from common.sim.default_scenarios import BUILTIN_SCENARIOS, load_scenario
 from common.sim.scenario import Scenario, ScenarioError
 from common.wire.transport import HOST_PORT_PROTOCOLS, ZENOH_PROTOCOLS, split_endpoint, zenoh_reason

@@ -24,232 +24,18 @@ Agent ``k``'s buffer index ``i`` is the common transition ``i`` for ``i < n_comm
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
 
 from common.config import ReplayConfig
-from common.types import Batch, Transitions
-
-_FIELDS = Transitions._fields
-INDEX = np.int32  # buffer indices (< 2^31 transitions per agent)
-
-
-class TransitionStore:
-    """Append-only columnar storage of transitions (capacity doubles as needed)."""
-
-    def __init__(self, obs_dim: int, act_dim: int, capacity: int = 1024) -> None:
-        self.obs_dim, self.act_dim = obs_dim, act_dim
-        self.size = 0
-        self._arrays = self._alloc(max(capacity, 1))
-
-    def _alloc(self, cap: int) -> dict[str, np.ndarray]:
-        d, a = self.obs_dim, self.act_dim
-        return {
-            "obs": np.zeros((cap, d), np.float32),
-            "action": np.zeros((cap, a), np.float32),
-            "reward": np.zeros(cap, np.float32),
-            "next_obs": np.zeros((cap, d), np.float32),
-            "discount": np.zeros(cap, np.float32),
-            "terminal": np.zeros(cap, bool),
-        }
-
-    @property
-    def capacity(self) -> int:
-        return len(self._arrays["reward"])
-
-    def append(self, t: Transitions) -> np.ndarray:
-        """Append N transitions; return their indices."""
-        n = len(t.reward)
-        if self.size + n > self.capacity:
-            new = self._alloc(max(2 * self.capacity, self.size + n))
-            for k, arr in self._arrays.items():
-                new[k][: self.size] = arr[: self.size]
-            self._arrays = new
-        for k, v in zip(_FIELDS, t, strict=True):
-            self._arrays[k][self.size : self.size + n] = v
-        idx = np.arange(self.size, self.size + n)
-        self.size += n
-        return idx
-
-    def get(self, index: np.ndarray) -> Transitions:
-        """Gather transitions at ``index`` (any shape)."""
-        return Transitions(*(self._arrays[k][index] for k in _FIELDS))
-
-    def gather(self, index: np.ndarray) -> Transitions:
-        """``get`` for a (K, B) index, all fields in one parallel pass each."""
-        return Transitions(*_gather(*(self._arrays[k] for k in _FIELDS), index))
-
-    def view(self) -> Transitions:
-        """All stored transitions (views, no copy)."""
-        return Transitions(*(self._arrays[k][: self.size] for k in _FIELDS))
-
-    def state_dict(self) -> dict[str, np.ndarray]:
-        return {k: v[: self.size].copy() for k, v in self._arrays.items()}
-
-    @classmethod
-    def from_state_dict(cls, state: dict[str, np.ndarray]) -> TransitionStore:
-        n, d = state["obs"].shape
-        store = cls(d, state["action"].shape[1], n)
-        store.append(Transitions(*(state[k] for k in _FIELDS)))
-        return store
-
-
-@njit(cache=True)
-def _argsort_desc(values):
-    """Stable argsort of non-negative float32 values, largest first (LSD radix on their bits:
-    for x ≥ 0, inf included, the IEEE bit patterns order as the numbers do); O(n)."""
-    n = values.shape[0]
-    key = np.empty(n, np.uint32)
-    bits = values.view(np.uint32)
-    for j in range(n):
-        key[j] = np.uint32(0xFFFFFFFF) - bits[j]
-    idx = np.arange(n)
-    tmp = np.empty(n, np.int64)
-    count = np.empty(257, np.int64)
-    for shift in range(0, 32, 8):
-        count[:] = 0
-        for j in range(n):
-            count[((key[idx[j]] >> shift) & 255) + 1] += 1
-        for b in range(256):
-            count[b + 1] += count[b]
-        for j in range(n):
-            i = idx[j]
-            d = (key[i] >> shift) & 255
-            tmp[count[d]] = i
-            count[d] += 1
-        idx, tmp = tmp, idx
-    return idx
-
-
-@njit(cache=True)
-def _rerank(order, n_sorted, prio, stale, fresh, n_fresh, size):
-    """Merge stale and new transitions into the sorted order (descending priority)."""
-    keep = np.empty(n_sorted, order.dtype)
-    keep_p = np.empty(n_sorted, prio.dtype)  # their priorities, contiguous for the merge
-    moved = np.empty(size, order.dtype)
-    nk = nm = 0
-    for j in range(n_sorted):
-        o = order[j]
-        if stale[o]:
-            moved[nm] = o
-            nm += 1
-        else:
-            keep[nk] = o
-            keep_p[nk] = prio[o]
-            nk += 1
-    for j in range(n_fresh - 1, -1, -1):  # most recent first among equal (top) priorities
-        moved[nm] = fresh[j]
-        nm += 1
-    moved_p = np.empty(nm, prio.dtype)
-    for j in range(nm):
-        moved_p[j] = prio[moved[j]]
-    perm = _argsort_desc(moved_p)
-    a = b = out = 0
-    while a < nk or b < nm:
-        if b >= nm or (a < nk and keep_p[a] >= moved_p[perm[b]]):
-            order[out] = keep[a]
-            a += 1
-        else:
-            order[out] = moved[perm[b]]
-            b += 1
-        out += 1
-    for j in range(nm):
-        stale[moved[j]] = False
-    return out
-
-
-@njit(cache=True, parallel=True)
-def _rerank_agents(agents, order, n_sorted, prio, stale, fresh, n_fresh, size):
-    """``_rerank`` of several agents, in parallel; resets their fresh and stale counts."""
-    for q in prange(len(agents)):
-        a = agents[q]
-        n_sorted[a] = _rerank(order[a], n_sorted[a], prio[a], stale[a], fresh[a], n_fresh[a],
-                              size[a])  # fmt: skip
-        n_fresh[a] = 0
-
-
-GUIDE_CELLS = 1 << 16
-
-
-@njit(cache=True, parallel=True)
-def _sample_ranks(cum, log_rank, guide, size, n_fresh, fresh, order, own, n_common, u, alpha, beta):
-    """Stratified eq. 10 sampling for all agents: (local indices, store rows, IS weights) (K, B).
-
-    The rank of a draw t ∈ (0, C[n]] is the r with C[r] < t ≤ C[r+1]; ``guide`` (the first
-    index of each of GUIDE_CELLS equal-mass cells of the whole table) narrows the binary search
-    to a few entries, whatever the buffer size. P(rank r) ∝ r^-α, so the IS weight
-    (N·P)^-β / max (N·P)^-β is (r/N)^(αβ). Agents run in parallel. The ranks of an agent's
-    batch are all found before its ``order`` is read: those reads (random, mostly cache misses
-    in a large buffer) are then independent of each other and overlap in the memory system.
-    """
-    k_agents, batch = u.shape
-    local = np.empty((k_agents, batch), np.int64)
-    rows = np.empty((k_agents, batch), np.int64)
-    weight = np.empty((k_agents, batch), np.float32)
-    cells = guide.shape[0] - 1
-    scale = cells / cum[cum.shape[0] - 1]
-    ab = alpha * beta
-    for k in prange(k_agents):
-        n = size[k]
-        total = cum[n]
-        f = n_fresh[k]
-        log_n = log_rank[n - 1]
-        ranks = np.empty(batch, np.int64)
-        for j in range(batch):
-            t = u[k, j] * total
-            c = min(int(t * scale), cells - 1)
-            lo, hi = guide[c], min(guide[c + 1] + 1, n + 1)  # first i ≥ lo with C[i] ≥ t
-            while lo < hi:
-                mid = (lo + hi) // 2
-                if cum[mid] < t:
-                    lo = mid + 1
-                else:
-                    hi = mid
-            r = min(max(lo - 1, 0), n - 1)
-            ranks[j] = r
-            weight[k, j] = np.exp(ab * (log_rank[r] - log_n))  # ((r + 1)/n)^(αβ)
-        ok = order[k]
-        fk = fresh[k]
-        for j in range(batch):
-            r = ranks[j]
-            local[k, j] = fk[f - 1 - r] if r < f else ok[r - f]
-        for j in range(batch):
-            i = local[k, j]
-            rows[k, j] = i if i < n_common else own[k, i - n_common]
-    return local, rows, weight
-
-
-@njit(cache=True, parallel=True)
-def _gather(obs, action, reward, next_obs, discount, terminal, index):
-    """All fields of the transitions at a (K, B) index, in one parallel pass."""
-    k, b = index.shape
-    o = np.empty((k, b, obs.shape[1]), obs.dtype)
-    a = np.empty((k, b, action.shape[1]), action.dtype)
-    r = np.empty((k, b), reward.dtype)
-    n = np.empty((k, b, next_obs.shape[1]), next_obs.dtype)
-    g = np.empty((k, b), discount.dtype)
-    t = np.empty((k, b), terminal.dtype)
-    for q in prange(k * b):
-        i, j = q // b, q % b
-        row = index[i, j]
-        o[i, j] = obs[row]
-        a[i, j] = action[row]
-        r[i, j] = reward[row]
-        n[i, j] = next_obs[row]
-        g[i, j] = discount[row]
-        t[i, j] = terminal[row]
-    return o, a, r, n, g, t
-
-
-@njit(cache=True)
-def _mark_stale(prio, stale, n_stale, index, td):
-    """Write |δ| of sampled transitions and count newly stale ranks (duplicates once)."""
-    for k in range(index.shape[0]):
-        for j in range(index.shape[1]):
-            i = index[k, j]
-            if not stale[k, i]:
-                stale[k, i] = True
-                n_stale[k] += 1
-            prio[k, i] = abs(td[k, j])
+from common.learning.rank_kernels import (
+    GUIDE_CELLS,
+    INDEX,
+    mark_stale,
+    rerank_agents,
+    rerank_ranks,
+    sample_ranks,
+)
+from common.learning.transition_store import TransitionStore
+from common.types import Batch, Transitions  # buffer indices (< 2^31 transitions per agent)
 
 
 def _index(sampled: Batch | np.ndarray) -> np.ndarray:
@@ -399,7 +185,7 @@ class SwarmReplay:
         self.samples_drawn += 1
         if self.prioritized:
             u = (np.arange(batch_size) + rng.random((k, batch_size))) / batch_size
-            return _sample_ranks(
+            return sample_ranks(
                 self._cum, self._log_rank, self._guide, n, self.n_fresh, self.fresh, self.order, self.own,
                 self.n_common, u, float(self.alpha), float(self.beta_at(self.samples_drawn - 1)),
             )  # fmt: skip
@@ -432,19 +218,19 @@ class SwarmReplay:
         if not self.prioritized:
             return
         index = _index(sampled)
-        _mark_stale(self.prio, self.stale, self.n_stale, np.ascontiguousarray(index, np.int64),
+        mark_stale(self.prio, self.stale, self.n_stale, np.ascontiguousarray(index, np.int64),
                     np.ascontiguousarray(td_error, np.float64))  # fmt: skip
         due = self.n_stale + self.n_fresh >= np.maximum(self.rerank_fraction * self.size, 1)
         if due.any():
             agents = np.flatnonzero(due)
-            _rerank_agents(agents, self.order, self.n_sorted, self.prio, self.stale, self.fresh,
+            rerank_agents(agents, self.order, self.n_sorted, self.prio, self.stale, self.fresh,
                            self.n_fresh, self.size)  # fmt: skip
             self.n_stale[agents] = 0
 
     def rerank(self, agent: int) -> None:
         """Sort ``agent``'s ranks by current priorities (merge of stale/new into the rest)."""
         n = int(self.size[agent])
-        self.n_sorted[agent] = _rerank(
+        self.n_sorted[agent] = rerank_ranks(
             self.order[agent], int(self.n_sorted[agent]), self.prio[agent], self.stale[agent],
             self.fresh[agent], int(self.n_fresh[agent]), n,
         )  # fmt: skip
@@ -495,7 +281,7 @@ class SwarmReplay:
                 for k, v in state.items()
                 if k.startswith("own_store.")
             }
-            self.store.append(Transitions(*(own[k] for k in _FIELDS)))
+            self.store.append(Transitions(*(own[k] for k in Transitions._fields)))
         for k in self._STATE:
             setattr(self, k, np.array(state[f"replay.{k}"]))
         self.k = len(self.size)

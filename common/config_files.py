@@ -1,0 +1,103 @@
+"""Run configs from files and ``--set section.key=value`` pairs: layered (base, file, pairs),
+each layer migrated (``config.migrate_config``), validated once, errors naming field and value."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+from typing import Any, TypeVar
+
+from pydantic import BaseModel, ValidationError
+
+from common.config import ConfigError, migrate_config
+
+M = TypeVar("M", bound=BaseModel)
+
+
+def _format_error(model: type[BaseModel], err: ValidationError, source: str) -> str:
+    parts = []
+    for e in err.errors():
+        loc = ".".join(str(p) for p in e["loc"])
+        msg = e["msg"].removeprefix("Value error, ")
+        if e["type"] == "missing":
+            parts.append(f"{loc}: missing (required)")
+        else:
+            parts.append(f"{loc} = {e.get('input')!r}: {msg}" if loc else msg)
+    return f"{source}: invalid {model.__name__}: " + "; ".join(parts)
+
+
+def parse_overrides(pairs: list[str]) -> dict[str, Any]:
+    """Turn ``["a=1", "b.c=x"]`` into a nested dict; scalar values stay text for pydantic to coerce."""
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"override {pair!r} is not of the form key=value")
+        node = out
+        *parents, leaf = key.strip().split(".")
+        for p in parents:
+            node = node.setdefault(p, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"override {pair!r} conflicts with another override of {p}")
+        node[leaf] = _override_value(value.strip(), pair)
+    return out
+
+
+def _override_value(value: str, pair: str) -> Any:
+    """``none``/``null`` → None, JSON lists and objects decoded; other text left to pydantic."""
+    if value.lower() in ("none", "null"):
+        return None
+    if value and value[0] in "[{":
+        try:
+            return json.loads(value)
+        except json.JSONDecodeError as err:
+            raise ConfigError(f"override {pair!r}: the value is not valid JSON: {err}") from None
+    return value
+
+
+def _deep_update(base: dict[str, Any], new: dict[str, Any]) -> dict[str, Any]:
+    merged = dict(base)
+    for k, v in new.items():
+        merged[k] = (
+            _deep_update(merged[k], v)
+            if isinstance(v, dict) and isinstance(merged.get(k), dict)
+            else v
+        )
+    return merged
+
+
+def read_config_file(path: str | Path) -> dict[str, Any]:
+    """Read a JSON or TOML file into a dict."""
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"{p}: no such config file")
+    text = p.read_text(encoding="utf-8")
+    try:
+        data = tomllib.loads(text) if p.suffix.lower() == ".toml" else json.loads(text)
+    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as err:
+        raise ConfigError(f"{p}: cannot parse: {err}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{p}: the top level must be an object")
+    return data
+
+
+def build_config(
+    model: type[M],
+    path: str | Path | None = None,
+    overrides: list[str] | None = None,
+    base: dict[str, Any] | None = None,
+) -> M:
+    """Build ``model`` from ``base``, then a file, then ``key=value`` overrides (last wins)."""
+    data: dict[str, Any] = migrate_config(dict(base or {}))
+    source = "config"
+    if path is not None:
+        data = _deep_update(data, migrate_config(read_config_file(path)))
+        source = str(path)
+    if overrides:
+        data = _deep_update(data, migrate_config(parse_overrides(overrides)))
+        source = f"{source} + overrides"
+    try:
+        return model.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(_format_error(model, err, source)) from None

@@ -1,0 +1,87 @@
+"""``rvsdrl scenario check|show|export``: validate, draw and write scenario files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+from rich.table import Table
+
+from common.cli.options import ScenarioArg, console, fail, get_scenario
+from common.config import EnvConfig
+from common.sim.scenario import Scenario, save_scenario
+
+scenario_app = typer.Typer(help="Check, draw and export scenario files.", no_args_is_help=True)
+
+
+def scenario_summary(sc: Scenario) -> Table:
+    """A one-screen rich table describing a scenario."""
+    from common.sim.path_score import path_return
+
+    table = Table(title=f"scenario {sc.name or ''}", show_header=False)
+    table.add_row("dim", str(sc.dim))
+    table.add_row("bounds", "  ".join(f"[{lo:g}, {hi:g}]" for lo, hi in sc.bounds))
+    table.add_row("obstacles", f"{len(sc.obstacles)} balls, radii {_range(sc.obstacle_radii)}")
+    table.add_row("goal", f"centre {sc.goal.center}, radius {sc.goal.radius:g}")
+    table.add_row("starts", f"{len(sc.starts)} UAVs")
+    d_goal = np.linalg.norm(sc.start_points - sc.goal_center, axis=1)
+    table.add_row("start → goal", f"straight-line distance {_range(d_goal)}")
+    blocked = sum(
+        path_return(np.stack([p, sc.goal_center]), sc, EnvConfig()).outcome.label != "goal"
+        for p in sc.start_points
+    )
+    table.add_row(
+        "blocked", f"{blocked} of {len(sc.starts)} straight lines to the goal hit something"
+    )
+    free = sc.free_volume_estimate(50_000)
+    table.add_row("free volume", f"{free:.3g} of {np.prod(sc.high - sc.low):.3g} (Monte Carlo)")
+    return table
+
+
+def _range(v: np.ndarray) -> str:
+    return "—" if len(v) == 0 else f"{v.min():.3g} – {v.max():.3g}"
+
+
+@scenario_app.command("check")
+def scenario_check(file: ScenarioArg) -> None:
+    """Validate a scenario against FORMATS.md and print a summary (exit code 2 on error)."""
+    console.print(scenario_summary(get_scenario(file)))
+
+
+@scenario_app.command("show")
+def scenario_show(
+    file: ScenarioArg,
+    out: Annotated[Path, typer.Option("--out", "-o", help="PNG file to write.")] = Path(
+        "scenario.png"
+    ),
+) -> None:
+    """Draw a scenario (obstacles, goal, starts) to a PNG file."""
+    from rvsdrl.drawing import draw_scenario, new_axes, save_figure
+
+    sc = get_scenario(file)
+    fig, ax = new_axes(sc)
+    draw_scenario(ax, sc)
+    ax.set_title(sc.name or str(file))
+    try:
+        path = save_figure(fig, out)
+    except OSError as err:
+        raise fail(f"cannot write {out}: {err.strerror or err}") from None
+    except ValueError as err:  # matplotlib: an image format it does not know
+        raise fail(f"--out = {str(out)!r}: {err}") from None
+    console.print(f"wrote {path}")
+
+
+@scenario_app.command("export")
+def scenario_export(
+    name: ScenarioArg,
+    out: Annotated[Path, typer.Argument(help="JSON file to write.")],
+) -> None:
+    """Write a scenario (e.g. a built-in one) as a FORMATS.md JSON file."""
+    sc = get_scenario(name)
+    try:
+        save_scenario(sc, out)
+    except OSError as err:
+        raise fail(f"cannot write {out}: {err.strerror or err}") from None
+    console.print(f"wrote {out}")
