@@ -144,6 +144,31 @@ def load_checkpoint(folder: Path) -> tuple[dict[str, Any], dict[str, Any]] | Non
     return None
 
 
+def run_identity(config: Any, scenario: Any, drop: tuple[str, ...]) -> dict[str, Any]:
+    """What a stage's checkpoint must share with the run resuming it: the config (less the
+    dotted fields in ``drop``, which a resume may change) and the scenario."""
+    from common.config import config_identity
+
+    return {
+        "config": config_identity(config.model_dump(mode="json"), drop),
+        "scenario": scenario.model_dump(mode="json"),
+    }
+
+
+def load_checked(
+    folder: Path, identity: dict[str, Any], drop: tuple[str, ...]
+) -> tuple[dict[str, Any], dict[str, Any]] | None:
+    """``load_checkpoint``, refused (``CheckpointMismatch``) if the checkpoint's identity is
+    not ``identity`` (``run_identity`` of the resuming run)."""
+    from common.config import config_identity
+
+    found = load_checkpoint(folder)
+    if found is not None:
+        normalise = {"config": lambda c: config_identity(c, drop)}
+        check_identity(folder, found[1], identity, normalise)
+    return found
+
+
 def numpy_of(state: dict[str, Any], prefix: str) -> dict[str, np.ndarray]:
     """The entries of ``state`` whose key starts with ``prefix``, as numpy arrays."""
     return {k: v.numpy() for k, v in state.items() if k.startswith(prefix)}

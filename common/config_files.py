@@ -67,19 +67,27 @@ def _deep_update(base: dict[str, Any], new: dict[str, Any]) -> dict[str, Any]:
     return merged
 
 
-def read_config_file(path: str | Path) -> dict[str, Any]:
-    """Read a JSON or TOML file into a dict."""
+def read_mapping(
+    path: str | Path, error: type[ValueError] = ConfigError, what: str = "file"
+) -> dict[str, Any]:
+    """A JSON or TOML file (by its suffix) whose top level is an object, as a dict; ``error``
+    names the file and what is wrong."""
     p = Path(path)
     if not p.is_file():
-        raise ConfigError(f"{p}: no such config file")
+        raise error(f"{p}: no such {what}")
     text = p.read_text(encoding="utf-8")
     try:
         data = tomllib.loads(text) if p.suffix.lower() == ".toml" else json.loads(text)
     except (json.JSONDecodeError, tomllib.TOMLDecodeError) as err:
-        raise ConfigError(f"{p}: cannot parse: {err}") from None
+        raise error(f"{p}: not valid {p.suffix.lstrip('.') or 'JSON'}: {err}") from None
     if not isinstance(data, dict):
-        raise ConfigError(f"{p}: the top level must be an object")
+        raise error(f"{p}: the top level must be an object, got {type(data).__name__}")
     return data
+
+
+def read_config_file(path: str | Path) -> dict[str, Any]:
+    """Read a JSON or TOML run config into a dict."""
+    return read_mapping(path, ConfigError, "config file")
 
 
 def build_config(

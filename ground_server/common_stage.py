@@ -15,12 +15,12 @@ from typing import Any
 import numpy as np
 
 from common.checkpoint import (
-    check_identity,
-    load_checkpoint,
+    load_checked,
     numpy_of,
+    run_identity,
     save_checkpoint,
 )
-from common.config import RunConfig, config_identity
+from common.config import RunConfig
 from common.learning.agent import EnsembleDDPG
 from common.learning.replay import SwarmReplay
 from common.learning.run_loop import run_resumable
@@ -113,10 +113,7 @@ class CommonStage:
 
     # ------------------------------------------------------------ persistence
     def _identity(self) -> dict[str, Any]:
-        return {
-            "config": config_identity(self.config.model_dump(mode="json"), COMMON_DROP),
-            "scenario": self.scenario.model_dump(mode="json"),
-        }
+        return run_identity(self.config, self.scenario, COMMON_DROP)
 
     def save(self, folder: Path) -> None:
         state = self.rrg.state_dict() | self.replay.state_dict()
@@ -131,12 +128,10 @@ class CommonStage:
 
     def restore(self, folder: Path) -> bool:
         """Load the checkpoint in ``folder`` if there is one; False if there is none."""
-        found = load_checkpoint(folder)
+        found = load_checked(folder, self._identity(), COMMON_DROP)
         if found is None:
             return False
         state, meta = found
-        normalise = {"config": lambda c: config_identity(c, COMMON_DROP)}
-        check_identity(folder, meta, self._identity(), normalise)
         self.rrg.load_state_dict(numpy_of(state, "rrg."))
         self.replay.load_state_dict(numpy_of(state, "replay.") | numpy_of(state, "store."))
         self.agent.load_state_dict(state["agent"])

@@ -67,5 +67,5 @@ def test_unknown_retired_presets_and_bad_files_are_refused(tmp_path: Path) -> No
         launch_overrides("small", tmp_path / "missing.toml", None, None)
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")
-    with pytest.raises(ConfigError, match="cannot parse"):
+    with pytest.raises(ConfigError, match="not valid"):
         launch_overrides("small", bad, None, None)

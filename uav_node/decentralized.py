@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from common.checkpoint import check_identity, load_checkpoint, save_checkpoint
-from common.config import RunConfig, config_identity
+from common.checkpoint import load_checked, run_identity, save_checkpoint
+from common.config import RunConfig
 from common.learning.agent import EnsembleDDPG
 from common.learning.replay import MixedReplay, SwarmReplay
 from common.learning.run_loop import run_resumable
@@ -148,19 +148,14 @@ class DecentralizedStage:
         save_checkpoint(folder, state, meta)
 
     def _identity(self) -> dict[str, Any]:
-        return {
-            "config": config_identity(self.config.model_dump(mode="json"), DECENTRALIZED_DROP),
-            "scenario": self.scenario.model_dump(mode="json"),
-        }
+        return run_identity(self.config, self.scenario, DECENTRALIZED_DROP)
 
     def restore(self, folder: Path) -> bool:
         """Continue from the checkpoint in ``folder`` (False if none)."""
-        found = load_checkpoint(folder)
+        found = load_checked(folder, self._identity(), DECENTRALIZED_DROP)
         if found is None:
             return False
         state, meta = found
-        normalise = {"config": lambda c: config_identity(c, DECENTRALIZED_DROP)}
-        check_identity(folder, meta, self._identity(), normalise)
         if meta.get("agents") != self.starts.shape[0]:
             raise ValueError(
                 f"{folder}: checkpoint of {meta.get('agents')} agents, this stage has {self.starts.shape[0]}"

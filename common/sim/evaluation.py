@@ -2,15 +2,22 @@
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
 from common.config import EnvConfig
-from common.learning.agent import EnsembleDDPG
 from common.sim.env import SwarmEnv, normalize_states
 from common.sim.scenario import Scenario
 from common.types import Outcome
+
+
+class Policy(Protocol):
+    """What flies the UAVs: K agents acting on observations (K, M, d) (``EnsembleDDPG``)."""
+
+    def act(self, obs: np.ndarray) -> np.ndarray: ...
+
+    def explore(self, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray: ...
 
 
 class Rollout(NamedTuple):
@@ -32,7 +39,7 @@ class Rollout(NamedTuple):
 def fly(
     scenario: Scenario,
     env_config: EnvConfig,
-    agent: EnsembleDDPG,
+    agent: Policy,
     starts: np.ndarray,
     rng: np.random.Generator | None = None,
     on_step=None,

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import math
-import tomllib
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -197,21 +196,12 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<dict>") -> Scenario
 
 def read_scenario_file(path: str | Path) -> Scenario:
     """Load a scenario from a JSON or TOML file (built-in names: ``default_scenarios``)."""
-    path = Path(path)
-    if not path.is_file():
-        raise ScenarioError(f"{path}: no such file")
-    text = path.read_text(encoding="utf-8")
-    try:
-        data = tomllib.loads(text) if path.suffix.lower() == ".toml" else json.loads(text)
-    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as err:
-        raise ScenarioError(
-            f"{path}: not valid {path.suffix.lstrip('.') or 'JSON'}: {err}"
-        ) from None
-    if not isinstance(data, dict):
-        raise ScenarioError(f"{path}: the top level must be an object, got {type(data).__name__}")
+    from common.config_files import read_mapping
+
+    data = read_mapping(path, ScenarioError)
     sc = scenario_from_dict(data, str(path))
     if sc.name is None:
-        sc = sc.model_copy(update={"name": path.stem})
+        sc = sc.model_copy(update={"name": Path(path).stem})
     return sc
 
 
