@@ -18,10 +18,10 @@ import contextlib
 import copy
 import os
 import sys
-import time
 
 import numpy as np
 import torch
+from timing import timed  # bench/timing.py (scripts run from bench/)
 from torch import nn
 
 from common.config import AgentConfig
@@ -106,14 +106,6 @@ def product_time(ens: EnsembleDDPG, b: Batch, repeats: int = 3) -> float:
             ens.update(b)
     products = [e for e in prof.key_averages() if e.key in ("aten::bmm", "aten::baddbmm")]
     return sum(e.self_cpu_time_total for e in products) / 1e6 / repeats
-
-
-def timed(fn, repeats: int) -> float:
-    fn()  # warm-up
-    t0 = time.perf_counter()
-    for _ in range(repeats):
-        fn()
-    return (time.perf_counter() - t0) / repeats
 
 
 def main() -> None:

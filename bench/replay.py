@@ -14,6 +14,7 @@ import argparse
 import time
 
 import numpy as np
+from timing import timed  # bench/timing.py (scripts run from bench/)
 
 from common.learning.replay import SwarmReplay
 from common.learning.transition_store import TransitionStore
@@ -51,14 +52,6 @@ def full_sort_per_batch(rep: SwarmReplay, rng, batches: int, bsz: int = 256) -> 
         idx = order[np.searchsorted(cum, u) - 1]
         rep.prio[0, idx] = rng.exponential(size=bsz)
     return (time.perf_counter() - t0) / batches
-
-
-def timed(fn, repeats: int) -> float:
-    fn()
-    t0 = time.perf_counter()
-    for _ in range(repeats):
-        fn()
-    return (time.perf_counter() - t0) / repeats
 
 
 def main() -> None:

@@ -203,26 +203,24 @@ class DecentralizedConfig(StrictModel):
     )
     checkpoint_every: int = Field(
         25, ge=1,
-        description="Episodes between checkpoints (a 100-UAV checkpoint over the default map's"
-        " common buffer is ~1.7 GB: every agent's priorities of it).",
+        description="Episodes between checkpoints of the stage (each holds every agent's"
+        " priorities over the whole common buffer: about 17 MB per UAV on the default map).",
     )  # fmt: skip
     own_fraction: float | None = Field(
         0.25, ge=0, le=1,
-        description="Share of each batch from the UAV's own transitions (eq. 10 within each part;"
-        " 0.5 let the swarm's actors drift from the graph's guidance here);"
-        " None = one buffer B_j = B ∪ own, as the paper reads.",
+        description="Share of each batch drawn from the UAV's own transitions, the rest from the"
+        " common buffer (eq. 10 within each part); None = one buffer B_j = B ∪ own (line 33).",
     )  # fmt: skip
     length_bonus: float | None = Field(
         0.3, ge=0,
         description="agent.length_bonus of the UAVs' agents in this stage (None = the common"
-        " agent's). 0.1 let the greedy steps of the swarm shrink to ~0.06 (out of steps at"
-        " episode 100) on a third of the default map's starts.",
+        " agent's): actor-only bonus per unit of the step-length output.",
     )  # fmt: skip
     action_reg: float | None = Field(
         0.02, ge=0,
         description="agent.action_reg of the UAVs' agents in this stage (None = the common"
-        " agent's): keeps the step-length output out of tanh saturation at Δs_min, where neither"
-        " the critic nor the length bonus can move it (UAVs stuck with steps of 0.01 here).",
+        " agent's): keeps the step-length output out of tanh saturation at Δs_min, where no"
+        " gradient moves it again.",
     )  # fmt: skip
     actor_warmup_episodes: int = Field(
         0, ge=0,
@@ -309,12 +307,18 @@ class RunConfig(StrictModel):
 
     variant: str = Field("rvsddpg", description="Name of the Table I preset this run started from.")
     seed: int = Field(0, description="Seed of every random generator of the run.")
-    env: EnvConfig = Field(default_factory=EnvConfig)
-    agent: AgentConfig = Field(default_factory=AgentConfig)
-    replay: ReplayConfig = Field(default_factory=ReplayConfig)
-    common: CommonStageConfig = Field(default_factory=CommonStageConfig)
-    decentralized: DecentralizedConfig = Field(default_factory=DecentralizedConfig)
-    guidance: GuidanceConfig = Field(default_factory=GuidanceConfig)
+    env: EnvConfig = Field(default_factory=EnvConfig, description="The SCMDP task.")
+    agent: AgentConfig = Field(default_factory=AgentConfig, description="DDPG of every agent.")
+    replay: ReplayConfig = Field(default_factory=ReplayConfig, description="Replay and PER.")
+    common: CommonStageConfig = Field(
+        default_factory=CommonStageConfig, description="The common stage (lines 3–29)."
+    )
+    decentralized: DecentralizedConfig = Field(
+        default_factory=DecentralizedConfig, description="The decentralized stage (lines 30–39)."
+    )
+    guidance: GuidanceConfig = Field(
+        default_factory=GuidanceConfig, description="Graph guidance beyond the paper (off: none)."
+    )
 
     @model_validator(mode="before")
     @classmethod

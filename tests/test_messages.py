@@ -182,3 +182,18 @@ def test_buffer_chunks_need_every_field_and_finite_transitions() -> None:
 def test_an_eval_message_holds_any_dict_but_the_server_validates_it() -> None:
     msg = decode(encode(EvalMsg(run=RUN, node="n", evaluation={"uavs": []})), EvalMsg, RUN)
     assert msg.evaluation == {"uavs": []}
+
+
+def test_every_message_and_config_field_says_what_it_is() -> None:
+    import inspect
+
+    from common import config
+    from common.wire import messages
+
+    models = [c for _, c in inspect.getmembers(messages, inspect.isclass)
+              if issubclass(c, messages.Message) and c is not messages.Message]  # fmt: skip
+    models += [c for _, c in inspect.getmembers(config, inspect.isclass)
+               if issubclass(c, config.StrictModel) and c is not config.StrictModel]  # fmt: skip
+    missing = [f"{m.__name__}.{f}" for m in models for f, i in m.model_fields.items()
+               if not i.description]  # fmt: skip
+    assert missing == []

@@ -196,7 +196,7 @@ class Message(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
     kind: ClassVar[str]
-    v: int = SCHEMA_VERSION
+    v: int = Field(SCHEMA_VERSION, description="Schema version; another one is dropped.")
     run: RunId = Field(description="Key prefix of the run, e.g. rvsdrl/demo.")
     sender: str = Field("", max_length=MAX_CHUNK, description="Sending process (for logs).")
 
@@ -212,15 +212,15 @@ class MapMsg(Message):
     """The scenario (FORMATS.md) and the run config, as the server runs them."""
 
     kind: ClassVar[str] = "map"
-    scenario: dict[str, Any]
-    config: dict[str, Any]
+    scenario: dict[str, Any] = Field(description="The scenario, as docs/FORMATS.md defines it.")
+    config: dict[str, Any] = Field(description="The server's RunConfig as JSON data.")
 
 
 class StageMsg(Message):
     """Where the server is. ``evaluated``: UAV ids whose evaluation the server holds."""
 
     kind: ClassVar[str] = "stage"
-    stage: Literal[STAGES]  # type: ignore[valid-type]
+    stage: Literal[STAGES] = Field(description="starting, common, serving, done or stopped.")  # type: ignore[valid-type]
     progress: float = Field(0.0, ge=0, le=1, description="Share of the common stage done.")
     weights_version: int = Field(0, ge=0, description="Version of the served weights; 0: none.")
     epoch: Epoch = Field("", description="Digest of the served common agent; empty: none yet.")
@@ -245,11 +245,13 @@ CHUNK_FIELDS = TRANSITION_FIELDS + GUIDANCE_FIELDS
 
 
 class BufferInfoMsg(Message):
+    """How the common buffer is cut into chunks for fetching."""
+
     kind: ClassVar[str] = "buffer_info"
-    version: int = Field(ge=1)
-    epoch: Epoch
-    size: int = Field(ge=0)
-    chunk_rows: int = Field(ge=1)
+    version: int = Field(ge=1, description="The weights version this buffer belongs to.")
+    epoch: Epoch = Field(description="The epoch of the served common agent.")
+    size: int = Field(ge=0, description="Transitions in the common buffer.")
+    chunk_rows: int = Field(ge=1, description="Transitions per chunk (the last may be short).")
 
     @property
     def n_chunks(self) -> int:
@@ -260,11 +262,11 @@ class BufferChunkMsg(Message):
     """Rows ``[start, start + n)`` of the common buffer, one array per transition field."""
 
     kind: ClassVar[str] = "buffer_chunk"
-    version: int = Field(ge=1)
-    epoch: Epoch
-    index: int = Field(ge=0)
-    start: int = Field(ge=0)
-    fields: dict[str, Array]
+    version: int = Field(ge=1, description="The weights version this buffer belongs to.")
+    epoch: Epoch = Field(description="The epoch of the served common agent.")
+    index: int = Field(ge=0, description="Chunk number N of the query ``?i=N``.")
+    start: int = Field(ge=0, description="Buffer row of the chunk's first transition.")
+    fields: dict[str, Array] = Field(description="One array per field of CHUNK_FIELDS.")
 
     @model_validator(mode="after")
     def _fields(self) -> BufferChunkMsg:
@@ -288,23 +290,25 @@ class BufferChunkMsg(Message):
 
 
 class ControlMsg(Message):
+    """A command of the server to every node (a hint: nodes confirm it by query)."""
+
     kind: ClassVar[str] = "control"
-    command: Literal["stop"]
-    reason: str = Field("", max_length=200)
+    command: Literal["stop"] = Field(description="stop: save and end the run.")
+    reason: str = Field("", max_length=200, description="Why, for the nodes' logs.")
 
 
 class MetricsMsg(Message):
     """One decentralized episode of a node's UAVs (lists aligned with ``uav_ids``)."""
 
     kind: ClassVar[str] = "metrics"
-    node: NodeId
-    uav_ids: UavIds
-    episode: int = Field(ge=0)
-    returns: list[float]
-    completeness: list[float]
-    updates: int = Field(ge=0)
-    env_steps: int = Field(ge=0)
-    wall_s: float = Field(ge=0)
+    node: NodeId = Field(description="The sending node (the node chunk of its key).")
+    uav_ids: UavIds = Field(description="Its UAVs, in the order of the lists below.")
+    episode: int = Field(ge=0, description="Episodes done, this one included.")
+    returns: list[float] = Field(description="Each UAV's return of this episode (eq. 16).")
+    completeness: list[float] = Field(description="1.0 where the UAV reached the goal, else 0.")
+    updates: int = Field(ge=0, description="Ensemble updates of the node so far.")
+    env_steps: int = Field(ge=0, description="UAV steps of the node so far.")
+    wall_s: float = Field(ge=0, description="Seconds since the node's stage (re)started.")
 
     @model_validator(mode="after")
     def _aligned(self) -> MetricsMsg:
@@ -320,11 +324,13 @@ class StatusMsg(Message):
     """A node's state and the messages it dropped, by reason."""
 
     kind: ClassVar[str] = "status"
-    node: NodeId
-    uav_ids: UavIds
-    state: Literal["waiting", "fetching", "training", "evaluating", "done"]
-    episode: int = Field(0, ge=0)
-    episodes: int = Field(0, ge=0)
+    node: NodeId = Field(description="The sending node (the node chunk of its key).")
+    uav_ids: UavIds = Field(description="The UAV ids it trains (its claim, see the server).")
+    state: Literal["waiting", "fetching", "training", "evaluating", "done"] = Field(
+        description="Where the node is in its life."
+    )
+    episode: int = Field(0, ge=0, description="Episodes done.")
+    episodes: int = Field(0, ge=0, description="Episodes to do in all.")
     epoch: Epoch = Field("", description="The common agent this node trains from.")
     dropped: dict[Drop, int] = Field({}, description="The node's dropped messages by reason.")
 
@@ -333,17 +339,17 @@ class EvalMsg(Message):
     """A node's evaluation: the FORMATS.md evaluation file of its UAVs."""
 
     kind: ClassVar[str] = "eval"
-    node: NodeId
+    node: NodeId = Field(description="The sending node (the node chunk of its key).")
     epoch: Epoch = Field("", description="The common agent the evaluated UAVs trained from.")
-    evaluation: dict[str, Any]
+    evaluation: dict[str, Any] = Field(description="docs/FORMATS.md evaluation of its UAVs.")
 
 
 class FinalWeightsMsg(_WeightsMessage, Message):
     """A node's trained actors and critics (one ensemble member per UAV id)."""
 
     kind: ClassVar[str] = "final_weights"
-    node: NodeId
-    uav_ids: UavIds
+    node: NodeId = Field(description="The sending node (the node chunk of its key).")
+    uav_ids: UavIds = Field(description="The UAV of each ensemble member, in order.")
     epoch: Epoch = Field("", description="The common agent these UAVs trained from.")
     state: WireState = Field(description="``EnsembleDDPG.networks()`` as a wire tree.")
 
