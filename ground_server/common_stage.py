@@ -74,11 +74,11 @@ class CommonStage:
         """One iteration of lines 5–28: grow the RRG (6–15), its new edges as transitions into
         ``B`` (16–26), then ``updates_per_iteration`` updates of the common agent (27)."""
         cs = self.config.common
-        pts, steps = self.rrg.sample(1, self.rng, cs.step_dist)
-        edges = self.rrg.grow(pts, steps)
-        t, stats = edge_transitions(self.dynamics, self.rrg.vertices, edges.src, edges.dst)
+        pts, steps = self.rrg.sample(1, self.rng, cs.step_dist)  # lines 6–7
+        edges = self.rrg.grow(pts, steps)  # lines 8–15
+        t, stats = edge_transitions(self.dynamics, self.rrg.vertices, edges.src, edges.dst)  # 16–24
         if stats.transitions:
-            self.replay.add(np.zeros(stats.transitions, np.int64), t)
+            self.replay.add(np.zeros(stats.transitions, np.int64), t)  # line 25
             if self.guide is not None:
                 self.guide.observe(edges.src[stats.kept], edges.dst[stats.kept])
         if self.guide is not None and self.guide.due(self.iteration + 1):
@@ -90,8 +90,8 @@ class CommonStage:
         }  # fmt: skip
         if self.replay.size[0] >= max(cs.warmup_transitions, 1):
             losses, qs = [], []
-            for _ in range(cs.updates_per_iteration):
-                batch = self.replay.sample(self.config.agent.batch_size, self.rng)
+            for _ in range(cs.updates_per_iteration):  # line 27: Agent_com.train(B)
+                batch = self.replay.sample(self.config.agent.batch_size, self.rng)  # eq. 10
                 guide = self.guide.targets(batch) if self.guide is not None else None
                 st = self.agent.update(batch, guide)
                 self.replay.update_priorities(batch, st.td_error)

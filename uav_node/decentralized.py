@@ -107,7 +107,8 @@ class DecentralizedStage:
         return self.episode()
 
     def episode(self) -> dict[str, Any]:
-        """Roll out every UAV with exploration noise, store, then train every agent."""
+        """One pass of lines 32–38 for all K agents at once (one ensemble): roll out every UAV
+        with exploration noise into its own buffer (line 34), then train every agent."""
         t0 = time.perf_counter()
         roll = fly(self.scenario, self.config.env, self.agent, self.starts, self.rng, self._store)
         t1 = time.perf_counter()
@@ -115,10 +116,10 @@ class DecentralizedStage:
         losses = []
         if self.replay.size.min() >= dc.warmup_transitions:
             for _ in range(dc.updates_per_episode):
-                batch = self.replay.sample(self.config.agent.batch_size, self.rng)
+                batch = self.replay.sample(self.config.agent.batch_size, self.rng)  # 35–36: eq. 10
                 warm = self.episodes < dc.actor_warmup_episodes
                 guide = self.guide.targets(batch) if self.guide is not None else None
-                st = self.agent.update(batch, guide, train_actor=not warm)
+                st = self.agent.update(batch, guide, train_actor=not warm)  # line 37
                 self.replay.update_priorities(batch, st.td_error)
                 losses.append(st.critic_loss)
                 self.updates += 1
