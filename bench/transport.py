@@ -33,7 +33,7 @@ from common.wire.keys import Keys
 from common.wire.messages import MetricsMsg, WeightsMsg, decode, encode, tree_to_wire
 from common.wire.transport import StopFlag, ZenohOptions, open_session
 
-RUN = "rvsdrl/bench"
+RUN = Keys.of_run("bench").prefix
 BLOCK = zenoh.CongestionControl.BLOCK
 
 

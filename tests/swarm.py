@@ -85,7 +85,7 @@ class Swarm:
     def __init__(self, tmp: Path, scenario: str = TINY_SCENARIO) -> None:
         self.tmp, self.port = tmp, free_port()
         self.run_id = f"t{self.port}"
-        self.keys = Keys(f"rvsdrl/{self.run_id}")
+        self.keys = Keys.of_run(self.run_id)
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         self.scenario = tmp / "scenario.json"
         self.scenario.write_text(scenario)
