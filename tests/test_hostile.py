@@ -81,53 +81,58 @@ def node_episodes(swarm: Swarm, node: str) -> int:
 
 def test_a_hostile_client_cannot_write_forge_bloat_or_stop_the_swarm(swarm: Swarm) -> None:
     server = swarm.server(LONG)
-    nodes = [swarm.node("0", "na"), swarm.node("1-2", "nb")]
     k, run, out = swarm.keys, swarm.keys.prefix, swarm.tmp / "server"
-    with swarm.observer() as obs:
+    with (
+        swarm.observer() as obs,
+        open_session(ZenohOptions(mode="client", connect=[swarm.endpoint])) as s,
+    ):
+        wait_until(lambda: stage_of(s, swarm)[0].stage == "serving", 120, "the server serving")
+        # 1. 3,500 junk puts, each with another 20 kB kind (before the nodes: however long the
+        # flood takes on a loaded machine, the swarm's run has not begun)
+        for i in range(3500):
+            junk = {"kind": f"{i}-" + "k" * 20_000, "v": 1, "run": run}
+            s.put(k.metrics("na"), msgpack.packb(junk), congestion_control=BLOCK)
+        wait_until(lambda: stage_of(s, swarm)[0].dropped.get(Drop.WRONG_KIND, 0) >= 3500, 120,
+                   "the server counting the junk")  # fmt: skip
+        stage, size = stage_of(s, swarm)
+        assert size < 2048, size  # bounded, whatever was received
+        assert set(stage.dropped) <= set(Drop)
+
+        nodes = [swarm.node("0", "na"), swarm.node("1-2", "nb")]
         wait_until(lambda: obs.update().alive_nodes() == ["na", "nb"], 120, "both nodes alive")
         wait_until(lambda: all(node_episodes(swarm, n) >= 2 for n in ("na", "nb")), 120,
                    "both nodes training")  # fmt: skip
-        with open_session(ZenohOptions(mode="client", connect=[swarm.endpoint])) as s:
-            stage, _ = stage_of(s, swarm)
-            assert stage.stage == "serving" and stage.epoch
-            # 1. a stop command that the server never sent
-            s.put(k.control, encode(ControlMsg(run=run, command="stop", reason="hostile")))
-            # 2. final weights whose node names a path outside the server folder
-            state = {"actor": {}, "critics": {}}
-            for node in ("../../../../" + str(swarm.tmp / "evil").lstrip("/"), "../common"):
-                raw = FinalWeightsMsg.model_construct(run=run, node=node, uav_ids=[0],
-                                                      epoch=stage.epoch, state=state)  # fmt: skip
-                s.put(k.final_weights("na"), encode(raw))
-            # ... or the name of a real node on another's key, or a node that never joined
-            s.put(k.final_weights("na"), encode(FinalWeightsMsg(run=run, node="nb", uav_ids=[1],
-                                                                epoch=stage.epoch, state=state)))  # fmt: skip
-            s.put(k.final_weights("ghost"), encode(FinalWeightsMsg(
-                run=run, node="ghost", uav_ids=[0], epoch=stage.epoch, state=state)))  # fmt: skip
-            # 3. a forged evaluation (never joined; then joined but claiming others' UAVs)
-            s.put(k.evaluation("ghost"), forged_goal_eval(swarm, stage.epoch))
-            token = s.liveliness().declare_token(k.alive_node("ghost"))
-            wait_until(lambda: "ghost" in obs.update().alive_nodes(), 30, "the ghost's token")
-            s.put(k.evaluation("ghost"), forged_goal_eval(swarm, stage.epoch))
-            token.undeclare()
-            # 4. 3,500 junk puts, each with another 20 kB kind
-            for i in range(3500):
-                junk = {"kind": f"{i}-" + "k" * 20_000, "v": 1, "run": run}
-                s.put(k.metrics("na"), msgpack.packb(junk), congestion_control=BLOCK)
+        # 2. a stop command that the server never sent
+        s.put(k.control, encode(ControlMsg(run=run, command="stop", reason="hostile")))
+        # 3. final weights whose node names a path outside the server folder
+        state = {"actor": {}, "critics": {}}
+        for node in ("../../../../" + str(swarm.tmp / "evil").lstrip("/"), "../common"):
+            raw = FinalWeightsMsg.model_construct(run=run, node=node, uav_ids=[0],
+                                                  epoch=stage.epoch, state=state)  # fmt: skip
+            s.put(k.final_weights("na"), encode(raw))
+        # ... or the name of a real node on another's key, or a node that never joined
+        s.put(k.final_weights("na"), encode(FinalWeightsMsg(run=run, node="nb", uav_ids=[1],
+                                                            epoch=stage.epoch, state=state)))  # fmt: skip
+        s.put(k.final_weights("ghost"), encode(FinalWeightsMsg(
+            run=run, node="ghost", uav_ids=[0], epoch=stage.epoch, state=state)))  # fmt: skip
+        # 4. a forged evaluation (never joined; then joined but claiming others' UAVs)
+        s.put(k.evaluation("ghost"), forged_goal_eval(swarm, stage.epoch))
+        token = s.liveliness().declare_token(k.alive_node("ghost"))
+        wait_until(lambda: "ghost" in obs.update().alive_nodes(), 30, "the ghost's token")
+        s.put(k.evaluation("ghost"), forged_goal_eval(swarm, stage.epoch))
+        token.undeclare()
 
-            def counted() -> dict:
-                drops = stage_of(s, swarm)[0].dropped
-                need = (Drop.INVALID, Drop.WRONG_NODE, Drop.NOT_JOINED, Drop.NOT_ASSIGNED)
-                junk_counted = drops.get(Drop.WRONG_KIND, 0) >= 3500
-                return drops if junk_counted and all(drops.get(r, 0) for r in need) else {}
+        def counted() -> dict:
+            drops = stage_of(s, swarm)[0].dropped
+            need = (Drop.INVALID, Drop.WRONG_NODE, Drop.NOT_JOINED, Drop.NOT_ASSIGNED)
+            return drops if all(drops.get(r, 0) for r in need) else {}
 
-            wait_until(counted, 60, "the server counting every forgery")
-            stage, size = stage_of(s, swarm)
-            assert size < 2048, size  # bounded, whatever was received
-            assert set(stage.dropped) <= set(Drop)
-            # the forged evaluations were refused: only UAVs of nodes done training are in
-            done = {0} if node_episodes(swarm, "na") == 1500 else set()
-            done |= {1, 2} if node_episodes(swarm, "nb") == 1500 else set()
-            assert set(stage.evaluated) <= done
+        wait_until(counted, 60, "the server counting every forgery")
+        # the forged evaluations were refused: only UAVs of nodes done training are in
+        stage, _ = stage_of(s, swarm)
+        done = {0} if node_episodes(swarm, "na") == 1500 else set()
+        done |= {1, 2} if node_episodes(swarm, "nb") == 1500 else set()
+        assert set(stage.evaluated) <= done
 
         def refused_stop() -> bool:
             snap = obs.update(0.1).snapshot()
