@@ -7,8 +7,6 @@ with its defaults, a Polyak loop over parameters), as one would write a single D
 Two ceilings follow each result: the ten h×h products an update cannot avoid, timed alone, and
 the time the ensemble's update spends in all its batched products (the profiler's self time of
 ``bmm``/``baddbmm``): an ensemble that did nothing else would reach the ratios printed there.
-Then the same ensemble with bf16 products (``agent.precision = bf16``), its ratios against the
-separate agents and against the fp32 ensemble, and its bf16 floor, where the CPU has bf16 units.
 
     python bench/ensemble.py [--agents 100] [--batch 256] [--hidden 64 256]
 """
@@ -26,7 +24,7 @@ import torch
 from timing import timed  # bench/timing.py (scripts run from bench/)
 from torch import nn
 
-from common.config import AgentConfig, Precision
+from common.config import AgentConfig
 from common.learning.agent import EnsembleDDPG
 from common.types import Batch, Transitions
 
@@ -154,24 +152,6 @@ def main() -> None:
         print(
             f"   all its batched products take {t_prod * 1e3:6.1f} ms of the update (profiler):"
             f" with nothing else it would reach {t_sep / t_prod:4.1f} × / {t_plain / t_prod:4.1f} ×"
-        )
-        if not torch.ops.mkldnn._is_mkldnn_bf16_supported():
-            print("   bf16: this CPU has no native bf16 (agent.precision = auto stays fp32)")
-            continue
-        ens16 = EnsembleDDPG(k, 2, 3, cfg.model_copy(update={"precision": Precision.BF16}))
-        t16 = timed(lambda ens=ens16, b=b: ens.update(b), 5)
-        print(
-            f"hidden 2×{h}: bf16 ensemble {t16 * 1e3:8.1f} ms ({k / t16:,.0f} agent-updates/s):"
-            f" {t_sep / t16:5.1f} × / {t_plain / t16:5.1f} × the separate agents,"
-            f" {t_ens / t16:4.1f} × the fp32 ensemble"
-        )
-        x16, w16 = x.bfloat16(), w.bfloat16()
-        t_mm16 = timed(lambda x=x16, w=w16: torch.bmm(x, w), 20)
-        t_prod16 = product_time(ens16, b)
-        print(
-            f"   floor: the 10 h×h products in bf16 take {10 * t_mm16 * 1e3:6.1f} ms; all its"
-            f" batched products {t_prod16 * 1e3:6.1f} ms of the update: with nothing else"
-            f" {t_sep / t_prod16:4.1f} × / {t_plain / t_prod16:4.1f} ×"
         )
 
 

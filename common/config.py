@@ -62,14 +62,6 @@ class OwnTargets(StrEnum):
     GRAPH = "graph"  # r + γ·V_G(s'), the graph lookahead (beyond the paper)
 
 
-class Precision(StrEnum):
-    """The dtype of the networks' wide products (master weights, optimiser, targets: fp32)."""
-
-    AUTO = "auto"  # bf16 where the device multiplies bf16 natively, else fp32
-    FP32 = "fp32"
-    BF16 = "bf16"
-
-
 class StrictModel(BaseModel):
     """Base for config models: unknown keys are errors, assignments are validated."""
 
@@ -162,12 +154,6 @@ class AgentConfig(StrictModel):
         " unit direction, so that all directions of a vanishing step look alike to the critic.",
     )  # fmt: skip
     device: str = Field("cpu", description="torch device: cpu or cuda[:N].")
-    precision: Precision = Field(
-        Precision.FP32,
-        description="Products of the networks' wide (hidden × hidden) layers: fp32, bf16, or"
-        " auto = bf16 where the CPU (AMX / AVX512-BF16) or GPU multiplies bf16 natively. Weights,"
-        " Adam state, targets, TD targets and losses stay fp32.",
-    )
 
     @field_validator("device")
     @classmethod

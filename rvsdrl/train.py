@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from common.config import RunConfig
-from common.learning.agent import EnsembleDDPG, load_swarm, record_runtime
+from common.learning.agent import EnsembleDDPG, load_swarm
 from common.sim.eval_file import EvalFile, eval_file_from_rollout, write_eval_file
 from common.sim.evaluation import fly
 from common.sim.scenario import Scenario, save_scenario
@@ -62,7 +62,6 @@ def run_training(
     stage = build_swarm(scenario, config, out, fresh, on_iteration, should_stop)
     if stage is None:
         return None, None
-    record_runtime(out, stage.agent)
     run_decentralized_stage(stage, out, fresh, on_episode, checkpoint_every, stop_after,
                             should_stop)  # fmt: skip
     if stage.episodes < config.decentralized.episodes:

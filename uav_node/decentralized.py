@@ -31,7 +31,6 @@ from uav_node.swarm_guide import SwarmGuide
 # episodes or change how often it checkpoints, or the device)
 DECENTRALIZED_DROP = (
     "decentralized.episodes", "decentralized.checkpoint_every", "agent.device",
-    "agent.precision",
 )  # fmt: skip
 
 

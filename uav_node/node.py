@@ -29,7 +29,6 @@ import zenoh
 from common.checkpoint import load_checkpoint, save_checkpoint
 from common.config import RunConfig
 from common.config_files import build_config
-from common.learning.agent import record_runtime
 from common.learning.transition_store import TransitionStore
 from common.sim.eval_file import write_eval_file
 from common.sim.scenario import Scenario
@@ -287,10 +286,8 @@ class UavNode:
 
     # ------------------------------------------------------------------ train
     def build_stage(self, f: Fetched) -> DecentralizedStage:
-        stage = DecentralizedStage.from_common(f.scenario, f.config, f.agent_state,
-                                               self.opt.uav_ids, f.store, f.guidance)  # fmt: skip
-        record_runtime(self.opt.out, stage.agent)
-        return stage
+        return DecentralizedStage.from_common(f.scenario, f.config, f.agent_state,
+                                              self.opt.uav_ids, f.store, f.guidance)  # fmt: skip
 
     def train(self, stop: StopFlag) -> None:
         self.state = "training"

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from common.config import AgentConfig, CriticInput, Precision
+from common.config import AgentConfig, CriticInput
 from common.learning.guide import GuideOutput
 from common.learning.stacked_mlp import StackedMLP
 from common.types import Batch
@@ -37,26 +37,6 @@ class UpdateStats(NamedTuple):
     td_error: np.ndarray  # (K, B) δ = y − Q(s, a), for the priority update
 
 
-def bf16_native(device: torch.device) -> bool:
-    """Whether ``device`` multiplies bf16 in hardware (oneDNN's check on CPU: AMX or
-    AVX512-BF16; ``is_bf16_supported`` on CUDA)."""
-    if device.type == "cuda":
-        return torch.cuda.is_bf16_supported()
-    return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
-
-
-def compute_dtype(
-    precision: Precision, device: torch.device, native: bool | None = None
-) -> torch.dtype | None:
-    """The dtype of the wide products (None: the weights' own fp32) for ``precision``;
-    ``native`` overrides the hardware check (tests)."""
-    if precision is Precision.BF16:
-        return torch.bfloat16
-    if precision is Precision.AUTO and (bf16_native(device) if native is None else native):
-        return torch.bfloat16
-    return None
-
-
 class EnsembleDDPG:
     """K DDPG agents (optionally TD3-style) trained as one batched ensemble."""
 
@@ -65,12 +45,10 @@ class EnsembleDDPG:
         self.device = torch.device(config.device)
         gen = torch.Generator().manual_seed(seed)
         h = list(config.hidden)
-        self.compute = compute_dtype(config.precision, self.device)
-        self.actor = StackedMLP(k, [obs_dim, *h, act_dim], True, gen, self.compute).to(self.device)
+        self.actor = StackedMLP(k, [obs_dim, *h, act_dim], True, gen).to(self.device)
         n_critics = 2 if config.twin_critic else 1
         self.critics = nn.ModuleList(
-            StackedMLP(k, [obs_dim + act_dim, *h, 1], False, gen, self.compute)
-            for _ in range(n_critics)
+            StackedMLP(k, [obs_dim + act_dim, *h, 1], False, gen) for _ in range(n_critics)
         ).to(self.device)
         self.actor_target = copy.deepcopy(self.actor)
         self.critic_targets = copy.deepcopy(self.critics)
@@ -275,11 +253,6 @@ class EnsembleDDPG:
             return agent
         return agent.replicate(k, seed, config)
 
-    @property
-    def precision(self) -> str:
-        """What the wide products run in: ``bf16`` or ``fp32``."""
-        return "bf16" if self.compute is torch.bfloat16 else "fp32"
-
     def networks(self) -> dict[str, dict]:
         """The online networks alone (what a node sends back: actors and critics)."""
         return {"actor": self.actor.state_dict(), "critics": self.critics.state_dict()}
@@ -326,22 +299,6 @@ def map_stacked(state, k: int, fn):
 def _tile_state(state, k_old: int, k_new: int):
     """Repeat agent 0 of every stacked tensor (leading dim k_old) k_new times."""
     return map_stacked(state, k_old, lambda t: t[:1].repeat(k_new, *([1] * (t.dim() - 1))).clone())
-
-
-RUNTIME_FILE = "runtime.json"
-
-
-def record_runtime(out: Path, agent: EnsembleDDPG) -> dict[str, str]:
-    """Log and write into ``out/runtime.json`` what the agent's products run in."""
-    import json
-    import logging
-
-    info = {"precision": agent.precision, "device": str(agent.device), "torch": torch.__version__}
-    logging.getLogger("rvsdrl.agent").info("agent products in %s on %s", info["precision"],
-                                           info["device"])  # fmt: skip
-    out.mkdir(parents=True, exist_ok=True)
-    (out / RUNTIME_FILE).write_text(json.dumps(info, indent=1))
-    return info
 
 
 SWARM_FOLDERS = ("decentralized", "swarm")  # a training run's checkpoint, a server's assembly

@@ -8,11 +8,6 @@ a broadcast, the ReLU backward masks the gradient in place, and a frozen network
 during the actor update) computes no weight gradients. A 100-agent 2×64 update takes 13 % less
 time than through autograd's own ``baddbmm`` and ``relu`` nodes (``bench/train.py``), with the
 same arithmetic; the tests compare the two.
-
-Mixed precision (``compute = torch.bfloat16``): the wide layers (more than ``SMALL_OUT`` inputs
-and outputs, the hidden h×h products that dominate an update) multiply in bf16 on CPUs with
-native bf16 units (AMX / AVX512-BF16); thin layers, the output, every gradient handed to the
-optimiser and the parameters themselves stay fp32.
 """
 
 from __future__ import annotations
@@ -31,15 +26,8 @@ def _thin(w: torch.Tensor) -> bool:
     return w.shape[-1] <= SMALL_OUT and w.shape[0] > 1
 
 
-def _dtype(w: torch.Tensor, compute: torch.dtype | None) -> torch.dtype:
-    """The dtype a layer multiplies in: ``compute`` for wide layers, else the weights' own."""
-    wide = w.shape[-1] > SMALL_OUT and w.shape[-2] > SMALL_OUT
-    return compute if wide and compute is not None else w.dtype
-
-
 def _layer(a: torch.Tensor, w: torch.Tensor, b: torch.Tensor, relu: bool) -> torch.Tensor:
-    """``relu?(a @ w + b)`` for stacked ``a`` (K, B, in), ``w`` (K, in, out), ``b`` (K, 1, out)
-    (all of one dtype)."""
+    """``relu?(a @ w + b)`` for stacked ``a`` (K, B, in), ``w`` (K, in, out), ``b`` (K, 1, out)."""
     if not relu and _thin(w):  # (K, out, B) = wᵀ aᵀ, returned as a (K, B, out) view
         return torch.baddbmm(b.transpose(1, 2), w.transpose(1, 2), a.transpose(1, 2)).transpose(
             1, 2
@@ -48,37 +36,25 @@ def _layer(a: torch.Tensor, w: torch.Tensor, b: torch.Tensor, relu: bool) -> tor
     return z.relu_() if relu else z
 
 
-def _forward(
-    x, weights, biases, compute: torch.dtype | None = None,
-    inputs: list[torch.Tensor] | None = None, used: list[torch.Tensor] | None = None,
-) -> torch.Tensor:  # fmt: skip
-    """All layers; ``inputs`` and ``used`` (if given) collect each layer's input and weights as
-    it multiplied them (cast to its dtype), for the backward pass. The output has the input's
-    dtype."""
-    out_dtype, last = x.dtype, len(weights) - 1
+def _forward(x, weights, biases, inputs: list[torch.Tensor] | None = None) -> torch.Tensor:
+    """All layers; ``inputs`` (if given) collects each layer's input for the backward pass."""
+    last = len(weights) - 1
     for i, (w, b) in enumerate(zip(weights, biases, strict=True)):
-        dt = _dtype(w, compute)
-        x, w, b = x.to(dt), w.to(dt), b.to(dt)
         if inputs is not None:
             inputs.append(x)
-            used.append(w)
         x = _layer(x, w, b, relu=i < last)
-    return x.to(out_dtype)
+    return x
 
 
 class _StackedMLPFunction(torch.autograd.Function):
     """All layers of the stack: inputs ``x, w_0 … w_{n−1}, b_0 … b_{n−1}``."""
 
     @staticmethod
-    def forward(
-        ctx, compute: torch.dtype | None, x: torch.Tensor, *params: torch.Tensor
-    ) -> torch.Tensor:
+    def forward(ctx, x: torch.Tensor, *params: torch.Tensor) -> torch.Tensor:
         n = len(params) // 2
-        ctx.dtypes = (x.dtype, params[0].dtype)
         inputs: list[torch.Tensor] = []
-        used: list[torch.Tensor] = []
-        out = _forward(x, params[:n], params[n:], compute, inputs, used)
-        ctx.save_for_backward(*inputs, *used)
+        out = _forward(x, params[:n], params[n:], inputs)
+        ctx.save_for_backward(*inputs, *params[:n])
         return out
 
     @staticmethod
@@ -86,20 +62,18 @@ class _StackedMLPFunction(torch.autograd.Function):
         saved = ctx.saved_tensors
         n = len(saved) // 2
         inputs, weights = saved[:n], saved[n:]
-        need = ctx.needs_input_grad[1:]  # after ``compute``
-        x_dtype, p_dtype = ctx.dtypes
+        need = ctx.needs_input_grad
         grad_w: list[torch.Tensor | None] = [None] * n
         grad_b: list[torch.Tensor | None] = [None] * n
         for i in reversed(range(n)):
             a, w = inputs[i], weights[i]
-            g = g.to(a.dtype)
             if need[1 + i]:  # dL/dw = aᵀ g, as (gᵀ a)ᵀ where g is thin
                 if _thin(w):
-                    grad_w[i] = torch.bmm(g.transpose(1, 2), a).transpose(1, 2).to(p_dtype)
+                    grad_w[i] = torch.bmm(g.transpose(1, 2), a).transpose(1, 2)
                 else:
-                    grad_w[i] = torch.bmm(a.transpose(1, 2), g).to(p_dtype)
+                    grad_w[i] = torch.bmm(a.transpose(1, 2), g)
             if need[1 + n + i]:
-                grad_b[i] = g.to(p_dtype).sum(1, keepdim=True)
+                grad_b[i] = g.sum(1, keepdim=True)
             if i == 0 and not need[0]:
                 g = None
                 break
@@ -107,19 +81,14 @@ class _StackedMLPFunction(torch.autograd.Function):
             g = g * wt if w.shape[-1] == 1 else torch.bmm(g, wt)  # out = 1: an outer product
             if i > 0:  # through the ReLU whose output is this layer's input
                 torch.ops.aten.threshold_backward.grad_input(g, a, 0, grad_input=g)
-        return (None, None if g is None else g.to(x_dtype), *grad_w, *grad_b)
+        return (g, *grad_w, *grad_b)
 
 
 class StackedMLP(nn.Module):
     """K independent MLPs with ReLU hidden layers; input (K, B, in) → output (K, B, out)."""
 
-    def __init__(
-        self, k: int, sizes: list[int], out_tanh: bool, gen: torch.Generator,
-        compute: torch.dtype | None = None,
-    ) -> None:  # fmt: skip
+    def __init__(self, k: int, sizes: list[int], out_tanh: bool, gen: torch.Generator) -> None:
         super().__init__()
-        # dtype of the wide layers' products (None: the weights'); not saved, weights are fp32
-        self.compute = compute
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
         for fan_in, fan_out in itertools.pairwise(sizes):
@@ -136,8 +105,8 @@ class StackedMLP(nn.Module):
         weights = tuple(self.weights._parameters.values())
         biases = tuple(self.biases._parameters.values())
         if torch.is_grad_enabled():
-            return _StackedMLPFunction.apply(self.compute, x, *weights, *biases)
-        return _forward(x, weights, biases, self.compute)  # acting, targets: no autograd
+            return _StackedMLPFunction.apply(x, *weights, *biases)
+        return _forward(x, weights, biases)  # acting, targets: no autograd wrapper
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = self.preactivation(x)
