@@ -90,3 +90,26 @@ def test_a_training_stopped_by_sigterm_checkpoints_says_so_and_resumes(tmp_path:
     lines = [json.loads(x) for x in log.read_text().splitlines()]
     assert [m["iteration"] for m in lines] == list(range(1, 601))  # resumed, nothing redone twice
     assert (out / "eval.json").is_file()
+
+
+def test_a_ground_server_stopped_in_its_common_stage_checkpoints_and_says_so(
+    tmp_path: Path,
+) -> None:
+    scenario = tmp_path / "tiny.json"
+    scenario.write_text(TINY_SCENARIO)
+    out = tmp_path / "server"
+    cfg = [*TINY, "common.iterations=5000", "common.checkpoint_every=5000"]
+    args = ["-m", "ground_server.main", "-s", str(scenario), "-o", str(out), "--listen",
+            f"tcp/127.0.0.1:{free_port()}", "--run-id", "sig", *sets(cfg)]  # fmt: skip
+    log = out / "common" / "common.jsonl"
+    p = Proc("server", args, tmp_path / "server.log")
+    try:
+        wait_until(lambda: log.exists() and len(log.read_text().splitlines()) >= 20, 120,
+                   "the common stage under way")  # fmt: skip
+        p.signal(signal.SIGTERM)
+        assert p.wait(60) == 0
+    finally:
+        p.stop()
+    assert "stopped (SIGTERM): the common stage's checkpoint is in" in p.text()
+    _, meta = load_checkpoint(out / "common")
+    assert 20 <= meta["iteration"] == len(log.read_text().splitlines()) < 5000
