@@ -261,6 +261,33 @@ def report(
 
 
 @app.command()
+def diagnose(
+    run: Annotated[
+        Path, typer.Argument(help="Run folder written by rvsdrl train (with eval.json).")
+    ],
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            "--out", "-o", help="Folder for diagnosis.{png,md,json} (default RUN/diagnosis)."
+        ),
+    ] = None,
+) -> None:
+    """Why failing UAVs fail: where and how, the graph's own path from their start, and the
+    actor's step against the graph's best step at the failure point; a table of causes."""
+    from rvsdrl.diagnose import write_diagnosis
+
+    if not (run / "eval.json").is_file():
+        raise fail(f"no eval.json in {run}: train (or evaluate) the run first")
+    try:
+        paths = write_diagnosis(run, out or run / "diagnosis")
+    except (FileNotFoundError, ValueError) as err:
+        raise fail(str(err)) from None
+    for path in paths:
+        console.print(f"wrote {path}")
+    console.print((paths[1]).read_text())
+
+
+@app.command()
 def monitor(
     connect: Annotated[
         list[str] | None, typer.Option(help="Zenoh router endpoint (repeatable).")

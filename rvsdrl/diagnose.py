@@ -1,0 +1,193 @@
+"""``rvsdrl diagnose RUN``: why the failing UAVs of a trained run fail where the graph does not.
+
+For each UAV whose greedy test episode (``RUN/eval.json``) did not reach the goal: where and
+how it failed, the graph's own path from its start (one straight step into the RRG, the graph
+lookahead's best, then the graph's best edges from that vertex: the path ``V_G`` values), and, at the
+failure point, the actor's step against the graph's best step (length and angle). Each failure
+gets one cause; ``diagnosis.md`` counts them, ``diagnosis.json`` lists every UAV and
+``diagnosis.png`` draws the failing paths, the graph's paths and both steps over the map.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from common.sim.default_scenarios import load_scenario
+from common.sim.env import Dynamics, normalize_states
+from common.sim.eval_file import read_eval_file
+from common.sim.scenario import Scenario
+from common.types import Outcome
+from ground_server.common_stage import CommonStage
+from rvsdrl.train import load_swarm_agent
+from uav_node.graph_lookahead import GraphLookahead
+
+HOVER_FACTOR = 3.0  # a UAV "hovers" when its mean step is below this many Δs_min
+AGREE_DEG = 30.0  # the actor's direction agrees with the graph's within this angle
+
+
+@dataclass
+class Failure:
+    """One failing UAV."""
+
+    uav: int
+    outcome: str
+    steps: int
+    mean_step: float
+    at: list[float]  # the failure point: the state the failing step was taken from
+    actor_step: float
+    actor_dir: list[float]
+    graph_step: float | None  # None where no step into the graph stays free
+    graph_dir: list[float] | None
+    angle_deg: float | None  # between the actor's and the graph's directions
+    graph_reaches_goal: bool
+    graph_length: float | None
+    cause: str
+
+
+class GraphPaths:
+    """The graph's own best path from any point: the lookahead's best step into the RRG, then
+    each vertex's best out-edge (``graph_values.greedy_edges``) until an edge ends the path."""
+
+    def __init__(self, stage: CommonStage, look: GraphLookahead) -> None:
+        from ground_server.graph_values import greedy_edges
+
+        self.stage, self.look, self.dyn = stage, look, stage.dynamics
+        t, g = stage.replay.store.view(), stage.guide
+        n = len(g.edge_src)
+        self.t = t
+        self.best = greedy_edges(g.vertex_values, g.edge_src, g.edge_dst, t.reward[:n],
+                                 t.discount[:n], t.terminal[:n], stage.rrg.n)  # fmt: skip
+        self.dst = g.edge_dst
+
+    def __call__(self, start: np.ndarray, max_steps: int) -> tuple[np.ndarray, bool]:
+        from common.sim.env import world_states
+
+        s = np.asarray(start, np.float64)
+        _, act = self.look(s[None])
+        if not np.isfinite(act).all():
+            return s[None], False
+        res = self.dyn.step(s[None], act)
+        pts = [s, res.next_state[0]]
+        if res.terminal[0]:
+            return np.array(pts), int(res.outcome[0]) == Outcome.GOAL
+        v = self.stage.rrg.nearest(res.next_state[0])
+        for _ in range(max_steps):
+            e = self.best[v]
+            if e < 0:
+                return np.array(pts), False
+            end = world_states(self.stage.scenario, self.t.next_obs[e][None])[0]
+            pts.append(end)
+            if self.t.terminal[e]:
+                return np.array(pts), bool(self.stage.scenario.in_goal(end[None])[0])
+            v = int(self.dst[e])
+        return np.array(pts), False
+
+
+def _cause(f: Failure, step_min: float) -> str:
+    if not f.graph_reaches_goal:
+        return "the graph has no path from this start"
+    if f.outcome == "max_steps" and f.mean_step < HOVER_FACTOR * step_min:
+        return "hovering at Δs_min"
+    if f.outcome == "max_steps":
+        return "out of steps (too many short steps)"
+    if f.angle_deg is not None and f.angle_deg > AGREE_DEG:
+        return f"{f.outcome.replace('_', ' ')}: another direction than the graph's"
+    return f"{f.outcome.replace('_', ' ')}: the graph's direction, another step length"
+
+
+def diagnose(run: Path) -> tuple[list[Failure], list[np.ndarray], list[np.ndarray]]:
+    """The failures of ``run``, their flown paths and the graph's paths from their starts."""
+    config, agent = load_swarm_agent(run)
+    sc = load_scenario(run / "scenario.json")
+    ev = read_eval_file(run / "eval.json")
+    stage = CommonStage(sc, config)
+    if not stage.restore(run / "common"):
+        raise FileNotFoundError(f"{run}: no common-stage checkpoint (a variant without the RRG?)")
+    if stage.guide is None:
+        raise ValueError(f"{run}: its common stage kept no graph values (guidance.graph_targets"
+                         " and guidance.swarm off): nothing to compare the swarm with")  # fmt: skip
+    look = GraphLookahead(sc, config.env, stage.replay.store.view(), stage.guidance(),
+                          config.guidance.lookahead_neighbours)  # fmt: skip
+    dyn = Dynamics(sc, config.env)
+    paths_of = GraphPaths(stage, look)
+    failing = [u for u in ev.uavs if u.outcome != "goal"]
+    at = np.array([u.path[-2] if len(u.path) > 1 and u.outcome != "max_steps" else u.path[-1]
+                   for u in failing]).reshape(-1, sc.dim)  # fmt: skip
+    obs = np.zeros((agent.k, 1, sc.dim), np.float32)
+    obs[[u.id for u in failing], 0] = normalize_states(sc, at)
+    actor = agent.act(obs)[[u.id for u in failing], 0]
+    a_dirs, a_len = dyn.decode(actor)
+    _, g_act = look(at)
+    failures, flown, graph = [], [], []
+    for j, u in enumerate(failing):
+        path = np.array(u.path)
+        gp, reaches = paths_of(np.array(u.start), 10 * stage.rrg.n)
+        ok = np.isfinite(g_act[j]).all()
+        g_dir, g_len = dyn.decode(g_act[j : j + 1]) if ok else (None, None)
+        angle = float(np.degrees(np.arccos(np.clip(a_dirs[j] @ g_dir[0], -1, 1)))) if ok else None
+        seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+        f = Failure(
+            uav=u.id, outcome=u.outcome, steps=u.steps, mean_step=float(seg.mean()) if len(seg) else 0.0,
+            at=at[j].tolist(), actor_step=float(a_len[j]), actor_dir=a_dirs[j].tolist(),
+            graph_step=float(g_len[0]) if ok else None, graph_dir=g_dir[0].tolist() if ok else None,
+            angle_deg=angle, graph_reaches_goal=reaches,
+            graph_length=float(np.linalg.norm(np.diff(gp, axis=0), axis=1).sum()) if reaches else None,
+            cause="",
+        )  # fmt: skip
+        f.cause = _cause(f, config.env.step_min)
+        failures.append(f)
+        flown.append(path)
+        graph.append(gp)
+    return failures, flown, graph
+
+
+def draw(sc: Scenario, failures: list[Failure], flown, graph, out: Path) -> Path:
+    """Failing paths (red), the graph's paths from the same starts (dashed green) and, at each
+    failure point, the actor's step (red arrow) against the graph's (green arrow)."""
+    from rvsdrl.drawing import draw_paths, draw_scenario, new_axes, save_figure
+
+    fig, ax = new_axes(sc)
+    draw_scenario(ax, sc)
+    draw_paths(ax, flown, ["tab:red"] * len(flown))
+    for gp in graph:
+        ax.plot(*gp[:, :3].T, "--", color="tab:green", lw=1.0)
+    if sc.dim == 2:
+        for f in failures:
+            p = np.array(f.at)
+            ax.plot(*p, "x", color="black", ms=6)
+            steps = [
+                (f.actor_dir, f.actor_step, "tab:red"),
+                (f.graph_dir, f.graph_step, "tab:green"),
+            ]
+            for d, length, color in steps:
+                if d is not None:
+                    v = np.array(d) * length
+                    ax.annotate("", p + v, p, arrowprops={"arrowstyle": "->", "color": color})
+    ax.set_title(f"{len(failures)} failing UAVs: flown (red), the graph's path (green)")
+    return save_figure(fig, out)
+
+
+def cause_table(failures: list[Failure]) -> str:
+    """Markdown: each cause and how many failing UAVs it explains."""
+    counts = Counter(f.cause for f in failures)
+    lines = ["| cause | UAVs |", "|---|---|"]
+    lines += [f"| {c} | {n} |" for c, n in counts.most_common()]
+    return "\n".join(lines) + "\n"
+
+
+def write_diagnosis(run: Path, out: Path) -> list[Path]:
+    """``diagnosis.{json,md,png}`` of ``run`` in ``out``."""
+    failures, flown, graph = diagnose(run)
+    out.mkdir(parents=True, exist_ok=True)
+    sc = load_scenario(run / "scenario.json")
+    (out / "diagnosis.json").write_text(json.dumps([asdict(f) for f in failures], indent=1))
+    (out / "diagnosis.md").write_text(f"# Failures of {run}\n\n" + cause_table(failures))
+    paths = [out / "diagnosis.json", out / "diagnosis.md"]
+    if sc.dim <= 3:
+        paths.append(draw(sc, failures, flown, graph, out / "diagnosis.png"))
+    return paths

@@ -1,0 +1,52 @@
+"""``rvsdrl diagnose``: every failing UAV explained against the graph's own path."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from common.config import RunConfig
+from common.config_files import build_config
+from common.sim.eval_file import read_eval_file
+from rvsdrl.train import run_training
+from tests.swarm import TINY
+from tests.test_train import small_map
+
+
+def test_diagnose_explains_every_failing_uav(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    sc = small_map(6)
+    run_training(sc, build_config(RunConfig, overrides=TINY), run)
+    res = subprocess.run([sys.executable, "-m", "rvsdrl.cli", "diagnose", str(run)],
+                         capture_output=True, text=True, timeout=240)  # fmt: skip
+    assert res.returncode == 0, res.stderr[-2000:]
+    failing = [u for u in read_eval_file(run / "eval.json").uavs if u.outcome != "goal"]
+    assert failing, "the tiny budget leaves failures to explain"
+    rows = json.loads((run / "diagnosis" / "diagnosis.json").read_text())
+    assert [r["uav"] for r in rows] == [u.id for u in failing]
+    for r, u in zip(rows, failing, strict=True):
+        assert r["outcome"] == u.outcome and r["cause"]
+        assert r["at"] in u.path  # the failure point is a state the UAV flew through
+        assert 0 < r["actor_step"] <= 2.0 + 1e-9
+    table = (run / "diagnosis" / "diagnosis.md").read_text()
+    assert sum(int(line.rsplit("|", 2)[1]) for line in table.splitlines()[4:]) == len(failing)
+    assert (run / "diagnosis" / "diagnosis.png").stat().st_size > 0
+    assert "| cause | UAVs |" in res.stdout
+
+
+def test_the_graph_path_starts_at_the_start_and_ends_in_the_goal(tmp_path: Path) -> None:
+    from rvsdrl.diagnose import diagnose
+
+    run = tmp_path / "run"
+    sc = small_map(6)
+    run_training(sc, build_config(RunConfig, overrides=TINY), run)
+    failures, flown, graph = diagnose(run)
+    for f, gp in zip(failures, graph, strict=True):
+        np.testing.assert_allclose(gp[0], sc.start_points[f.uav])
+        if f.graph_reaches_goal:
+            assert sc.in_goal(gp[-1:])[0]
+            assert f.graph_length == np.linalg.norm(np.diff(gp, axis=0), axis=1).sum()
