@@ -85,3 +85,61 @@ def scenario_export(
     except OSError as err:
         raise fail(f"cannot write {out}: {err.strerror or err}") from None
     console.print(f"wrote {out}")
+
+
+@scenario_app.command("generate")
+def scenario_generate(
+    out: Annotated[Path, typer.Argument(help="JSON file to write.")],
+    kind: Annotated[
+        str, typer.Option(help="discs (random balls) or walls (walls with gaps).")
+    ] = "discs",
+    dim: Annotated[int, typer.Option(min=2, help="Dimension of the box [0, size]^dim.")] = 2,
+    seed: Annotated[int, typer.Option(help="Seed: the same arguments give the same map.")] = 0,
+    obstacles: Annotated[
+        int | None,
+        typer.Option(
+            min=1, help="discs: balls (sparse 11 … dense 40; default 11); walls: walls (default 2)."
+        ),
+    ] = None,
+    starts: Annotated[
+        str, typer.Option(help="spread over the free space, or clustered.")
+    ] = "spread",
+    uavs: Annotated[
+        int, typer.Option(min=1, help="Number of starts (each checked to reach the goal).")
+    ] = 100,
+) -> None:
+    """Generate a seeded map of a family (docs/FORMATS.md); every start reaches the goal."""
+    from common.sim.map_families import MapSpec, generate
+
+    try:
+        count = obstacles if obstacles is not None else (2 if kind == "walls" else 11)
+        sc = generate(MapSpec(kind, dim, seed, count, starts, uavs))
+    except ValueError as err:
+        raise fail(str(err)) from None
+    _write(sc, out)
+
+
+@scenario_app.command("suite")
+def scenario_suite(
+    out: Annotated[
+        Path, typer.Argument(help="Folder: OUT/tuning/*.json, OUT/held-out/*.json.")
+    ] = Path("scenarios/suite"),
+) -> None:
+    """Write the fixed suite of tuning and held-out maps (``common.sim.map_families.SUITE``)."""
+    from common.sim.map_families import SUITE, generate
+
+    for part, specs in SUITE.items():
+        try:
+            (out / part).mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise fail(f"cannot write {out / part}: {err.strerror}") from None
+        for spec in specs:
+            _write(generate(spec), out / part / f"{spec.name}.json")
+
+
+def _write(sc: Scenario, out: Path) -> None:
+    try:
+        save_scenario(sc, out)
+    except OSError as err:
+        raise fail(f"cannot write {out}: {err.strerror}") from None
+    console.print(f"wrote {out} ({len(sc.obstacles)} obstacles, {len(sc.starts)} starts)")

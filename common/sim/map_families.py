@@ -1,0 +1,181 @@
+"""Seeded map families beyond the built-in maps (``rvsdrl scenario generate``) and the fixed suite
+of tuning and held-out maps (``SUITE``, ``scenarios/suite/``).
+
+Kinds, in any dimension ≥ 2 of a box ``[0, size]^d``, all ball obstacles (the scenario format):
+
+* ``discs``: random balls, from sparse to dense by ``obstacles``; the goal in a random corner;
+* ``walls``: walls across axis 0, each a row (2-D) or a lattice (3-D) of overlapping balls with
+  gaps, the goal beyond the last wall: most straight lines are blocked and paths detour.
+
+Starts are ``spread`` over the free space or ``clustered`` around one free point. Every start
+is checked to reach the goal: a flood fill over a grid of free cells, each cell's centre at
+least its own half-diagonal away from every obstacle (so a grid path is a free path; a passage
+narrower than a cell may be judged closed, never the other way round).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from common.sim.scenario import Scenario
+
+KINDS = ("discs", "walls")
+STARTS = ("spread", "clustered")
+
+
+class GoalReach:
+    """Free cells of a grid (conservatively) connected to the goal, face to face."""
+
+    def __init__(self, sc: Scenario, cells: int | None = None) -> None:
+        from scipy import ndimage
+
+        d = sc.dim
+        self.cells = cells or (200 if d == 2 else 48)
+        self.low, self.h = sc.low, float(sc.high[0] - sc.low[0]) / self.cells
+        axes = [sc.low[i] + self.h * (np.arange(self.cells) + 0.5) for i in range(d)]
+        pts = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, d)
+        half = 0.5 * self.h * math.sqrt(d)
+        free = np.ones(len(pts), bool)
+        for c, r in zip(sc.obstacle_centers, sc.obstacle_radii, strict=True):
+            free &= np.linalg.norm(pts - c, axis=1) > r + half
+        shape = (self.cells,) * d
+        labels, _ = ndimage.label(free.reshape(shape))
+        goal_labels = np.unique(labels[sc.in_goal(pts).reshape(shape) & free.reshape(shape)])
+        self.reach = np.isin(labels, goal_labels[goal_labels > 0])
+
+    def __call__(self, points: np.ndarray) -> np.ndarray:
+        """Whether each point's cell is connected to the goal through free cells."""
+        idx = np.clip(((np.asarray(points) - self.low) / self.h).astype(int), 0, self.cells - 1)
+        return self.reach[tuple(idx.T)]
+
+
+def reaches_goal(sc: Scenario, points: np.ndarray) -> np.ndarray:
+    """Whether each point reaches the goal through free space (``GoalReach``)."""
+    return GoalReach(sc)(points)
+
+
+@dataclass(frozen=True)
+class MapSpec:
+    """One generated map: kind, dimension, seed, obstacle count (discs) or walls, starts."""
+
+    kind: str = "discs"
+    dim: int = 2
+    seed: int = 0
+    obstacles: int = 11  # discs: number of balls; walls: number of walls
+    starts: str = "spread"
+    n_starts: int = 100
+    size: float = 10.0
+
+    @property
+    def name(self) -> str:
+        return f"{self.kind}-{self.obstacles}-{self.starts}-{self.dim}d-s{self.seed}"
+
+
+def _discs(spec: MapSpec, rng: np.random.Generator) -> tuple[list, tuple]:
+    d, size = spec.dim, spec.size
+    goal_c = np.full(d, size - 1.1)
+    goal = (goal_c, 0.5 if d == 2 else 0.6)
+    obstacles = []
+    while len(obstacles) < spec.obstacles:
+        r = rng.uniform(0.4, 1.2)
+        c = rng.uniform(0, size, d)
+        if np.linalg.norm(c - goal_c) > r + goal[1] + 0.3:
+            obstacles.append((c, r))
+    return obstacles, goal
+
+
+def _walls(spec: MapSpec, rng: np.random.Generator) -> tuple[list, tuple]:
+    d, size = spec.dim, spec.size
+    r = 0.35 if d == 2 else 0.8  # in 3-D fewer, larger balls: ~100 a wall
+    xs = np.linspace(0, size, spec.obstacles + 2)[1:-1]
+    grid = np.arange(r, size, 1.2 * r)  # overlapping balls: no straight line through a wall
+    obstacles = []
+    for x in xs:
+        lattice = np.stack(np.meshgrid(*([grid] * (d - 1)), indexing="ij"), -1).reshape(-1, d - 1)
+        gap = rng.uniform(1.5, size - 1.5, d - 1)  # one gap per wall, at least 1.2 units wide
+        keep = np.linalg.norm(lattice - gap, axis=1) > 0.6 + r
+        obstacles += [(np.r_[x, p], r) for p in lattice[keep]]
+    goal = (np.r_[size - 0.8, rng.uniform(1.0, size - 1.0, d - 1)], 0.5)
+    return obstacles, goal
+
+
+def generate(spec: MapSpec) -> Scenario:
+    """The map ``spec`` describes; its starts all reach the goal (``reaches_goal``)."""
+    if spec.kind not in KINDS:
+        raise ValueError(f"kind = {spec.kind!r}: use one of {', '.join(KINDS)}")
+    if spec.starts not in STARTS:
+        raise ValueError(f"starts = {spec.starts!r}: use one of {', '.join(STARTS)}")
+    if spec.dim < 2:
+        raise ValueError(f"dim = {spec.dim}: map families need dim ≥ 2")
+    rng = np.random.default_rng(spec.seed)
+    obstacles, goal = (_discs if spec.kind == "discs" else _walls)(spec, rng)
+    # the format needs one valid start to build the map; the real ones are drawn below
+    scan = np.stack(np.meshgrid(*[np.arange(0.3, spec.size, 0.25)] * spec.dim, indexing="ij"), -1)
+    scan = scan.reshape(-1, spec.dim)
+    clear = np.ones(len(scan), bool)
+    for c, r in obstacles:
+        clear &= np.linalg.norm(scan - c, axis=1) > r + 0.05
+    clear &= np.linalg.norm(scan - goal[0], axis=1) > goal[1] + 0.05
+    sc = Scenario(
+        name=spec.name, dim=spec.dim, bounds=[(0.0, spec.size)] * spec.dim,
+        obstacles=[{"center": [round(float(v), 4) for v in c], "radius": round(float(r), 4)}
+                   for c, r in obstacles],
+        goal={"center": [round(float(v), 4) for v in goal[0]], "radius": goal[1]},
+        starts=[scan[np.argmax(clear)].tolist()],
+    )  # fmt: skip
+    return sc.model_copy(update={"starts": _starts(sc, spec, rng)})
+
+
+def _starts(sc: Scenario, spec: MapSpec, rng: np.random.Generator) -> list[list[float]]:
+    """Free points outside the goal that reach it: spread, or around one free point."""
+    d, size, reach = spec.dim, spec.size, GoalReach(sc)
+    centre = None
+    out: list[list[float]] = []
+    for _ in range(1000):
+        if len(out) >= spec.n_starts:
+            break
+        if spec.starts == "clustered" and centre is None:
+            c = rng.uniform(0.5, size * 0.4, d)
+            centre = c if _ok(sc, reach, c[None])[0] else None
+            continue
+        n = 4 * spec.n_starts
+        if centre is None:
+            p = rng.uniform(0.2, size - 0.2, (n, d))
+        else:
+            p = centre + rng.normal(0, 0.6, (n, d))
+        p = p[_ok(sc, reach, p)]
+        out += [[round(float(v), 4) for v in q] for q in p[: spec.n_starts - len(out)]]
+    if len(out) < spec.n_starts:
+        raise ValueError(f"{spec.name}: found only {len(out)} starts that reach the goal")
+    return out
+
+
+def _ok(sc: Scenario, reach: GoalReach, p: np.ndarray) -> np.ndarray:
+    """Inside the box, 0.1 clear of every obstacle, outside the goal, and reaching it."""
+    ok = np.all((p > sc.low + 0.05) & (p < sc.high - 0.05), axis=1) & ~sc.in_goal(p)
+    for c, r in zip(sc.obstacle_centers, sc.obstacle_radii, strict=True):
+        ok &= np.linalg.norm(p - c, axis=1) > r + 0.1
+    return ok & reach(p)
+
+
+# The fixed suite (scenarios/suite/): settings are chosen on ``tuning`` maps only; the
+# ``held-out`` maps give the final figures and never decide a setting.
+SUITE: dict[str, list[MapSpec]] = {
+    "tuning": [
+        MapSpec("discs", 2, seed=101, obstacles=11, starts="spread"),
+        MapSpec("discs", 2, seed=102, obstacles=40, starts="spread"),
+        MapSpec("walls", 2, seed=103, obstacles=2, starts="spread"),
+        MapSpec("discs", 3, seed=104, obstacles=16, starts="spread"),
+    ],
+    "held-out": [
+        MapSpec("discs", 2, seed=201, obstacles=11, starts="spread"),
+        MapSpec("discs", 2, seed=202, obstacles=40, starts="spread"),
+        MapSpec("discs", 2, seed=203, obstacles=20, starts="clustered"),
+        MapSpec("walls", 2, seed=204, obstacles=3, starts="spread"),
+        MapSpec("discs", 3, seed=205, obstacles=16, starts="spread"),
+        MapSpec("walls", 3, seed=206, obstacles=2, starts="spread"),
+    ],
+}
