@@ -100,10 +100,13 @@ def _cause(f: Failure, step_min: float) -> str:
     return f"{f.outcome.replace('_', ' ')}: the graph's direction, another step length"
 
 
-def diagnose(run: Path) -> tuple[list[Failure], list[np.ndarray], list[np.ndarray]]:
-    """The failures of ``run``, their flown paths and the graph's paths from their starts."""
+def diagnose(
+    run: Path, scenario: Scenario | None = None
+) -> tuple[list[Failure], list[np.ndarray], list[np.ndarray]]:
+    """The failures of ``run``, their flown paths and the graph's paths from their starts
+    (``scenario``: the run's own, if already loaded)."""
     config, agent = load_swarm_agent(run)
-    sc = load_scenario(run / "scenario.json")
+    sc = scenario or load_scenario(run / "scenario.json")
     ev = read_eval_file(run / "eval.json")
     stage = CommonStage(sc, config)
     if not stage.restore(run / "common"):
@@ -182,9 +185,9 @@ def cause_table(failures: list[Failure]) -> str:
 
 def write_diagnosis(run: Path, out: Path) -> list[Path]:
     """``diagnosis.{json,md,png}`` of ``run`` in ``out``."""
-    failures, flown, graph = diagnose(run)
-    out.mkdir(parents=True, exist_ok=True)
     sc = load_scenario(run / "scenario.json")
+    failures, flown, graph = diagnose(run, sc)
+    out.mkdir(parents=True, exist_ok=True)
     (out / "diagnosis.json").write_text(json.dumps([asdict(f) for f in failures], indent=1))
     (out / "diagnosis.md").write_text(f"# Failures of {run}\n\n" + cause_table(failures))
     paths = [out / "diagnosis.json", out / "diagnosis.md"]

@@ -62,6 +62,20 @@ def test_a_node_without_credentials_fails_at_once(tmp_path: Path, monkeypatch) -
         router.stop()
 
 
+def sigterm_in_common_stage(tmp_path: Path, name: str, args: list[str], log: Path) -> Proc:
+    """Start ``args``, SIGTERM it once its common stage has logged 20 iterations; the process
+    (exited)."""
+    p = Proc(name, args, tmp_path / f"{name}.log")
+    try:
+        wait_until(lambda: log.exists() and len(log.read_text().splitlines()) >= 20, 120,
+                   "the common stage under way")  # fmt: skip
+        p.signal(signal.SIGTERM)
+        p.wait(60)
+    finally:
+        p.stop()
+    return p
+
+
 def test_a_training_stopped_by_sigterm_checkpoints_says_so_and_resumes(tmp_path: Path) -> None:
     scenario = tmp_path / "tiny.json"
     scenario.write_text(TINY_SCENARIO)
@@ -69,14 +83,8 @@ def test_a_training_stopped_by_sigterm_checkpoints_says_so_and_resumes(tmp_path:
     cfg = [*TINY, "common.iterations=600", "common.checkpoint_every=500"]
     args = ["-m", "rvsdrl.cli", "train", "-s", str(scenario), "-o", str(out), *sets(cfg)]
     log = out / "common" / "common.jsonl"
-    p = Proc("train", args, tmp_path / "train.log")
-    try:
-        wait_until(lambda: log.exists() and len(log.read_text().splitlines()) >= 20, 120,
-                   "the common stage under way")  # fmt: skip
-        p.signal(signal.SIGTERM)
-        assert p.wait(60) == 128 + signal.SIGTERM
-    finally:
-        p.stop()
+    p = sigterm_in_common_stage(tmp_path, "train", args, log)
+    assert p.p.returncode == 128 + signal.SIGTERM
     text = p.text()
     assert "stopped by SIGTERM: checkpoint of the common stage" in text and "Traceback" not in text
     _, meta = load_checkpoint(out / "common")
@@ -102,14 +110,8 @@ def test_a_ground_server_stopped_in_its_common_stage_checkpoints_and_says_so(
     args = ["-m", "ground_server.main", "-s", str(scenario), "-o", str(out), "--listen",
             f"tcp/127.0.0.1:{free_port()}", "--run-id", "sig", *sets(cfg)]  # fmt: skip
     log = out / "common" / "common.jsonl"
-    p = Proc("server", args, tmp_path / "server.log")
-    try:
-        wait_until(lambda: log.exists() and len(log.read_text().splitlines()) >= 20, 120,
-                   "the common stage under way")  # fmt: skip
-        p.signal(signal.SIGTERM)
-        assert p.wait(60) == 0
-    finally:
-        p.stop()
+    p = sigterm_in_common_stage(tmp_path, "server", args, log)
+    assert p.p.returncode == 0
     assert "stopped (SIGTERM): the common stage's checkpoint is in" in p.text()
     _, meta = load_checkpoint(out / "common")
     assert 20 <= meta["iteration"] == len(log.read_text().splitlines()) < 5000

@@ -52,11 +52,6 @@ class GoalReach:
         return self.reach[tuple(idx.T)]
 
 
-def reaches_goal(sc: Scenario, points: np.ndarray) -> np.ndarray:
-    """Whether each point reaches the goal through free space (``GoalReach``)."""
-    return GoalReach(sc)(points)
-
-
 @dataclass(frozen=True)
 class MapSpec:
     """One generated map: kind, dimension, seed, obstacle count (discs) or walls, starts."""
@@ -103,7 +98,7 @@ def _walls(spec: MapSpec, rng: np.random.Generator) -> tuple[list, tuple]:
 
 
 def generate(spec: MapSpec) -> Scenario:
-    """The map ``spec`` describes; its starts all reach the goal (``reaches_goal``)."""
+    """The map ``spec`` describes; its starts all reach the goal (``GoalReach``)."""
     if spec.kind not in KINDS:
         raise ValueError(f"kind = {spec.kind!r}: use one of {', '.join(KINDS)}")
     if spec.starts not in STARTS:
