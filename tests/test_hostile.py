@@ -49,7 +49,10 @@ def swarm(tmp_path: Path):
 
 def stage_of(session, swarm: Swarm) -> tuple[StageMsg, int]:
     """The server's stage by query, and the size of its encoded message."""
-    return wait_until(lambda: _stage(session, swarm), 30, "a stage reply")
+    try:
+        return wait_until(lambda: _stage(session, swarm), 30, "a stage reply")
+    except AssertionError as err:  # say why: the server's own log
+        raise AssertionError(f"{err}; server log:\n{swarm.procs[0].text()[-3000:]}") from None
 
 
 def _stage(session, swarm: Swarm) -> tuple[StageMsg, int] | None:
@@ -118,16 +121,18 @@ def test_a_hostile_client_cannot_write_forge_bloat_or_stop_the_swarm(swarm: Swar
         # 4. a forged evaluation (never joined; then joined but claiming others' UAVs)
         s.put(k.evaluation("ghost"), forged_goal_eval(swarm, stage.epoch))
         token = s.liveliness().declare_token(k.alive_node("ghost"))
-        wait_until(lambda: "ghost" in obs.update().alive_nodes(), 30, "the ghost's token")
-        s.put(k.evaluation("ghost"), forged_goal_eval(swarm, stage.epoch))
-        token.undeclare()
+        forged = forged_goal_eval(swarm, stage.epoch)
 
         def counted() -> dict:
+            # sent again until counted: the server may see the eval before the ghost's token
+            # (two subscriptions, no order between them), which counts it as not joined
+            s.put(k.evaluation("ghost"), forged)
             drops = stage_of(s, swarm)[0].dropped
             need = (Drop.INVALID, Drop.WRONG_NODE, Drop.NOT_JOINED, Drop.NOT_ASSIGNED)
             return drops if all(drops.get(r, 0) for r in need) else {}
 
-        wait_until(counted, 60, "the server counting every forgery")
+        wait_until(counted, 60, "the server counting every forgery", every=0.5)
+        token.undeclare()
         # the forged evaluations were refused: only UAVs of nodes done training are in
         stage, _ = stage_of(s, swarm)
         done = {0} if node_episodes(swarm, "na") == 1500 else set()
