@@ -1,5 +1,8 @@
 """One full DDPG update (critic, actor, targets) of K agents: one ensemble vs K separate agents.
 
+The ensemble runs in fp32 and with bf16 products (``agent.precision``; bf16 only where this CPU
+multiplies it natively), both against the same separate fp32 agents.
+
 Same batch size, network and losses for all; two kinds of separate agents, updated one after the
 other: K ``EnsembleDDPG`` objects with K = 1 (this project's code, one agent each: the strict
 baseline) and K conventional agents (``nn.Sequential`` of ``nn.Linear``, ``torch.optim.Adam``
@@ -26,6 +29,7 @@ from torch import nn
 
 from common.config import AgentConfig
 from common.learning.agent import EnsembleDDPG
+from common.learning.precision import bf16_native
 from common.types import Batch, Transitions
 
 
@@ -122,10 +126,12 @@ def main() -> None:
     for h in args.hidden:
         cfg = AgentConfig(hidden=[h, h])
         ens = EnsembleDDPG(k, 2, 3, cfg)
+        ens16 = EnsembleDDPG(k, 2, 3, cfg.model_copy(update={"precision": "bf16"}))
         singles = [EnsembleDDPG(1, 2, 3, cfg, seed=j) for j in range(k)]
         b = batch(rng, k, args.batch)
         parts = [split(b, j) for j in range(k)]
         t_ens = timed(lambda ens=ens, b=b: ens.update(b), 5)
+        t_16 = timed(lambda ens=ens16, b=b: ens.update(b), 5) if bf16_native(ens.device) else None
         t_sep = timed(
             lambda s=singles, p=parts: [a.update(x) for a, x in zip(s, p, strict=True)], 2
         )
@@ -140,6 +146,13 @@ def main() -> None:
         print(
             f"   {k} conventional DDPG agents: {t_plain * 1e3:8.1f} ms, ratio {t_plain / t_ens:5.1f} ×"
         )
+        if t_16 is None:
+            print("   bf16: not native on this CPU (skipped)")
+        else:
+            print(
+                f"   bf16 ensemble {t_16 * 1e3:8.1f} ms: {t_ens / t_16:4.2f} × the fp32 ensemble,"
+                f" {t_sep / t_16:5.1f} × / {t_plain / t_16:5.1f} × the separate agents"
+            )
         # A floor no implementation beats: an update has 10 products of (B × h)·(h × h) size
         # (5 forward passes, the critic's backward, the actor's backward through critic and actor).
         x, w = torch.randn(k, args.batch, h), torch.randn(k, h, h)
@@ -148,11 +161,15 @@ def main() -> None:
             f"   floor: its 10 h×h products alone take {10 * t_mm * 1e3:6.1f} ms (bmm), so "
             f"no ensemble beats {t_sep / (10 * t_mm):4.1f} × / {t_plain / (10 * t_mm):4.1f} × here"
         )
-        t_prod = product_time(ens, b)
-        print(
-            f"   all its batched products take {t_prod * 1e3:6.1f} ms of the update (profiler):"
-            f" with nothing else it would reach {t_sep / t_prod:4.1f} × / {t_plain / t_prod:4.1f} ×"
-        )
+        for name, e in (("fp32", ens), ("bf16", ens16 if t_16 is not None else None)):
+            if e is None:
+                continue
+            t_prod = product_time(e, b)
+            print(
+                f"   {name}: its batched products take {t_prod * 1e3:6.1f} ms of the update"
+                f" (profiler): with nothing else it would reach {t_sep / t_prod:4.1f} × /"
+                f" {t_plain / t_prod:4.1f} ×"
+            )
 
 
 if __name__ == "__main__":

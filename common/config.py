@@ -48,6 +48,14 @@ class CriticInput(StrEnum):
     DISPLACEMENT = "displacement"  # [a_0, ℓ·u]: all directions of a vanishing step look alike
 
 
+class Precision(StrEnum):
+    """Arithmetic of the networks' hidden products (``common.learning.precision``)."""
+
+    AUTO = "auto"  # bf16 where the device multiplies bf16 natively, else fp32
+    FP32 = "fp32"
+    BF16 = "bf16"
+
+
 class StepDist(StrEnum):
     """How the RRG draws its random step length Δs_rand."""
 
@@ -154,6 +162,12 @@ class AgentConfig(StrictModel):
         " unit direction, so that all directions of a vanishing step look alike to the critic.",
     )  # fmt: skip
     device: str = Field("cpu", description="torch device: cpu or cuda[:N].")
+    precision: Precision = Field(
+        Precision.FP32,
+        description="The hidden layers' products: 'fp32'; 'bf16' (master weights, Adam, targets,"
+        " TD targets, losses and the output layers stay fp32); 'auto' = bf16 where the device"
+        " multiplies bf16 natively (oneDNN AMX/AVX512-BF16 CPUs, CUDA with bf16), else fp32.",
+    )  # fmt: skip
 
     @field_validator("device")
     @classmethod

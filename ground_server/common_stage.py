@@ -21,6 +21,7 @@ from common.checkpoint import (
     save_checkpoint,
 )
 from common.config import RunConfig
+from common.learning import precision
 from common.learning.agent import EnsembleDDPG
 from common.learning.replay import SwarmReplay
 from common.learning.run_loop import run_resumable
@@ -159,6 +160,7 @@ def run_common_stage(
     asked after every iteration: a stop checkpoints the iterations done so far and returns.
     """
     stage = CommonStage(scenario, config)
+    precision.record(out, config.agent, stage.agent.device)
     total = (
         config.common.iterations
         if stop_after is None

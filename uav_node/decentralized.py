@@ -16,6 +16,7 @@ import numpy as np
 
 from common.checkpoint import load_checked, run_identity, save_checkpoint
 from common.config import RunConfig
+from common.learning import precision
 from common.learning.agent import EnsembleDDPG
 from common.learning.replay import MixedReplay, SwarmReplay
 from common.learning.run_loop import run_resumable
@@ -216,6 +217,7 @@ def run_decentralized_stage(
     ``should_stop`` is asked after every episode; a stop checkpoints the episodes done so far.
     """
     dc = stage.config.decentralized
+    precision.record(out / "decentralized", stage.config.agent, stage.agent.device)
     total = dc.episodes if stop_after is None else min(dc.episodes, stop_after)
     run_resumable(stage, out / "decentralized", out / TRAIN_LOG, "episode", total,
                   checkpoint_every or dc.checkpoint_every, fresh, on_episode, should_stop)  # fmt: skip

@@ -23,6 +23,7 @@ import torch
 from torch import nn
 
 from common.config import AgentConfig, CriticInput
+from common.learning import precision
 from common.learning.guide import GuideOutput
 from common.learning.stacked_mlp import StackedMLP
 from common.types import Batch
@@ -50,6 +51,10 @@ class EnsembleDDPG:
         self.critics = nn.ModuleList(
             StackedMLP(k, [obs_dim + act_dim, *h, 1], False, gen) for _ in range(n_critics)
         ).to(self.device)
+        self.precision = precision.resolve(config.precision, self.device, h)
+        dt = precision.compute_dtype(self.precision)
+        for net in (self.actor, *self.critics):
+            net.compute_dtype = dt
         self.actor_target = copy.deepcopy(self.actor)
         self.critic_targets = copy.deepcopy(self.critics)
         # fused: one kernel per step for all stacked tensors (the same arithmetic as foreach)

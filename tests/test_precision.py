@@ -1,0 +1,143 @@
+"""bf16 products (``agent.precision``): the hand-written backward is the gradient of the mixed
+forward, bf16 and fp32 agree within a stated tolerance, ``auto`` falls back to fp32 where bf16
+is not native, and a checkpoint of one precision resumes in the other."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from common.checkpoint import load_checkpoint, save_checkpoint
+from common.config import AgentConfig, Precision
+from common.learning import precision
+from common.learning.agent import EnsembleDDPG
+from common.learning.stacked_mlp import StackedMLP
+from tests.test_agent import random_batch
+
+BF16 = torch.bfloat16
+
+
+def mixed_reference(net: StackedMLP, x: torch.Tensor, low: torch.dtype) -> torch.Tensor:
+    """The mixed arithmetic as plain autograd ops: the input split into two ``low`` parts, the
+    hidden products in ``low``, the last layer in the network's own dtype."""
+    w, b = list(net.weights), list(net.biases)
+    hi = x.to(low)
+    lo = (x - hi.to(x.dtype)).to(low)
+    a = torch.relu(hi @ w[0].to(low) + lo @ w[0].to(low) + b[0].to(low))
+    for wi, bi in zip(w[1:-1], b[1:-1], strict=True):
+        a = torch.relu(a @ wi.to(low) + bi.to(low))
+    out = a.to(x.dtype) @ w[-1] + b[-1]
+    return torch.tanh(out) if net.out_tanh else out
+
+
+@pytest.mark.parametrize("sizes", [[5, 32, 32, 1], [3, 24, 4], [2, 16, 16, 16, 3], [6, 20, 1]])
+@pytest.mark.parametrize("k", [1, 3])
+def test_the_mixed_backward_is_the_gradient_of_the_mixed_forward(sizes: list[int], k: int) -> None:
+    """The low-precision path is dtype-generic: run as fp64 parameters with fp32 products, its
+    hand-written backward must match autograd through the same casts to fp32 rounding."""
+    gen = torch.Generator().manual_seed(len(sizes) + k)
+    net = StackedMLP(k, sizes, out_tanh=sizes[-1] > 1, gen=gen).double()
+    net.compute_dtype = torch.float32
+    x = torch.randn(k, 40, sizes[0], generator=gen, dtype=torch.float64, requires_grad=True)
+    upstream = torch.randn(k, 40, sizes[-1], generator=gen, dtype=torch.float64)
+    wrt = [x, *net.parameters()]
+    out = net(x)
+    grads = torch.autograd.grad((out * upstream).sum(), wrt)
+    ref = mixed_reference(net, x, torch.float32)
+    ref_grads = torch.autograd.grad((ref * upstream).sum(), wrt)
+    assert out.dtype == torch.float64 and all(g.dtype == torch.float64 for g in grads)
+    torch.testing.assert_close(out, ref, rtol=1e-5, atol=1e-6)
+    for g, r in zip(grads, ref_grads, strict=True):
+        torch.testing.assert_close(g, r, rtol=1e-4, atol=1e-5)
+    with torch.no_grad():  # acting and targets take the same arithmetic without autograd
+        torch.testing.assert_close(net(x), out.detach(), rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("sizes", [[5, 64, 64, 1], [2, 64, 64, 3]])
+def test_bf16_outputs_and_gradients_are_near_fp32(sizes: list[int]) -> None:
+    """Stated tolerance: outputs within 1 % and gradients within 12 % (relative norms; a
+    gradient is a sum with cancellations over the batch, which magnifies bf16's 0.4 %)."""
+    gen = torch.Generator().manual_seed(7)
+    net = StackedMLP(4, sizes, out_tanh=sizes[-1] > 1, gen=gen)
+    x = torch.randn(4, 256, sizes[0], generator=gen, requires_grad=True)
+    upstream = torch.randn(4, 256, sizes[-1], generator=gen)
+    wrt = [x, *net.parameters()]
+    results = []
+    for dt in (None, BF16):
+        net.compute_dtype = dt
+        out = net(x)
+        results.append((out, torch.autograd.grad((out * upstream).sum(), wrt)))
+    (o32, g32), (o16, g16) = results
+    assert o16.dtype == torch.float32 and all(g.dtype == torch.float32 for g in g16)
+    assert (o16 - o32).norm() <= 0.01 * o32.norm()
+    for a, b in zip(g16, g32, strict=True):
+        assert (a - b).norm() <= 0.12 * b.norm() + 1e-6
+
+
+def test_bf16_keeps_the_observation_resolution() -> None:
+    """A bf16 observation moves by 2⁻⁸ of itself: the split input keeps what a plain cast
+    would round away (positions 1/1000 apart give different outputs)."""
+    gen = torch.Generator().manual_seed(0)
+    net = StackedMLP(2, [2, 32, 32, 1], out_tanh=False, gen=gen)
+    net.compute_dtype = BF16
+    x = torch.full((2, 1, 2), 3.7)
+    x2 = x + 1e-3
+    assert torch.equal(x.to(BF16), x2.to(BF16))  # what a plain cast would see: nothing
+    with torch.no_grad():
+        assert not torch.equal(net(x), net(x2))
+
+
+@pytest.mark.parametrize(
+    "cfg",
+    [AgentConfig(hidden=[64, 64]), AgentConfig(hidden=[32, 32], twin_critic=True, bc_weight=0.5)],
+    ids=["ddpg", "td3-bc"],
+)
+def test_a_bf16_update_agrees_with_fp32_within_tolerance(cfg: AgentConfig, rng) -> None:
+    """Stated tolerance, from the same agents and batches over 5 updates: TD errors within 1 %
+    and the change of the greedy actions and of V(s) within 5 % of fp32's (relative norms;
+    single weights are no measure: Adam turns bf16 noise on near-zero gradients into whole
+    steps of either sign)."""
+    fp = EnsembleDDPG(4, 2, 3, cfg.model_copy(update={"precision": Precision.FP32}), seed=5)
+    lp = EnsembleDDPG(4, 2, 3, cfg.model_copy(update={"precision": Precision.BF16}), seed=5)
+    assert fp.precision is Precision.FP32 and lp.precision is Precision.BF16
+    obs = random_batch(rng, 4, 256).data.obs
+    act0, value0 = fp.act(obs), fp.value(obs)
+    for _ in range(5):
+        batch = random_batch(rng, 4, 128)
+        td32, td16 = fp.update(batch).td_error, lp.update(batch).td_error
+        assert np.linalg.norm(td16 - td32) <= 0.01 * np.linalg.norm(td32)
+    for f, start in ((lambda a: a.act(obs), act0), (lambda a: a.value(obs), value0)):
+        d32, d16 = f(fp) - start, f(lp) - start
+        assert np.linalg.norm(d16 - d32) <= 0.05 * np.linalg.norm(d32)
+    assert all(p.dtype == torch.float32 for p in lp.actor.parameters())  # master weights
+
+
+def test_auto_picks_fp32_where_bf16_is_not_native() -> None:
+    cpu, wide, narrow = torch.device("cpu"), [256, 256], [64, 64]
+    assert precision.resolve(Precision.AUTO, cpu, wide, native=False) is Precision.FP32
+    assert precision.resolve(Precision.AUTO, cpu, wide, native=True) is Precision.BF16
+    # where bf16 does not pay (narrow layers), auto keeps fp32 even on a native CPU
+    assert precision.resolve(Precision.AUTO, cpu, narrow, native=True) is Precision.FP32
+    for p in (Precision.FP32, Precision.BF16):  # an explicit choice is kept either way
+        assert precision.resolve(p, cpu, narrow, native=False) is p
+    assert precision.compute_dtype(Precision.FP32) is None
+    info = precision.describe(Precision.AUTO, cpu, wide)
+    assert info["precision"] == ("bf16" if precision.bf16_native(cpu) else "fp32")
+
+
+@pytest.mark.parametrize(("first", "then"), [("bf16", "fp32"), ("fp32", "bf16")])
+def test_a_checkpoint_of_one_precision_resumes_in_the_other(first, then, tmp_path, rng) -> None:
+    cfg = AgentConfig(hidden=[32, 32])
+    agent = EnsembleDDPG(3, 2, 3, cfg.model_copy(update={"precision": first}), seed=1)
+    for _ in range(3):
+        agent.update(random_batch(rng, 3, 64))
+    save_checkpoint(tmp_path, {"agent": agent.state_dict()}, {"precision": first})
+    state = load_checkpoint(tmp_path)[0]["agent"]
+    assert all(t.dtype == torch.float32 for t in state["actor"].values())  # stored in fp32
+    resumed = EnsembleDDPG.from_state(state, cfg.model_copy(update={"precision": then}))
+    assert resumed.precision == then and resumed.updates == 3
+    for a, b in zip(agent.actor.parameters(), resumed.actor.parameters(), strict=True):
+        assert torch.equal(a, b)
+    resumed.update(random_batch(rng, 3, 64))  # and trains on
+    assert resumed.updates == 4
