@@ -30,7 +30,8 @@ case "$cmd" in
   setup) setup ;;
   demo)
     setup
-    exec "$VENV/bin/rvsdrl" launch --out runs/demo "$@"
+    # 20 UAVs, 2 node processes, preset demo: a trained swarm in about 6 minutes on 2 cores
+    exec "$VENV/bin/rvsdrl" launch --out runs/demo --uavs 20 --procs 2 --preset demo "$@"
     ;;
   test)
     setup

@@ -163,7 +163,7 @@ class AgentConfig(StrictModel):
     )  # fmt: skip
     device: str = Field("cpu", description="torch device: cpu or cuda[:N].")
     precision: Precision = Field(
-        Precision.FP32,
+        Precision.AUTO,
         description="The hidden layers' products: 'fp32'; 'bf16' (master weights, Adam, targets,"
         " TD targets, losses and the output layers stay fp32); 'auto' = bf16 where the device"
         " multiplies bf16 natively (oneDNN AMX/AVX512-BF16 CPUs, CUDA with bf16), else fp32.",
@@ -240,6 +240,11 @@ class DecentralizedConfig(StrictModel):
         0, ge=0,
         description="Episodes whose updates train the critics only (the copied actor waits for"
         " the critic to fit the UAV's own transitions). 0 = the paper's joint updates.",
+    )  # fmt: skip
+    eval_every: int = Field(
+        10, ge=0,
+        description="Episodes between greedy evaluations during training: every UAV's greedy"
+        " policy is flown from its start and logged (also after the last episode); 0 = never.",
     )  # fmt: skip
 
 

@@ -46,16 +46,25 @@ def write_swarm_curve(out: Path) -> Path:
     report of each (UAV, episode) wins, as in the node's own resumed log.
     """
     per_episode: dict[int, dict[int, tuple[float, float]]] = {}
+    greedy: dict[int, dict[int, tuple[float, float]]] = {}
     for m in read_metrics(out):
         for uid, r, c in zip(m["uav_ids"], m["returns"], m["completeness"], strict=True):
             per_episode.setdefault(m["episode"], {})[uid] = (r, c)
+        if m.get("greedy_completeness") is not None:
+            pairs = zip(m["uav_ids"], m["greedy_returns"], m["greedy_completeness"], strict=True)
+            for uid, r, c in pairs:
+                greedy.setdefault(m["episode"], {})[uid] = (r, c)
     path = out / "train.jsonl"
     with path.open("w") as f:
         for ep in sorted(per_episode):
             rc = np.array(list(per_episode[ep].values()))
-            f.write(json.dumps({"episode": ep, "swarm_return": float(rc[:, 0].mean()),
-                                "swarm_completeness": float(rc[:, 1].mean()),
-                                "uavs": len(rc)}) + "\n")  # fmt: skip
+            line = {"episode": ep, "swarm_return": float(rc[:, 0].mean()),
+                    "swarm_completeness": float(rc[:, 1].mean()), "uavs": len(rc)}  # fmt: skip
+            if len(greedy.get(ep, {})) == len(rc):  # every UAV evaluated at this episode
+                g = np.array(list(greedy[ep].values()))
+                line |= {"greedy_swarm_return": float(g[:, 0].mean()),
+                         "greedy_swarm_completeness": float(g[:, 1].mean())}  # fmt: skip
+            f.write(json.dumps(line) + "\n")
     return path
 
 

@@ -334,8 +334,10 @@ def launch(
     preset: Annotated[
         str,
         typer.Option(
-            help="Budget: small (a few minutes on 2 cores) or default (the config defaults,"
-            " not the paper's 5,000 common + 35,000 decentralized episodes)."
+            help="Budget: demo (14,000 RRG iterations, 250 episodes: what ./dev.sh demo trains"
+            " 20 UAVs with), small (8,000 iterations, 30 short episodes: the whole system in a"
+            " few minutes, untrained) or default (the config defaults, not the paper's 5,000"
+            " common + 35,000 decentralized episodes)."
             " Precedence: --preset < --config file < --set and --seed."
         ),
     ] = "small",

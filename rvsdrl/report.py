@@ -97,10 +97,17 @@ def learning_curves(runs: list[Path], out: Path) -> Path:
             ep = np.arange(1, n + 1)
             (line,) = ax.plot(ep, mean, label=f"{variant} ({len(logs)} run{'s' * (len(logs) > 1)})")
             ax.fill_between(ep, mean - std, mean + std, color=line.get_color(), alpha=0.2)
+            greedy = f"greedy_{key}"  # the greedy evaluations during training, where logged
+            at = [i for i in range(n) if all(greedy in log[i] for log in logs)]
+            if at:
+                g = np.array([[log[i][greedy] for i in at] for log in logs]).mean(0)
+                ax.plot(np.array(at) + 1, g, "--o", ms=3, color=line.get_color(),
+                        label=f"{variant}, greedy")  # fmt: skip
     axes[0].set(xlabel="decentralized episode", ylabel="mean return of the swarm (eq. 16)")
     axes[1].set(
-        xlabel="decentralized episode", ylabel="completeness (exploring episodes)", ylim=(0, 1)
-    )
+        xlabel="decentralized episode", ylabel="completeness (solid: exploring, dashed: greedy)",
+        ylim=(0, 1),
+    )  # fmt: skip
     axes[0].legend()
     for ax in axes:
         ax.grid(alpha=0.3)

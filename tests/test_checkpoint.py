@@ -98,6 +98,9 @@ def test_killed_between_the_writes_the_run_resumes_from_the_previous_one(tmp_pat
         if isinstance(tree, dict):
             for k, v in tree.items():
                 yield from flat(v, f"{path}.{k}")
+        elif isinstance(tree, list):
+            for i, v in enumerate(tree):
+                yield from flat(v, f"{path}[{i}]")
         else:
             yield path, tree
 

@@ -31,7 +31,8 @@ from uav_node.swarm_guide import SwarmGuide
 # config fields a decentralized-stage checkpoint does not depend on (a resume may extend the
 # episodes or change how often it checkpoints, or the device)
 DECENTRALIZED_DROP = (
-    "decentralized.episodes", "decentralized.checkpoint_every", "agent.device",
+    "decentralized.episodes", "decentralized.checkpoint_every", "decentralized.eval_every",
+    "agent.device", "agent.precision",
 )  # fmt: skip
 
 
@@ -115,19 +116,39 @@ class DecentralizedStage:
         t1 = time.perf_counter()
         dc = self.config.decentralized
         losses = []
-        if self.replay.size.min() >= dc.warmup_transitions:
+        # each UAV's agent learns once its own buffer holds the warm-up size: its updates do
+        # not depend on which UAVs share this process
+        active = self.replay.size >= dc.warmup_transitions
+        if active.any():
             for _ in range(dc.updates_per_episode):
                 batch = self.replay.sample(self.config.agent.batch_size, self.rng)  # 35–36: eq. 10
                 warm = self.episodes < dc.actor_warmup_episodes
                 guide = self.guide.targets(batch) if self.guide is not None else None
-                st = self.agent.update(batch, guide, train_actor=not warm)  # line 37
-                self.replay.update_priorities(batch, st.td_error)
-                losses.append(st.critic_loss)
+                st = self.agent.update(batch, guide, train_actor=not warm, active=active)  # 37
+                self.replay.update_priorities(batch, st.td_error, active)
+                losses.append(st.critic_loss[active])
                 self.updates += 1
         self.episodes += 1
         m = self.metrics(roll, losses)
-        m |= {"rollout_s": round(t1 - t0, 4), "update_s": round(time.perf_counter() - t1, 4)}
+        t2 = time.perf_counter()
+        m |= {"rollout_s": round(t1 - t0, 4), "update_s": round(t2 - t1, 4)}
+        every = dc.eval_every
+        if every and (self.episodes % every == 0 or self.episodes == dc.episodes):
+            m |= self.greedy_metrics()
+            m["eval_s"] = round(time.perf_counter() - t2, 4)
         return m
+
+    def greedy_metrics(self) -> dict[str, Any]:
+        """Every UAV's greedy episode from its start (no noise, nothing stored)."""
+        roll = fly(self.scenario, self.config.env, self.agent, self.starts)
+        k = self.starts.shape[0]
+        goal = roll.outcome == Outcome.GOAL
+        return {
+            "greedy_return": roll.returns.reshape(k, -1).mean(1).tolist(),
+            "greedy_completeness": goal.reshape(k, -1).mean(1).tolist(),
+            "greedy_swarm_return": float(roll.returns.mean()),
+            "greedy_swarm_completeness": float(goal.mean()),
+        }
 
     # ------------------------------------------------------------ persistence
     def _replays(self) -> dict[str, SwarmReplay]:
@@ -189,8 +210,9 @@ class DecentralizedStage:
             "completeness": goal.mean(1).tolist(),
             "swarm_return": float(roll.returns.mean()),
             "swarm_completeness": float(goal.mean()),
-            "critic_loss": float(np.mean(losses)) if losses else None,
+            "critic_loss": float(np.mean(np.concatenate(losses))) if losses else None,
             "updates": self.updates,
+            "agent_updates": self.agent.agent_updates.tolist(),
             "env_steps": self.env_steps,
         }
 

@@ -299,6 +299,8 @@ class UavNode:
                 MetricsMsg, node=self.opt.node_id, uav_ids=self.opt.uav_ids, episode=m["episode"],
                 returns=m["return"], completeness=m["completeness"], updates=m["updates"],
                 env_steps=m["env_steps"], wall_s=m["wall_s"],
+                greedy_returns=m.get("greedy_return"),
+                greedy_completeness=m.get("greedy_completeness"),
             ))  # fmt: skip
             self.poll(stop)
 

@@ -25,6 +25,7 @@ from torch import nn
 from common.config import AgentConfig, CriticInput
 from common.learning import precision
 from common.learning.guide import GuideOutput
+from common.learning.stacked_adam import StackedAdam, per_agent
 from common.learning.stacked_mlp import StackedMLP
 from common.types import Batch
 
@@ -57,13 +58,17 @@ class EnsembleDDPG:
             net.compute_dtype = dt
         self.actor_target = copy.deepcopy(self.actor)
         self.critic_targets = copy.deepcopy(self.critics)
-        # fused: one kernel per step for all stacked tensors (the same arithmetic as foreach)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr, fused=True)
-        self.critic_opt = torch.optim.Adam(
-            self.critics.parameters(), lr=config.critic_lr, fused=True
-        )
+        # parameter lists built once (module.parameters() costs ~5 µs a tensor, per call)
+        self._pairs = [
+            (list(self.actor_target.parameters()), list(self.actor.parameters())),
+            (list(self.critic_targets.parameters()), list(self.critics.parameters())),
+        ]
+        # per-agent step counts: an agent that starts later steps as it would alone
+        self.actor_opt = StackedAdam(self.actor.parameters(), k, config.actor_lr)
+        self.critic_opt = StackedAdam(self.critics.parameters(), k, config.critic_lr)
         self.noise_gen = torch.Generator(device=self.device).manual_seed(seed + 1)
-        self.updates = 0
+        self.updates = 0  # update calls of the ensemble
+        self.agent_updates = np.zeros(k, np.int64)  # critic updates of each agent
 
     # ---------------------------------------------------------------- acting
     @torch.no_grad()
@@ -105,30 +110,38 @@ class EnsembleDDPG:
         return torch.as_tensor(a, device=self.device)
 
     def update(
-        self, batch: Batch, guide: GuideOutput | None = None, train_actor: bool = True
-    ) -> UpdateStats:
+        self, batch: Batch, guide: GuideOutput | None = None, train_actor: bool = True,
+        active: np.ndarray | None = None,
+    ) -> UpdateStats:  # fmt: skip
         """One critic update (and actor + target update every ``actor_delay``) of all K agents.
 
         ``guide`` (``common.learning.guide``), optional: critic targets replacing the bootstrapped ones
         where finite, and actions the actor is pulled towards (its ``weight``) where finite.
         ``train_actor=False``: critic only (actor and target networks left as they are).
+        ``active`` (K bools, default all): the agents updated; the others do not change at all
+        (networks, targets, optimiser state, update count), as if they had not been called.
         """
         d = batch.data
+        on = np.ones(self.k, bool) if active is None else np.asarray(active, bool)
+        on_t = None if on.all() else torch.as_tensor(on)
         obs, act = self._tensor(d.obs), self._tensor(d.action)
         targets, bc_actions, bc_weight = guide if guide is not None else (None, None, 0.0)
         y = self._critic_target(batch, targets)
-        critic_loss, q, td = self._critic_step(obs, act, y, self._tensor(batch.weight))
+        critic_loss, q, td = self._critic_step(obs, act, y, self._tensor(batch.weight), on_t)
         actor_loss = torch.full((self.k,), float("nan"))
         self.updates += 1
-        if train_actor and self.updates % self.config.actor_delay == 0:
+        self.agent_updates += on
+        actor_on = on & (self.agent_updates % self.config.actor_delay == 0)
+        if train_actor and actor_on.any():
+            actor_t = None if actor_on.all() else torch.as_tensor(actor_on)
             self._freeze_critics(True)  # the actor loss needs dQ/da only, not the critic's grads
             loss_k = self._actor_loss(obs, act, bc_actions, bc_weight)
-            self.actor_opt.zero_grad(set_to_none=True)
+            self.actor_opt.zero_grad()
             loss_k.sum().backward()
             self._freeze_critics(False)
-            self.actor_opt.step()
-            actor_loss = loss_k.detach()
-            self._polyak()
+            self.actor_opt.step(actor_t)
+            actor_loss = torch.where(torch.as_tensor(actor_on), loss_k.detach(), actor_loss)
+            self._polyak(actor_t)
         return UpdateStats(
             critic_loss.detach().cpu().numpy(), actor_loss.cpu().numpy(),
             q.detach().mean(1).cpu().numpy(), td.detach().cpu().numpy(),
@@ -158,17 +171,18 @@ class EnsembleDDPG:
         return y
 
     def _critic_step(
-        self, obs: torch.Tensor, act: torch.Tensor, y: torch.Tensor, weight: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        self, obs: torch.Tensor, act: torch.Tensor, y: torch.Tensor, weight: torch.Tensor,
+        active: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:  # fmt: skip
         """One Adam step on the importance-weighted squared TD error of every critic; the
         per-agent loss, Q(s, a) of the first critic and the TD errors δ = y − Q(s, a)."""
         sa = self.critic_input(obs, act)
         qs = [c(sa).squeeze(-1) for c in self.critics]
         td = y - qs[0]
         per_agent = sum((weight * (q - y) ** 2).mean(1) for q in qs)
-        self.critic_opt.zero_grad(set_to_none=True)
+        self.critic_opt.zero_grad()
         per_agent.sum().backward()
-        self.critic_opt.step()
+        self.critic_opt.step(active)
         return per_agent, qs[0], td
 
     def _actor_loss(
@@ -201,16 +215,20 @@ class EnsembleDDPG:
         return loss_k
 
     def _freeze_critics(self, frozen: bool) -> None:
-        for p in self.critics.parameters():
+        for p in self._pairs[1][1]:
             p.requires_grad_(not frozen)
 
     @torch.no_grad()
-    def _polyak(self) -> None:
-        """target ← (1 − τ)·target + τ·online, for the actor and every critic."""
+    def _polyak(self, active: torch.Tensor | None = None) -> None:
+        """target ← (1 − τ)·target + τ·online, for the actor and every critic (of the agents in
+        ``active``; None: all)."""
         tau = self.config.tau
-        pairs = [(self.actor_target, self.actor), (self.critic_targets, self.critics)]
-        for target, online in pairs:
-            torch._foreach_lerp_(list(target.parameters()), list(online.parameters()), tau)
+        for dst, src in self._pairs:
+            if active is None:
+                torch._foreach_lerp_(dst, src, tau)
+            else:
+                weights = [per_agent(active.to(p.dtype) * tau, p) for p in dst]
+                torch._foreach_lerp_(dst, src, weights)
 
     # ----------------------------------------------------------- persistence
     def state_dict(self) -> dict[str, torch.Tensor | dict]:
@@ -224,6 +242,7 @@ class EnsembleDDPG:
             "critic_opt": self.critic_opt.state_dict(),
             "noise_gen": self.noise_gen.get_state(),
             "updates": torch.tensor(self.updates),
+            "agent_updates": torch.as_tensor(self.agent_updates).view(-1, 1),  # stacked: (K, 1)
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -235,6 +254,10 @@ class EnsembleDDPG:
         self.critic_opt.load_state_dict(state["critic_opt"])
         self.noise_gen.set_state(state["noise_gen"])
         self.updates = int(state["updates"])
+        if "agent_updates" in state:
+            self.agent_updates = state["agent_updates"].numpy().reshape(-1).astype(np.int64)
+        else:  # written before per-agent counts: every agent updated at every call
+            self.agent_updates = np.full(self.k, self.updates, np.int64)
 
     @classmethod
     def from_state(

@@ -2,8 +2,9 @@
 device and a network. bf16 pays only where the hardware multiplies it natively (elsewhere it is
 emulated and slower than fp32) and only for wide layers: the products get 6–8× faster, but the
 update's elementwise passes (ReLU, its backward, casts) get slower in bf16 on CPU, and below
-``BF16_MIN_WIDTH`` they outweigh the products (``bench/ensemble.py``: a 100-agent 2×64 update
-takes 0.84× the fp32 speed in bf16, 2×256 1.65×). ``auto`` picks fp32 there."""
+``BF16_MIN_WIDTH`` they outweigh the products. A 100-agent update, batch 256, 2 threads, bf16
+speed over fp32: 2×64 0.90×, 2×128 1.05×, 2×192 1.45×, 2×256 1.58× (``bench/ensemble.py``).
+``auto`` picks fp32 below 192."""
 
 from __future__ import annotations
 
@@ -28,7 +29,7 @@ def bf16_native(device: torch.device) -> bool:
     return False
 
 
-BF16_MIN_WIDTH = 128  # the narrowest hidden layer for which ``auto`` takes bf16 (measured)
+BF16_MIN_WIDTH = 192  # the narrowest hidden layer for which ``auto`` takes bf16 (measured)
 
 
 def resolve(

@@ -136,10 +136,13 @@ def sample_ranks(cum, log_rank, guide, size, n_fresh, fresh, order, own, n_commo
 
 @njit(cache=True)
 def mark_stale(prio, stale, n_stale, index, td):
-    """Write |δ| of sampled transitions and count newly stale ranks (duplicates once)."""
+    """Write |δ| of sampled transitions and count newly stale ranks (duplicates once); an
+    index < 0 is skipped (an agent that was not updated)."""
     for k in range(index.shape[0]):
         for j in range(index.shape[1]):
             i = index[k, j]
+            if i < 0:
+                continue
             if not stale[k, i]:
                 stale[k, i] = True
                 n_stale[k] += 1

@@ -212,12 +212,16 @@ class SwarmReplay:
         own = np.clip(index - self.n_common, 0, None)
         return np.where(index < self.n_common, -1, self.own[rows, own] - self.n_common)
 
-    def update_priorities(self, sampled: Batch | np.ndarray, td_error: np.ndarray) -> None:
+    def update_priorities(
+        self, sampled: Batch | np.ndarray, td_error: np.ndarray, active: np.ndarray | None = None
+    ) -> None:
         """Set |δ| of the sampled transitions (K, B) (of a batch, or at indices); re-rank the
-        agents whose ranks grew stale."""
+        agents whose ranks grew stale. ``active`` (K bools): only those agents' priorities."""
         if not self.prioritized:
             return
         index = _index(sampled)
+        if active is not None and not np.all(active):
+            index = np.where(np.asarray(active, bool)[:, None], index, -1)
         mark_stale(self.prio, self.stale, self.n_stale, np.ascontiguousarray(index, np.int64),
                     np.ascontiguousarray(td_error, np.float64))  # fmt: skip
         due = self.n_stale + self.n_fresh >= np.maximum(self.rerank_fraction * self.size, 1)
@@ -351,8 +355,10 @@ class MixedReplay:
             [np.full_like(index[:, :s], -1), self.own.own_rows(index[:, s:])], axis=1
         )
 
-    def update_priorities(self, batch: Batch, td_error: np.ndarray) -> None:
+    def update_priorities(
+        self, batch: Batch, td_error: np.ndarray, active: np.ndarray | None = None
+    ) -> None:
         s, index = batch.split, batch.index
-        self.common.update_priorities(index[:, :s], td_error[:, :s])
+        self.common.update_priorities(index[:, :s], td_error[:, :s], active)
         if index.shape[1] > s:
-            self.own.update_priorities(index[:, s:], td_error[:, s:])
+            self.own.update_priorities(index[:, s:], td_error[:, s:], active)

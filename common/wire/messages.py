@@ -309,10 +309,19 @@ class MetricsMsg(Message):
     updates: int = Field(ge=0, description="Ensemble updates of the node so far.")
     env_steps: int = Field(ge=0, description="UAV steps of the node so far.")
     wall_s: float = Field(ge=0, description="Seconds since the node's stage (re)started.")
+    greedy_returns: list[float] | None = Field(
+        None, description="Each UAV's greedy return, on episodes with a greedy evaluation."
+    )
+    greedy_completeness: list[float] | None = Field(
+        None, description="1.0 where the UAV's greedy episode reached the goal, else 0."
+    )
 
     @model_validator(mode="after")
     def _aligned(self) -> MetricsMsg:
         n = len(self.uav_ids)
+        greedy = [x for x in (self.greedy_returns, self.greedy_completeness) if x is not None]
+        if any(len(x) != n for x in greedy):
+            raise ValueError(f"greedy lists of another length than uav_ids ({n})")
         if len(self.returns) != n or len(self.completeness) != n:
             raise ValueError(f"returns/completeness must have {n} entries (one per UAV)")
         if not all(math.isfinite(x) for x in [*self.returns, *self.completeness]):
