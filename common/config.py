@@ -56,6 +56,13 @@ class Precision(StrEnum):
     BF16 = "bf16"
 
 
+class Reading(StrEnum):
+    """Which reading of Algorithm 1 a run follows (DESIGN.md §5)."""
+
+    AS_WRITTEN = "as_written"  # literally: bootstrapped targets, plain DDPG actor, B_j = B ∪ own
+    GUIDED = "guided"  # with the project's documented additions (guidance, actor terms)
+
+
 class StepDist(StrEnum):
     """How the RRG draws its random step length Δs_rand."""
 
@@ -250,7 +257,7 @@ class DecentralizedConfig(StrictModel):
 
 class GuidanceConfig(StrictModel):
     """Beyond the paper: what the agents learn from the RRG besides its transitions (DESIGN.md
-    §10). All off (``guidance.off()``) is Algorithm 1 as written."""
+    §10). All off (``reading = 'as_written'``) is Algorithm 1 as written."""
 
     graph_targets: bool = Field(
         True,
@@ -321,10 +328,27 @@ def migrate_config(data: dict[str, Any]) -> dict[str, Any]:
     return data
 
 
+# What ``reading = 'as_written'`` sets, under the fields a run gives explicitly: no graph
+# guidance, the plain DDPG actor loss, one buffer B_j = B ∪ own (Algorithm 1 line 33).
+AS_WRITTEN: dict[str, dict[str, Any]] = {
+    "guidance": {"graph_targets": False, "behaviour_weight": 0.0, "shortcut_hops": 0,
+                 "swarm": False, "own_targets": "bootstrap", "own_behaviour": False},
+    "agent": {"length_bonus": 0.0, "action_reg": 0.0, "bc_weight": 0.0},
+    "decentralized": {"own_fraction": None, "length_bonus": 0.0, "action_reg": 0.0,
+                      "actor_warmup_episodes": 0},
+}  # fmt: skip
+
+
 class RunConfig(StrictModel):
     """Everything a training run needs; ``--set section.key=value`` overrides one field."""
 
     variant: str = Field("rvsddpg", description="Name of the Table I preset this run started from.")
+    reading: Reading = Field(
+        Reading.GUIDED,
+        description="'as_written': Algorithm 1 literally (bootstrapped targets, the plain DDPG"
+        " actor loss, one buffer B ∪ own: the fields of config.AS_WRITTEN); 'guided': with the"
+        " project's graph guidance and actor terms (the defaults of those fields).",
+    )  # fmt: skip
     seed: int = Field(0, description="Seed of every random generator of the run.")
     env: EnvConfig = Field(default_factory=EnvConfig, description="The SCMDP task.")
     agent: AgentConfig = Field(default_factory=AgentConfig, description="DDPG of every agent.")
@@ -342,10 +366,22 @@ class RunConfig(StrictModel):
     @model_validator(mode="before")
     @classmethod
     def _moved_fields(cls, data: Any) -> Any:
-        return migrate_config(data)
+        data = migrate_config(data)
+        if isinstance(data, dict) and data.get("reading") == Reading.AS_WRITTEN.value:
+            data = _fill(copy.deepcopy(data), AS_WRITTEN)
+        return data
 
     @model_validator(mode="after")
     def _check(self) -> RunConfig:
+        if self.reading is Reading.AS_WRITTEN:
+            for section, fields in AS_WRITTEN.items():
+                for name, value in fields.items():
+                    got = getattr(getattr(self, section), name)
+                    if got != value and not (value is None and got is None):
+                        raise ValueError(
+                            f"reading = 'as_written' has {section}.{name} = {value!r}, this"
+                            f" config sets {got!r}: drop that setting or use reading = 'guided'"
+                        )
         if (
             self.agent.critic_input is CriticInput.DISPLACEMENT
             and self.env.step_mode is StepMode.FIXED
@@ -362,6 +398,16 @@ class RunConfig(StrictModel):
         dec = self.decentralized
         update = {"length_bonus": dec.length_bonus, "action_reg": dec.action_reg}
         return self.agent.model_copy(update={k: v for k, v in update.items() if v is not None})
+
+
+def _fill(data: dict[str, Any], under: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """``data`` with the fields of ``under`` that it does not set itself."""
+    for section, fields in under.items():
+        part = data.setdefault(section, {})
+        if isinstance(part, dict):
+            for name, value in fields.items():
+                part.setdefault(name, value)
+    return data
 
 
 def config_identity(data: dict[str, Any], drop: tuple[str, ...] = ()) -> dict[str, Any]:

@@ -332,6 +332,7 @@ class GroundServer:
             return None
         uavs = [self.evals[i] for i in sorted(self.evals)]
         ev = EvalFile(scenario=self.scenario.name or "scenario", variant=self.config.variant,
+                      reading=self.config.reading.value,
                       uavs=uavs, summary=summarize(uavs))  # fmt: skip
         write_eval_file(ev, self.opt.out / "eval.json")
         (self.opt.out / "summary.md").write_text(summary_table(ev, self.n_uavs))

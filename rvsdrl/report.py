@@ -72,7 +72,10 @@ def run_labels(runs: list[Path]) -> list[str]:
 
 
 def _variant(run: Path) -> str:
-    return json.loads((run / "config.json").read_text()).get("variant", run.name)
+    """The run's variant and reading, as the tables name it: ``rvsddpg (guided)``."""
+    cfg = json.loads((run / "config.json").read_text())
+    variant = cfg.get("variant", run.name)
+    return f"{variant} ({cfg['reading']})" if "reading" in cfg else variant
 
 
 def learning_curves(runs: list[Path], out: Path) -> Path:
@@ -142,7 +145,7 @@ def value_map(run: Path, out: Path, grid: int = 50, label: str | None = None) ->
     draw_paths(ax, paths, colors)
     s = ev.summary
     ax.set_title(
-        f"{ev.variant}: completeness {s.completeness:.2f}, mean return {s.mean_return:.1f}"
+        f"{ev.label()}: completeness {s.completeness:.2f}, mean return {s.mean_return:.1f}"
     )
     return save_figure(fig, out / f"value_map_{label or _safe(run.name)}.png")
 
@@ -217,7 +220,7 @@ def table(runs: list[Path], out: Path, rrt_budget: float = 1.0) -> Path:
     refs = {}
     for run in runs:
         ev = read_eval_file(run / "eval.json")
-        groups[(ev.variant, ev.scenario)].append(ev)
+        groups[(ev.label(), ev.scenario)].append(ev)
         sc = load_scenario(run / "scenario.json")
         if ev.scenario not in refs:
             refs[ev.scenario] = reference_lengths(

@@ -89,6 +89,5 @@ def evaluate_run(run: Path, scenario: Scenario) -> EvalFile:
         )
     starts = scenario.start_points[:, None, :]
     roll = fly(scenario, config.env, agent, starts)
-    return eval_file_from_rollout(
-        roll, scenario.start_points, scenario.name or "scenario", config.variant
-    )
+    return eval_file_from_rollout(roll, scenario.start_points, scenario.name or "scenario",
+                                  config.variant, reading=config.reading.value)  # fmt: skip

@@ -83,3 +83,25 @@ def test_guidance_fields_keep_their_old_names(tmp_path: Path) -> None:
     recorded["common"]["graph_bc"] = recorded["guidance"].pop("behaviour_weight")
     assert RunConfig.model_validate(recorded) == RunConfig()
     assert len({new for new in MOVED_TO_GUIDANCE.values()}) == len(MOVED_TO_GUIDANCE)
+
+
+def test_reading_as_written_is_algorithm_1_literally_and_refuses_contradictions() -> None:
+    from common.config import AS_WRITTEN, Reading, RunConfig
+
+    cfg = build_config(RunConfig, overrides=["reading=as_written"])
+    assert cfg.reading is Reading.AS_WRITTEN
+    for section, fields in AS_WRITTEN.items():
+        for name, value in fields.items():
+            assert getattr(getattr(cfg, section), name) == value, (section, name)
+    assert cfg.swarm_agent().length_bonus == 0 and cfg.swarm_agent().action_reg == 0
+    guided = RunConfig()
+    assert guided.reading is Reading.GUIDED and guided.guidance.graph_targets
+    # a saved config (every field explicit) loads back unchanged
+    assert RunConfig.model_validate(cfg.model_dump(mode="json")) == cfg
+    # a setting that contradicts the reading is refused, naming the field and both values
+    with pytest.raises(
+        ConfigError, match=r"guidance\.graph_targets = False, this config sets True"
+    ):
+        build_config(RunConfig, overrides=["reading=as_written", "guidance.graph_targets=true"])
+    with pytest.raises(ConfigError, match="reading"):
+        build_config(RunConfig, overrides=["reading=literally"])

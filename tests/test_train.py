@@ -135,7 +135,7 @@ def test_report_draws_every_run_and_tables_seeds_per_variant_and_map(tmp_path: P
         run_training(sc, variant_config("rvsddpg", overrides=[*TINY, f"seed={seed}"]), run)
         runs.append(run)
     run = tmp_path / "ddpg-vs-s0"
-    run_training(sc, variant_config("ddpg-vs", overrides=TINY), run)
+    run_training(sc, variant_config("ddpg-vs", overrides=[*TINY, "reading=as_written"]), run)
     runs.append(run)
     files = make_report(runs, tmp_path / "report", rrt_budget=0.05)
     names = sorted(f.name for f in files)
@@ -150,7 +150,10 @@ def test_report_draws_every_run_and_tables_seeds_per_variant_and_map(tmp_path: P
     rows = [
         r for r in (tmp_path / "report" / "table.md").read_text().splitlines() if "| small |" in r
     ]
-    assert [r.split("|")[1].strip() for r in rows] == ["ddpg-vs", "rvsddpg"]
+    # every row says its reading, as config.json and eval.json do
+    assert [r.split("|")[1].strip() for r in rows] == ["ddpg-vs (as_written)", "rvsddpg (guided)"]
+    assert read_eval_file(runs[2] / "eval.json").reading == "as_written"
+    assert json.loads((runs[0] / "config.json").read_text())["reading"] == "guided"
     assert [r.split("|")[3].strip() for r in rows] == ["1", "2"]  # seeds per variant and map
     comps = [read_eval_file(r / "eval.json").summary.completeness for r in runs[:2]]
     assert rows[1].split("|")[5].strip() == f"{np.mean(comps):.3f} ± {np.std(comps):.3f}"

@@ -222,7 +222,8 @@ def evaluate(stage: DecentralizedStage) -> EvalFile:
     roll = fly(stage.scenario, stage.config.env, stage.agent, stage.starts)
     starts = stage.starts.reshape(-1, stage.scenario.dim)
     name = stage.scenario.name or "scenario"
-    return eval_file_from_rollout(roll, starts, name, stage.config.variant, stage.uav_ids)
+    return eval_file_from_rollout(roll, starts, name, stage.config.variant, stage.uav_ids,
+                                  stage.config.reading.value)  # fmt: skip
 
 
 TRAIN_LOG = "train.jsonl"

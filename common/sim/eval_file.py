@@ -58,13 +58,19 @@ class EvalFile(BaseModel):
 
     scenario: str
     variant: str
+    reading: str | None = None  # "as_written" or "guided" (config.Reading); None: not recorded
     uavs: list[EvalUAV]
     summary: EvalSummary
 
+    def label(self) -> str:
+        """The variant and, where recorded, its reading: ``rvsddpg (guided)``."""
+        return f"{self.variant} ({self.reading})" if self.reading else self.variant
+
 
 def eval_file_from_rollout(
-    roll: Rollout, starts: np.ndarray, scenario: str, variant: str, ids: list[int] | None = None
-) -> EvalFile:
+    roll: Rollout, starts: np.ndarray, scenario: str, variant: str, ids: list[int] | None = None,
+    reading: str | None = None,
+) -> EvalFile:  # fmt: skip
     """Build the evaluation file of a greedy rollout (UAVs in the rollout's order)."""
     ids = list(range(len(roll.paths))) if ids is None else ids
     uavs = []
@@ -75,7 +81,8 @@ def eval_file_from_rollout(
             **{"return": float(roll.returns[j])}, reward_sum=float(roll.reward_sums[j]),
             steps=int(roll.steps[j]),
         ))  # fmt: skip
-    return EvalFile(scenario=scenario, variant=variant, uavs=uavs, summary=summarize(uavs))
+    return EvalFile(scenario=scenario, variant=variant, reading=reading, uavs=uavs,
+                    summary=summarize(uavs))  # fmt: skip
 
 
 def summarize(uavs: list[EvalUAV]) -> EvalSummary:
