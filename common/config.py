@@ -63,6 +63,13 @@ class Reading(StrEnum):
     GUIDED = "guided"  # with the project's documented additions (guidance, actor terms)
 
 
+class CommonKind(StrEnum):
+    """What the common stage learns from (DESIGN.md §5)."""
+
+    RRG = "rrg"  # the RVSDRL framework: the graph's edges as transitions
+    ONLINE = "online"  # the swarm's own episodes, flown by the shared agent
+
+
 class StepDist(StrEnum):
     """How the RRG draws its random step length Δs_rand."""
 
@@ -197,7 +204,20 @@ class ReplayConfig(StrictModel):
 class CommonStageConfig(StrictModel):
     """The ground server's common training stage (Algorithm 1, lines 3–29; DESIGN.md §3)."""
 
-    enabled: bool = Field(True, description="Run the RRG common stage (False: DDPG from scratch).")
+    enabled: bool = Field(
+        True, description="Run a common stage (False: every UAV starts from a fresh agent)."
+    )
+    kind: CommonKind = Field(
+        CommonKind.RRG,
+        description="'rrg': the RVSDRL stage (grow the RRG, learn from its edges); 'online': one"
+        " shared agent learns from the swarm's own exploring episodes, no RRG (the baselines'"
+        " common stage, DESIGN.md §5), for the same number of updates.",
+    )  # fmt: skip
+    online_updates_per_episode: int = Field(
+        50, ge=1,
+        description="kind = 'online': updates after each episode of the swarm; the stage runs"
+        " iterations × updates_per_iteration / this many episodes (the RRG stage's updates).",
+    )  # fmt: skip
     iterations: int = Field(20_000, ge=1, description="N_inc: RRG iterations (one vertex each).")
     updates_per_iteration: int = Field(2, ge=0, description="Agent updates after each iteration.")
     warmup_transitions: int = Field(

@@ -13,6 +13,7 @@ from common.config import ConfigError, RunConfig
 from common.config_files import build_config
 
 _PATH = {"reward_mode": "path", "discount_mode": "step"}
+_ONLINE = {"enabled": True, "kind": "online"}  # every variant has a common stage (DESIGN.md §5)
 _PLAIN = {"reward_mode": "pointwise", "discount_mode": "fixed"}
 
 VARIANTS: dict[str, dict[str, Any]] = {
@@ -22,12 +23,12 @@ VARIANTS: dict[str, dict[str, Any]] = {
                    "common": {"enabled": True}, "replay": {"prioritized": True}},
     "rvsddpg-star": {"env": {"reward_mode": "pointwise", "discount_mode": "step", "step_mode": "variable"},
                      "common": {"enabled": True}, "replay": {"prioritized": True}},
-    "ddpg-vs": {"env": _PLAIN | {"step_mode": "variable"}, "common": {"enabled": False},
+    "ddpg-vs": {"env": _PLAIN | {"step_mode": "variable"}, "common": _ONLINE,
                 "replay": {"prioritized": False}},
     "ddpg-fs-0.6": {"env": _PLAIN | {"step_mode": "fixed", "fixed_step": 0.6},
-                    "common": {"enabled": False}, "replay": {"prioritized": False}},
+                    "common": _ONLINE, "replay": {"prioritized": False}},
     "ddpg-fs-2": {"env": _PLAIN | {"step_mode": "fixed", "fixed_step": 2.0},
-                  "common": {"enabled": False}, "replay": {"prioritized": False}},
+                  "common": _ONLINE, "replay": {"prioritized": False}},
 }  # fmt: skip
 
 

@@ -20,7 +20,7 @@ from common.checkpoint import (
     run_identity,
     save_checkpoint,
 )
-from common.config import RunConfig
+from common.config import CommonKind, RunConfig
 from common.learning import precision
 from common.learning.agent import EnsembleDDPG
 from common.learning.replay import SwarmReplay
@@ -30,6 +30,7 @@ from common.sim.scenario import Scenario
 from common.types import Guidance
 from ground_server.graph_guide import GraphGuide
 from ground_server.graph_transitions import edge_transitions
+from ground_server.online_stage import OnlineCommonStage, online_episodes
 from ground_server.rrg import RRG, kf_zeta
 
 METRICS_FILE = "common.jsonl"
@@ -39,6 +40,14 @@ COMMON_DROP = (
     "decentralized", "agent.device", "common.checkpoint_every", "guidance.own_targets",
     "guidance.own_behaviour", "guidance.lookahead_neighbours",
 )  # fmt: skip
+
+
+def common_iterations(config: RunConfig) -> int:
+    """The common stage's length in its own iterations: RRG iterations, or swarm episodes of
+    the online stage."""
+    if config.common.kind is CommonKind.ONLINE:
+        return online_episodes(config)
+    return config.common.iterations
 
 
 def common_agent(scenario: Scenario, config: RunConfig) -> EnsembleDDPG:
@@ -152,19 +161,24 @@ def run_common_stage(
     stop_after: int | None = None,
     on_iteration: Callable[[dict[str, Any]], None] | None = None,
     should_stop: Callable[[], bool] | None = None,
-) -> CommonStage:
+) -> CommonStage | OnlineCommonStage:
     """Run (or resume) the common stage in ``out``; checkpoint every ``checkpoint_every``.
 
     ``stop_after`` ends the run after that many iterations in total (for tests and for
     splitting long runs); the stage then resumes from its last checkpoint. ``should_stop`` is
     asked after every iteration: a stop checkpoints the iterations done so far and returns.
     """
-    stage = CommonStage(scenario, config)
+    if config.common.kind is CommonKind.ONLINE:
+        stage: CommonStage | OnlineCommonStage = OnlineCommonStage(
+            scenario, config, common_agent(scenario, config), COMMON_DROP
+        )
+    else:
+        stage = CommonStage(scenario, config)
     precision.record(out, config.agent, stage.agent.device)
     total = (
-        config.common.iterations
+        common_iterations(config)
         if stop_after is None
-        else min(stop_after, config.common.iterations)
+        else min(stop_after, common_iterations(config))
     )
     run_resumable(stage, out, out / METRICS_FILE, "iteration", total, config.common.checkpoint_every,
                   fresh, on_iteration, should_stop)  # fmt: skip

@@ -62,7 +62,7 @@ from common.wire.transport import (
     open_session,
     query,
 )
-from ground_server.common_stage import common_agent, run_common_stage
+from ground_server.common_stage import common_agent, common_iterations, run_common_stage
 from ground_server.eval_check import check_uav
 from ground_server.results import METRICS_LOG, assemble_swarm, summary_table, write_swarm_curve
 
@@ -202,7 +202,7 @@ class GroundServer:
         last = [0.0]
 
         def on_iteration(m: dict[str, Any]) -> None:
-            self.progress = m["iteration"] / cfg.common.iterations
+            self.progress = min(1.0, m["iteration"] / common_iterations(cfg))
             self.pump()
             now = time.monotonic()
             if now - last[0] > self.opt.status_every_s:

@@ -101,19 +101,19 @@ def train_common(
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
     from common.checkpoint import CheckpointError
-    from ground_server.common_stage import run_common_stage
+    from ground_server.common_stage import common_iterations, run_common_stage
 
     sc = get_scenario(scenario)
     cfg = get_config(config, set_)
     columns = (TextColumn("common stage"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
                TextColumn("{task.fields[info]}"), TimeRemainingColumn())  # fmt: skip
     with Progress(*columns, console=console) as bar:
-        task = bar.add_task("common", total=cfg.common.iterations, info="")
+        task = bar.add_task("common", total=common_iterations(cfg), info="")
 
         def show(m: dict) -> None:
-            info = f"V={m['vertices']:,} B={m['transitions']:,}"
+            info = _common_info(m)
             if "critic_loss" in m:
-                info += f" loss={m['critic_loss']:.3g} Q={m['q_mean']:.3g}"
+                info += f" loss={m['critic_loss']:.3g}"
             bar.update(task, completed=m["iteration"], info=info)
 
         stop = stop_flag()
@@ -157,6 +157,7 @@ def train(
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
     from common.checkpoint import CheckpointError
+    from ground_server.common_stage import common_iterations
     from rvsdrl.train import run_training
 
     if device is not None:
@@ -173,14 +174,12 @@ def train(
                TextColumn("{task.fields[info]}"), TimeRemainingColumn())  # fmt: skip
     with Progress(*columns, console=console) as bar:
         common = bar.add_task(
-            "common stage", total=cfg.common.iterations, info="", visible=cfg.common.enabled
+            "common stage", total=common_iterations(cfg), info="", visible=cfg.common.enabled
         )
         dec = bar.add_task("decentralized", total=cfg.decentralized.episodes, info="")
 
         def on_iteration(m: dict) -> None:
-            bar.update(
-                common, completed=m["iteration"], info=f"V={m['vertices']:,} B={m['transitions']:,}"
-            )
+            bar.update(common, completed=m["iteration"], info=_common_info(m))
 
         def on_episode(m: dict) -> None:
             info = f"return={m['swarm_return']:.2f} complete={m['swarm_completeness']:.2f}"
@@ -197,6 +196,14 @@ def train(
         raise stopped(stop, f"checkpoint of {where} in {out}")
     print_eval(ev)
     console.print(f"wrote {out / 'eval.json'}")
+
+
+def _common_info(m: dict) -> str:
+    """A common-stage step for the progress bar: graph and buffer (RRG), or the swarm's
+    exploring completeness and buffer (online)."""
+    if "vertices" in m:
+        return f"V={m['vertices']:,} B={m['transitions']:,}"
+    return f"complete={m['swarm_completeness']:.2f} B={m['transitions']:,}"
 
 
 def print_eval(ev) -> None:

@@ -160,7 +160,7 @@ def rrg_picture(
     from common.checkpoint import load_checkpoint
 
     found = load_checkpoint(run / "common")
-    if found is None:
+    if found is None or "rrg.verts" not in found[0]:  # no common stage, or an online one
         return None
     state, _ = found
     sc = load_scenario(run / "scenario.json")

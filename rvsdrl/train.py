@@ -17,7 +17,7 @@ from common.learning.agent import EnsembleDDPG, load_swarm
 from common.sim.eval_file import EvalFile, eval_file_from_rollout, write_eval_file
 from common.sim.evaluation import fly
 from common.sim.scenario import Scenario, save_scenario
-from ground_server.common_stage import common_agent, run_common_stage
+from ground_server.common_stage import common_agent, common_iterations, run_common_stage
 from uav_node.decentralized import (
     DecentralizedStage,
     evaluate,
@@ -38,7 +38,7 @@ def build_swarm(
         return DecentralizedStage.from_common(scenario, config, common, list(range(n)))
     stage = run_common_stage(scenario, config, out / "common", fresh, on_iteration=on_iteration,
                              should_stop=should_stop)  # fmt: skip
-    if stage.iteration < config.common.iterations:
+    if stage.iteration < common_iterations(config):
         return None
     guidance = stage.guidance() if config.guidance.swarm else None
     return DecentralizedStage.from_common(scenario, config, stage.agent.state_dict(),

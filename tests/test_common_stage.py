@@ -106,3 +106,30 @@ def test_checkpoint_from_before_a_new_config_field_still_resumes(tmp_path: Path)
     assert run_common_stage(sc, small_config(), tmp_path, stop_after=80).iteration == 80
     with pytest.raises(CheckpointMismatch, match="critic_input"):
         run_common_stage(sc, small_config("agent.critic_input=displacement"), tmp_path)
+
+
+def test_the_online_common_stage_learns_from_the_swarm_alone_and_resumes(tmp_path: Path) -> None:
+    """kind = 'online' (the baselines' common stage): no RRG; the swarm's own exploring
+    episodes fill B; as many updates as the RRG stage would make; resumable bit for bit."""
+    from ground_server.common_stage import common_iterations
+    from ground_server.online_stage import OnlineCommonStage
+
+    sc = default_2d(6)
+    cfg = small_config("common.kind=online", "common.online_updates_per_episode=8",
+                       "common.checkpoint_every=5", "env.max_steps=15")  # fmt: skip
+    assert common_iterations(cfg) == 30  # 120 iterations × 2 updates / 8 per episode
+    straight = run_common_stage(sc, cfg, tmp_path / "a")
+    assert isinstance(straight, OnlineCommonStage) and straight.iteration == 30
+    assert straight.updates == 8 * sum(
+        json.loads(x).get("critic_loss") is not None
+        for x in (tmp_path / "a" / "common.jsonl").read_text().splitlines()
+    )
+    assert int(straight.replay.size[0]) == straight.env_steps  # B holds the swarm's steps only
+    assert straight.env_steps <= 30 * 6 * 15
+    run_common_stage(sc, cfg, tmp_path / "b", stop_after=20)
+    resumed = run_common_stage(sc, cfg, tmp_path / "b")
+    for a, b in zip(
+        straight.agent.actor.parameters(), resumed.agent.actor.parameters(), strict=True
+    ):
+        assert torch.equal(a, b)
+    assert resumed.env_steps == straight.env_steps and resumed.updates == straight.updates

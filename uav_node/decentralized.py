@@ -21,11 +21,10 @@ from common.learning.agent import EnsembleDDPG
 from common.learning.replay import MixedReplay, SwarmReplay
 from common.learning.run_loop import run_resumable
 from common.learning.transition_store import TransitionStore
-from common.sim.env import normalize_states
 from common.sim.eval_file import EvalFile, eval_file_from_rollout
-from common.sim.evaluation import Rollout, fly
+from common.sim.evaluation import Rollout, fly, step_transitions
 from common.sim.scenario import Scenario
-from common.types import Guidance, Outcome, Transitions
+from common.types import Guidance, Outcome
 from uav_node.swarm_guide import SwarmGuide
 
 # config fields a decentralized-stage checkpoint does not depend on (a resume may extend the
@@ -85,19 +84,13 @@ class DecentralizedStage:
         self.env_steps = 0
 
     def _store(self, obs: np.ndarray, act: np.ndarray, step) -> None:
-        a = step.active
-        if not a.any():
+        moved = step_transitions(self.scenario, self.config.env, obs, act, step)
+        if moved is None:
             return
-        res = step.result
-        t = Transitions(
-            obs[a], act[a].astype(np.float32), res.reward[a].astype(np.float32),
-            normalize_states(self.scenario, res.next_state[a]).astype(np.float32),
-            res.discount[a].astype(np.float32),
-            (res.terminal | (step.truncated & self.config.env.timeout_terminal))[a],
-        )  # fmt: skip
+        a, t = moved
         self.replay.add(self.owner[a], t)
         if self.guide is not None:
-            self.guide.observe(t, res.next_state[a])
+            self.guide.observe(t, step.result.next_state[a])
         self.env_steps += int(a.sum())
 
     @property

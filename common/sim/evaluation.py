@@ -9,7 +9,7 @@ import numpy as np
 from common.config import EnvConfig
 from common.sim.env import SwarmEnv, normalize_states
 from common.sim.scenario import Scenario
-from common.types import Outcome
+from common.types import Outcome, Transitions
 
 
 class Policy(Protocol):
@@ -63,3 +63,20 @@ def fly(
     mean_step = env.lengths / np.maximum(env.steps, 1)
     return Rollout(env.outcome.copy(), env.returns.copy(), env.reward_sums.copy(), env.lengths.copy(),
                    env.steps.copy(), paths, mean_step)  # fmt: skip
+
+
+def step_transitions(
+    scenario: Scenario, env_config: EnvConfig, obs: np.ndarray, act: np.ndarray, step
+) -> tuple[np.ndarray, Transitions] | None:
+    """The transitions of one ``fly`` step (its ``on_step`` arguments): the UAVs that moved
+    (a mask over all UAVs) and what they did; None if none moved."""
+    a = step.active
+    if not a.any():
+        return None
+    res = step.result
+    terminal = res.terminal | (step.truncated & env_config.timeout_terminal)
+    return a, Transitions(
+        obs[a], act[a].astype(np.float32), res.reward[a].astype(np.float32),
+        normalize_states(scenario, res.next_state[a]).astype(np.float32),
+        res.discount[a].astype(np.float32), terminal[a],
+    )  # fmt: skip
