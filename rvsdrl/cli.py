@@ -410,6 +410,38 @@ def launch(
     console.print((out / "report" / "table.md").read_text())
 
 
+@app.command()
+def experiment(
+    file: Annotated[Path, typer.Argument(help="Experiment file (TOML): the grid and folders.")],
+    report_only: Annotated[
+        bool,
+        typer.Option(help="Run nothing: tables and pictures from the kept results only."),
+    ] = False,
+    rrt_budget: Annotated[
+        float, typer.Option(min=0.01, help="OMPL RRT* seconds per start for the table.")
+    ] = 0.2,
+) -> None:
+    """Run a grid of trainings side by side (finished runs skipped, unfinished resumed), keep
+    their small results and regenerate the tables, pictures and document block."""
+    from rvsdrl import experiment as ex
+
+    spec = ex.load_spec(file)
+    if not report_only:
+        failed = ex.run_grid(spec, log=console.print)
+        if failed:
+            console.print(
+                f"[red]{len(failed)} runs failed:[/] " + ", ".join(r.name for r in failed)
+            )
+    kept = ex.keep_results(spec)
+    console.print(f"kept the small results of {len(kept)} runs in {spec.results}")
+    files = ex.report(spec, rrt_budget)
+    doc = ex.write_document(spec, files)
+    for f in [*files, *([doc] if doc else [])]:
+        console.print(f"wrote {f}")
+    if not report_only and failed:
+        raise typer.Exit(1)
+
+
 def main() -> None:
     """Console-script entry point."""
     app()

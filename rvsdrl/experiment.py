@@ -1,0 +1,353 @@
+"""``rvsdrl experiment FILE``: a grid of training runs (variants × readings × seeds × scenarios,
+given in a TOML file), several side by side within a thread budget, then the tables and
+pictures of the results from the run folders.
+
+Each run is one ``rvsdrl train`` process in ``OUT/<run>``: a finished run (its ``eval.json``
+exists) is skipped, an unfinished one resumes from its checkpoints. Every finished run's small
+results (``config.json``, ``scenario.json``, ``eval.json``, thinned ``train.jsonl`` and
+``common.jsonl``) are kept under ``RESULTS/<run>/``, so the tables regenerate on a fresh clone
+without the checkpoints (``--report-only``); the value maps need the run folders.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic import Field, field_validator
+
+from common.config import ConfigError, Reading, StrictModel
+from common.sim.default_scenarios import load_scenario
+from common.sim.eval_file import read_eval_file
+from common.sim.scenario import save_scenario
+from common.variants import VARIANTS
+
+# Table II of the paper (mean ± std over its runs), for the column beside ours
+PAPER_TABLE_II: dict[str, tuple[str, str, str]] = {
+    "rvsddpg": ("56.206 ± 1.929", "0.939 ± 0.073", "-0.305 ± 0.08"),
+    "rvsddpg-fd": ("48.885 ± 3.326", "0.268 ± 0.051", "-0.201 ± 0.194"),
+    "rvsddpg-star": ("45.834 ± 5.959", "0.579 ± 0.184", "0.056 ± 0.167"),
+    "ddpg-vs": ("25.161 ± 4.172", "0.313 ± 0.117", "0.351 ± 0.316"),
+    "ddpg-fs-0.6": ("55.317 ± 1.231", "0.912 ± 0.067", "-0.039 ± 0.123"),
+    "ddpg-fs-2": ("46.375 ± 0.584", "0.646 ± 0.137", "0.401 ± 0.196"),
+}
+KEEP_LINES = 400  # curves kept in the repository: at most this many lines a log
+TRAIN_KEYS = ("episode", "swarm_return", "swarm_completeness", "greedy_swarm_return",
+              "greedy_swarm_completeness", "updates", "env_steps", "wall_s")  # fmt: skip
+
+
+class ExperimentSpec(StrictModel):
+    """An experiment file (TOML): the grid and where its runs and results go."""
+
+    name: str = Field(pattern=r"^[A-Za-z0-9_.-]+$", description="Name of the experiment.")
+    out: Path = Field(description="Folder of the run folders (checkpoints: not committed).")
+    results: Path = Field(description="Folder of the kept small results (committed).")
+    variants: list[str] = Field(min_length=1, description="Table I variants.")
+    readings: list[Reading] = Field([Reading.GUIDED], min_length=1, description="Readings.")
+    seeds: list[int] = Field([0], min_length=1, description="Seeds.")
+    scenarios: list[str] = Field(["default-2d"], min_length=1, description="Scenarios.")
+    uavs: int | None = Field(None, ge=1, description="Fly the first N starts of each map.")
+    overrides: list[str] = Field([], description="--set key=value for every run.")
+    threads: int = Field(2, ge=1, description="Threads for all runs together.")
+    threads_per_run: int = Field(1, ge=1, description="torch threads of each run.")
+    document: Path | None = Field(
+        None,
+        description="A Markdown file (docs/RESULTS.md) whose block between the markers"
+        " '<!-- BEGIN experiment NAME -->' and '<!-- END experiment NAME -->' is rewritten with"
+        " the tables and pictures (added at its end if missing).",
+    )
+    as_written_variants: list[str] | None = Field(
+        None,
+        description="Variants that also run as written (default: those with an RRG common"
+        " stage); the others run in the readings they get from `readings` only.",
+    )
+
+    @field_validator("variants")
+    @classmethod
+    def _known(cls, v: list[str]) -> list[str]:
+        bad = [x for x in v if x not in VARIANTS]
+        if bad:
+            raise ValueError(f"unknown variants {bad}: use {', '.join(VARIANTS)}")
+        return v
+
+
+@dataclass(frozen=True)
+class Run:
+    """One cell of the grid."""
+
+    variant: str
+    reading: Reading
+    scenario: str
+    seed: int
+
+    @property
+    def name(self) -> str:
+        return f"{self.variant}-{self.reading.value}-{Path(self.scenario).stem}-s{self.seed}"
+
+
+def load_spec(path: Path) -> ExperimentSpec:
+    """The experiment of a TOML file (relative folders are relative to the working dir)."""
+    try:
+        data = tomllib.loads(Path(path).read_text())
+    except (OSError, tomllib.TOMLDecodeError) as err:
+        raise ConfigError(f"{path}: {err}") from None
+    try:
+        return ExperimentSpec.model_validate(data)
+    except ValueError as err:
+        raise ConfigError(f"{path}: {err}") from None
+
+
+def grid(spec: ExperimentSpec) -> list[Run]:
+    """Every run of the experiment, in a stable order."""
+    rrg = [v for v in spec.variants if VARIANTS[v]["common"].get("kind", "rrg") == "rrg"]
+    written = set(spec.as_written_variants if spec.as_written_variants is not None else rrg)
+    runs = []
+    for scenario in spec.scenarios:
+        for variant in spec.variants:
+            for reading in spec.readings:
+                if reading is Reading.AS_WRITTEN and variant not in written:
+                    continue
+                runs.extend(Run(variant, reading, scenario, s) for s in spec.seeds)
+    return runs
+
+
+def finished(folder: Path) -> bool:
+    return (folder / "eval.json").is_file()
+
+
+def _scenario_file(spec: ExperimentSpec, scenario: str) -> Path:
+    """The map a run flies (its first ``uavs`` starts), written once into OUT/maps/."""
+    sc = load_scenario(scenario)
+    if spec.uavs is not None:
+        if spec.uavs > len(sc.starts):
+            raise ConfigError(f"uavs = {spec.uavs}: {scenario} has {len(sc.starts)} starts")
+        sc = sc.model_copy(update={"starts": sc.starts[: spec.uavs]})
+    path = spec.out / "maps" / f"{Path(scenario).stem}-{len(sc.starts)}.json"
+    if not path.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        save_scenario(sc, path)
+    return path
+
+
+def command(spec: ExperimentSpec, run: Run) -> list[str]:
+    """The ``rvsdrl train`` command line of one run."""
+    args = [sys.executable, "-m", "rvsdrl.cli", "train", "--variant", run.variant,
+            "-s", str(_scenario_file(spec, run.scenario)), "-o", str(spec.out / run.name),
+            "--seed", str(run.seed), "--set", f"reading={run.reading.value}"]  # fmt: skip
+    for o in spec.overrides:
+        args += ["--set", o]
+    return args
+
+
+def run_grid(spec: ExperimentSpec, log=print, poll_s: float = 2.0) -> list[Run]:
+    """Run every unfinished run, ``threads // threads_per_run`` at a time; returns the runs
+    that failed (each one's output is in ``OUT/<run>.log``)."""
+    runs = grid(spec)
+    todo = [r for r in runs if not finished(spec.out / r.name)]
+    log(f"{spec.name}: {len(runs)} runs, {len(runs) - len(todo)} finished, {len(todo)} to run")
+    slots = max(1, spec.threads // spec.threads_per_run)
+    env = os.environ | {"OMP_NUM_THREADS": str(spec.threads_per_run),
+                        "MKL_NUM_THREADS": str(spec.threads_per_run)}  # fmt: skip
+    running: dict[Run, tuple[subprocess.Popen, float]] = {}
+    failed: list[Run] = []
+    spec.out.mkdir(parents=True, exist_ok=True)
+    t0 = time.monotonic()
+    try:
+        while todo or running:
+            while todo and len(running) < slots:
+                run = todo.pop(0)
+                with (spec.out / f"{run.name}.log").open("w") as f:
+                    proc = subprocess.Popen(command(spec, run), stdout=f, stderr=subprocess.STDOUT,
+                                            env=env, start_new_session=True)  # fmt: skip
+                running[run] = (proc, time.monotonic())
+                log(f"  start {run.name}")
+            time.sleep(poll_s)
+            for run, (proc, started) in list(running.items()):
+                if proc.poll() is None:
+                    continue
+                del running[run]
+                ok = proc.returncode == 0 and finished(spec.out / run.name)
+                if not ok:
+                    failed.append(run)
+                took = time.monotonic() - started
+                log(f"  {'done' if ok else 'FAILED'} {run.name} in {took / 60:.1f} min"
+                    f" ({time.monotonic() - t0:.0f} s since start)")  # fmt: skip
+    finally:
+        for proc, _ in running.values():  # interrupted: stop the runs; they resume next time
+            proc.terminate()
+        for proc, _ in running.values():
+            proc.wait(60)
+    return failed
+
+
+def _thin(lines: list[str], keys: tuple[str, ...] | None) -> list[str]:
+    """At most KEEP_LINES lines (evenly spaced, the last kept), with only ``keys``."""
+    if len(lines) > KEEP_LINES:
+        idx = np.unique(np.linspace(0, len(lines) - 1, KEEP_LINES).round().astype(int))
+        lines = [lines[i] for i in idx]
+    if keys is None:
+        return lines
+    out = []
+    for line in lines:
+        d = json.loads(line)
+        out.append(json.dumps({k: d[k] for k in keys if k in d}))
+    return out
+
+
+def keep_results(spec: ExperimentSpec) -> list[Path]:
+    """Copy every finished run's small results into RESULTS/<run>/; returns those folders."""
+    kept = []
+    for run in grid(spec):
+        src, dst = spec.out / run.name, spec.results / run.name
+        if not finished(src):
+            continue
+        dst.mkdir(parents=True, exist_ok=True)
+        for name in ("config.json", "scenario.json", "eval.json"):
+            shutil.copyfile(src / name, dst / name)
+        for log, keys in (
+            (src / "train.jsonl", TRAIN_KEYS),
+            (src / "common" / "common.jsonl", None),
+        ):
+            if log.exists():
+                lines = [x for x in log.read_text().splitlines() if x.strip()]
+                (dst / log.name).write_text("".join(x + "\n" for x in _thin(lines, keys)))
+        kept.append(dst)
+    return kept
+
+
+def first_reaching(log: list[dict], key: str, level: float) -> dict | None:
+    """The first logged line where ``key`` reaches ``level`` (None: never)."""
+    return next((m for m in log if m.get(key) is not None and m[key] >= level), None)
+
+
+def _read(path: Path) -> list[dict]:
+    return (
+        [json.loads(x) for x in path.read_text().splitlines() if x.strip()] if path.exists() else []
+    )
+
+
+def _mean_std(values: list[float], fmt: str = "{:.3f}") -> str:
+    if not values:
+        return "—"
+    a = np.asarray(values, float)
+    return fmt.format(a.mean()) + (f" ± {fmt.format(a.std())}" if len(a) > 1 else "")
+
+
+def _label(folder: Path) -> tuple[str, str]:
+    cfg = json.loads((folder / "config.json").read_text())
+    return cfg["variant"], cfg.get("reading", "guided")
+
+
+def extra_table(folders: list[Path]) -> str:
+    """The columns Table II lacks, per variant, reading and map: time, updates and env steps
+    to 0.9 greedy completeness, and the wall time of both stages."""
+    groups: dict[tuple[str, str, str], list[Path]] = {}
+    for f in folders:
+        variant, reading = _label(f)
+        groups.setdefault((variant, reading, read_eval_file(f / "eval.json").scenario), []).append(
+            f
+        )
+    rows = ["| Algorithm | Map | Runs | Greedy completeness at the end | Runs reaching 0.9 greedy |"
+            " Episodes to 0.9 | Updates per UAV to 0.9 | Env steps to 0.9 | Wall time to 0.9 (s) |"
+            " Wall time, both stages (s) |",
+            "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for (variant, reading, scenario), fs in sorted(groups.items()):
+        final, reach, walls = [], [], []
+        for f in fs:
+            train, common = _read(f / "train.jsonl"), _read(f / "common.jsonl")
+            final.append(read_eval_file(f / "eval.json").summary.completeness)
+            common_wall = common[-1]["wall_s"] if common else 0.0
+            walls.append(common_wall + (train[-1]["wall_s"] if train else 0.0))
+            hit = first_reaching(train, "greedy_swarm_completeness", 0.9)
+            if hit is not None:
+                n_uavs = len(read_eval_file(f / "eval.json").uavs)
+                reach.append((hit["episode"], hit.get("updates", 0), hit.get("env_steps", 0) / n_uavs,
+                              common_wall + hit["wall_s"]))  # fmt: skip
+        cols = [list(x) for x in zip(*reach, strict=True)] if reach else [[], [], [], []]
+        rows.append(
+            f"| {variant} ({reading}) | {scenario} | {len(fs)} | {_mean_std(final)} |"
+            f" {len(reach)}/{len(fs)} | {_mean_std(cols[0], '{:.0f}')} |"
+            f" {_mean_std(cols[1], '{:.0f}')} | {_mean_std(cols[2], '{:.0f}')} |"
+            f" {_mean_std(cols[3], '{:.0f}')} | {_mean_std(walls, '{:.0f}')} |"
+        )
+    return "\n".join(rows) + "\n"
+
+
+def paper_table() -> str:
+    rows = ["| Algorithm (paper) | Average Reward | Completeness Rate | Path Difference |",
+            "|---|---|---|---|"]  # fmt: skip
+    for v, (r, c, d) in PAPER_TABLE_II.items():
+        rows.append(f"| {v} | {r} | {c} | {d} |")
+    return "\n".join(rows) + "\n"
+
+
+def report(spec: ExperimentSpec, rrt_budget: float = 0.2) -> list[Path]:
+    """Tables and pictures of the kept results (value maps only where the run folders with
+    their checkpoints exist); written into RESULTS/ and returned."""
+    from rvsdrl.report import learning_curves, table, value_map
+
+    folders = [spec.results / r.name for r in grid(spec) if finished(spec.results / r.name)]
+    if not folders:
+        raise ConfigError(f"{spec.results}: no finished run of {spec.name} to report")
+    out = spec.results
+    files = [table(folders, out, rrt_budget), learning_curves(folders, out)]
+    extra = out / "table_extra.md"
+    extra.write_text(extra_table(folders))
+    paper = out / "table_paper.md"
+    paper.write_text(paper_table())
+    files += [extra, paper]
+    for r in grid(spec):
+        run_folder = spec.out / r.name
+        if finished(run_folder):
+            with contextlib.suppress(FileNotFoundError):  # no checkpoints: the table stands
+                files.append(value_map(run_folder, out, label=r.name))
+    return files
+
+
+def summary(spec: ExperimentSpec) -> dict[str, Any]:
+    """How many runs of the grid are finished, and where."""
+    runs = grid(spec)
+    return {"runs": len(runs), "finished": sum(finished(spec.out / r.name) for r in runs),
+            "kept": sum(finished(spec.results / r.name) for r in runs)}  # fmt: skip
+
+
+def write_document(spec: ExperimentSpec, files: list[Path]) -> Path | None:
+    """Rewrite the experiment's block of ``spec.document`` from the report's files."""
+    if spec.document is None:
+        return None
+    doc = spec.document
+    base = doc.parent.resolve()
+
+    def rel(p: Path) -> str:
+        return os.path.relpath(p.resolve(), base)
+
+    s = summary(spec)
+    parts = [f"_Generated by `rvsdrl experiment` from {s['kept']} of {s['runs']} runs of"
+             f" `{spec.name}`; do not edit this block by hand._", ""]  # fmt: skip
+    for f in files:
+        if f.suffix == ".md":
+            parts += [f.read_text().strip(), ""]
+    for f in files:
+        if f.suffix == ".png":
+            parts += [f"![{f.stem}]({rel(f)})", ""]
+    begin, end = f"<!-- BEGIN experiment {spec.name} -->", f"<!-- END experiment {spec.name} -->"
+    block = "\n".join([begin, *parts, end])
+    text = doc.read_text() if doc.exists() else "# Results\n\n"
+    if begin in text and end in text:
+        head, rest = text.split(begin, 1)
+        text = head + block + rest.split(end, 1)[1]
+    else:
+        text = text.rstrip() + "\n\n" + block + "\n"
+    doc.parent.mkdir(parents=True, exist_ok=True)
+    doc.write_text(text)
+    return doc

@@ -1,0 +1,79 @@
+"""``rvsdrl experiment``: a grid of real ``rvsdrl train`` processes side by side, skipped when
+finished, its small results kept, and the tables regenerated from those alone."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from common.config import ConfigError
+from rvsdrl.experiment import grid, load_spec
+from tests.swarm import TINY, TINY_SCENARIO
+
+pytestmark = pytest.mark.timeout(400)
+
+
+def write_spec(tmp: Path, **extra: str) -> Path:
+    (tmp / "tiny.json").write_text(TINY_SCENARIO)
+    (tmp / "RESULTS.md").write_text("# Results\n\nHand-written text stays.\n")
+    sets = ", ".join(f'"{o}"' for o in TINY)
+    lines = [
+        'name = "tiny-grid"', f'out = "{tmp / "runs"}"', f'results = "{tmp / "kept"}"',
+        f'document = "{tmp / "RESULTS.md"}"', 'variants = ["rvsddpg", "ddpg-vs"]',
+        'readings = ["guided", "as_written"]', "seeds = [0]", f'scenarios = ["{tmp / "tiny.json"}"]',
+        f"overrides = [{sets}]", "threads = 2", "threads_per_run = 1",
+        *[f"{k} = {v}" for k, v in extra.items()],
+    ]  # fmt: skip
+    path = tmp / "grid.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def experiment(*args: str) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, "-m", "rvsdrl.cli", "experiment", *args, "--rrt-budget", "0.05"]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=360)
+
+
+def test_a_grid_runs_once_keeps_its_results_and_regenerates_its_tables(tmp_path: Path) -> None:
+    spec_file = write_spec(tmp_path)
+    spec = load_spec(spec_file)
+    names = [r.name for r in grid(spec)]  # as written: only the variant with an RRG stage
+    assert names == [
+        "rvsddpg-guided-tiny-s0",
+        "rvsddpg-as_written-tiny-s0",
+        "ddpg-vs-guided-tiny-s0",
+    ]
+    res = experiment(str(spec_file))
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    for name in names:
+        kept = tmp_path / "kept" / name
+        assert {p.name for p in kept.iterdir()} >= {"config.json", "scenario.json", "eval.json",
+                                                      "train.jsonl"}  # fmt: skip
+    table = (tmp_path / "kept" / "table.md").read_text()
+    for label in ("rvsddpg (guided)", "rvsddpg (as_written)", "ddpg-vs (guided)"):
+        assert f"| {label} | tiny | 1 |" in table
+    doc = (tmp_path / "RESULTS.md").read_text()
+    assert "Hand-written text stays." in doc and "<!-- BEGIN experiment tiny-grid -->" in doc
+    assert "| rvsddpg (as_written) | tiny | 1 |" in doc and "learning_curves.png" in doc
+    assert "0.939 ± 0.073" in doc  # the paper's Table II beside ours
+
+    again = experiment(str(spec_file))  # everything finished: nothing runs again
+    assert again.returncode == 0 and "3 finished, 0 to run" in again.stdout
+
+    shutil.rmtree(tmp_path / "runs")  # a fresh clone: the kept results alone
+    (tmp_path / "kept" / "table.md").unlink()
+    only = experiment(str(spec_file), "--report-only")
+    assert only.returncode == 0, only.stdout[-3000:] + only.stderr[-3000:]
+    assert (tmp_path / "kept" / "table.md").read_text() == table
+    assert doc.count("<!-- BEGIN experiment") == 1
+
+
+def test_a_bad_experiment_file_names_the_field(tmp_path: Path) -> None:
+    spec_file = write_spec(tmp_path)
+    spec_file.write_text(spec_file.read_text().replace('"ddpg-vs"', '"ddpg-xyz"'))
+    with pytest.raises(ConfigError, match="ddpg-xyz"):
+        load_spec(spec_file)
