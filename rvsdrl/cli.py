@@ -343,8 +343,9 @@ def launch(
         typer.Option(
             help="Budget: demo (14,000 RRG iterations, 250 episodes: what ./dev.sh demo trains"
             " 20 UAVs with), small (8,000 iterations, 30 short episodes: the whole system in a"
-            " few minutes, untrained) or default (the config defaults, not the paper's 5,000"
-            " common + 35,000 decentralized episodes)."
+            " few minutes, untrained), default (the config defaults) or paper-episodes (the"
+            " paper's 5,000 common + 35,000 decentralized episodes, the common ones read as RRG"
+            " iterations: about 21 hours for 100 UAVs on 2 cores)."
             " Precedence: --preset < --config file < --set and --seed."
         ),
     ] = "small",

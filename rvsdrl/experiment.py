@@ -294,7 +294,7 @@ def paper_table() -> str:
 def report(spec: ExperimentSpec, rrt_budget: float = 0.2) -> list[Path]:
     """Tables and pictures of the kept results (value maps only where the run folders with
     their checkpoints exist); written into RESULTS/ and returned."""
-    from rvsdrl.report import learning_curves, table, value_map
+    from rvsdrl.report import learning_curves, rrg_picture, table, value_map
 
     folders = [spec.results / r.name for r in grid(spec) if finished(spec.results / r.name)]
     if not folders:
@@ -306,11 +306,15 @@ def report(spec: ExperimentSpec, rrt_budget: float = 0.2) -> list[Path]:
     paper = out / "table_paper.md"
     paper.write_text(paper_table())
     files += [extra, paper]
+    graphs: set[str] = set()  # one RRG per map: the variants and readings of a seed share it
     for r in grid(spec):
         run_folder = spec.out / r.name
         if finished(run_folder):
             with contextlib.suppress(FileNotFoundError):  # no checkpoints: the table stands
                 files.append(value_map(run_folder, out, label=r.name))
+            if r.scenario not in graphs and (rrg := rrg_picture(run_folder, out, label=r.name)):
+                graphs.add(r.scenario)
+                files.append(rrg)
     return files
 
 

@@ -38,12 +38,16 @@ PRESETS: dict[str, list[str]] = {
         "decentralized.updates_per_episode=20", "decentralized.checkpoint_every=10",
     ],
     "default": [],
+    # the paper's episode counts: 5,000 common (read here as RRG iterations) + 35,000 decentralized
+    # episodes; at 100 UAVs about 21 hours on 2 cores (2.2 s an episode of 50 updates)
+    "paper-episodes": ["common.iterations=5000", "decentralized.episodes=35000"],
 }  # fmt: skip
 
 # Names no longer accepted, with the reason given to whoever still uses them.
 RETIRED_PRESETS: dict[str, str] = {
     "paper": "'paper' was the config defaults, not the paper's budget (5,000 common +"
-    " 35,000 decentralized episodes); use --preset default for the config defaults",
+    " 35,000 decentralized episodes); use --preset default for the config defaults or"
+    " --preset paper-episodes for the paper's episode counts",
 }
 
 

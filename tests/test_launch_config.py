@@ -61,7 +61,7 @@ def test_a_file_setting_a_whole_section_keeps_its_fields(tmp_path: Path) -> None
 def test_unknown_retired_presets_and_bad_files_are_refused(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="not the paper's budget"):
         launch_overrides("paper", None, None, None)
-    with pytest.raises(ConfigError, match="use one of small, default"):
+    with pytest.raises(ConfigError, match="use one of demo, small, default, paper-episodes"):
         launch_overrides("huge", None, None, None)
     with pytest.raises(ConfigError, match="no such config file"):
         launch_overrides("small", tmp_path / "missing.toml", None, None)
