@@ -25,6 +25,7 @@ from common.cli.options import (
     get_scenario,
     get_variant_config,
     keys_for,
+    set_threads,
     stop_flag,
     stopped,
 )
@@ -149,16 +150,27 @@ def train(
     fresh: Annotated[
         bool, typer.Option(help="Ignore checkpoints in --out and start over.")
     ] = False,
+    threads: Annotated[
+        int | None,
+        typer.Option(
+            min=1,
+            help="CPU threads of torch and of the numba replay kernels (default: torch's, e.g."
+            " OMP_NUM_THREADS). Keep threads × runs ≤ cores: oversubscribed, a run slowed ~40×.",
+        ),
+    ] = None,
 ) -> None:
     """Train a swarm: common stage (if the variant has one), decentralized stage, evaluation.
 
     Killed and run again with the same arguments, it resumes from its last checkpoints.
     """
+    import torch
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
     from common.checkpoint import CheckpointError
     from ground_server.common_stage import common_iterations
     from rvsdrl.train import run_training
+
+    set_threads(threads or torch.get_num_threads())  # numba as many as torch, not all cores
 
     if device is not None:
         check_device("--device", device)

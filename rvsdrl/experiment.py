@@ -15,6 +15,7 @@ import contextlib
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -143,7 +144,8 @@ def command(spec: ExperimentSpec, run: Run) -> list[str]:
     """The ``rvsdrl train`` command line of one run."""
     args = [sys.executable, "-m", "rvsdrl.cli", "train", "--variant", run.variant,
             "-s", str(_scenario_file(spec, run.scenario)), "-o", str(spec.out / run.name),
-            "--seed", str(run.seed), "--set", f"reading={run.reading.value}"]  # fmt: skip
+            "--seed", str(run.seed), "--set", f"reading={run.reading.value}",
+            "--threads", str(spec.threads_per_run)]  # fmt: skip
     for o in spec.overrides:
         args += ["--set", o]
     return args
@@ -156,12 +158,18 @@ def run_grid(spec: ExperimentSpec, log=print, poll_s: float = 2.0) -> list[Run]:
     todo = [r for r in runs if not finished(spec.out / r.name)]
     log(f"{spec.name}: {len(runs)} runs, {len(runs) - len(todo)} finished, {len(todo)} to run")
     slots = max(1, spec.threads // spec.threads_per_run)
-    env = os.environ | {"OMP_NUM_THREADS": str(spec.threads_per_run),
-                        "MKL_NUM_THREADS": str(spec.threads_per_run)}  # fmt: skip
+    # numba's replay kernels too: threads beyond the cores slowed a run ~40× here
+    n = str(spec.threads_per_run)
+    env = os.environ | {"OMP_NUM_THREADS": n, "MKL_NUM_THREADS": n, "NUMBA_NUM_THREADS": n}
     running: dict[Run, tuple[subprocess.Popen, float]] = {}
     failed: list[Run] = []
     spec.out.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
+
+    def interrupted(signum: int, _frame) -> None:  # SIGTERM too (a background job ignores INT)
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    previous = signal.signal(signal.SIGTERM, interrupted)
     try:
         while todo or running:
             while todo and len(running) < slots:
@@ -183,10 +191,11 @@ def run_grid(spec: ExperimentSpec, log=print, poll_s: float = 2.0) -> list[Run]:
                 log(f"  {'done' if ok else 'FAILED'} {run.name} in {took / 60:.1f} min"
                     f" ({time.monotonic() - t0:.0f} s since start)")  # fmt: skip
     finally:
-        for proc, _ in running.values():  # interrupted: stop the runs; they resume next time
+        signal.signal(signal.SIGTERM, previous)
+        for proc, _ in running.values():  # interrupted: the runs checkpoint and resume next time
             proc.terminate()
         for proc, _ in running.values():
-            proc.wait(60)
+            proc.wait(120)
     return failed
 
 
