@@ -59,6 +59,12 @@ class ExperimentSpec(StrictModel):
     scenarios: list[str] = Field(["default-2d"], min_length=1, description="Scenarios.")
     uavs: int | None = Field(None, ge=1, description="Fly the first N starts of each map.")
     overrides: list[str] = Field([], description="--set key=value for every run.")
+    settings: dict[str, list[str]] = Field(
+        {"": []},
+        description="Named sets of --set key=value, one more axis of the grid (an ablation:"
+        " {'' = [], 'no-graph-targets' = ['guidance.graph_targets=false'], ...}); a name is"
+        " added to its runs' names and table rows.",
+    )
     threads: int = Field(2, ge=1, description="Threads for all runs together.")
     threads_per_run: int = Field(1, ge=1, description="torch threads of each run.")
     document: Path | None = Field(
@@ -90,10 +96,20 @@ class Run:
     reading: Reading
     scenario: str
     seed: int
+    setting: str = ""
 
     @property
     def name(self) -> str:
-        return f"{self.variant}-{self.reading.value}-{Path(self.scenario).stem}-s{self.seed}"
+        setting = f"-{self.setting}" if self.setting else ""
+        return (
+            f"{self.variant}-{self.reading.value}{setting}-{Path(self.scenario).stem}-s{self.seed}"
+        )
+
+    @property
+    def label(self) -> str:
+        """Its row in the tables: ``rvsddpg (guided)``, ``rvsddpg (guided, no-graph-targets)``."""
+        extra = f", {self.setting}" if self.setting else ""
+        return f"{self.variant} ({self.reading.value}{extra})"
 
 
 def load_spec(path: Path) -> ExperimentSpec:
@@ -118,7 +134,8 @@ def grid(spec: ExperimentSpec) -> list[Run]:
             for reading in spec.readings:
                 if reading is Reading.AS_WRITTEN and variant not in written:
                     continue
-                runs.extend(Run(variant, reading, scenario, s) for s in spec.seeds)
+                for setting in spec.settings:
+                    runs.extend(Run(variant, reading, scenario, s, setting) for s in spec.seeds)
     return runs
 
 
@@ -146,7 +163,7 @@ def command(spec: ExperimentSpec, run: Run) -> list[str]:
             "-s", str(_scenario_file(spec, run.scenario)), "-o", str(spec.out / run.name),
             "--seed", str(run.seed), "--set", f"reading={run.reading.value}",
             "--threads", str(spec.threads_per_run)]  # fmt: skip
-    for o in spec.overrides:
+    for o in [*spec.overrides, *spec.settings[run.setting]]:
         args += ["--set", o]
     return args
 
@@ -257,20 +274,18 @@ def _label(folder: Path) -> tuple[str, str]:
     return cfg["variant"], cfg.get("reading", "guided")
 
 
-def extra_table(folders: list[Path]) -> str:
-    """The columns Table II lacks, per variant, reading and map: time, updates and env steps
+def extra_table(folders: list[Path], labels: dict[Path, str] | None = None) -> str:
+    """The columns Table II lacks, per row of the table and map: time, updates and env steps
     to 0.9 greedy completeness, and the wall time of both stages."""
-    groups: dict[tuple[str, str, str], list[Path]] = {}
+    groups: dict[tuple[str, str], list[Path]] = {}
     for f in folders:
-        variant, reading = _label(f)
-        groups.setdefault((variant, reading, read_eval_file(f / "eval.json").scenario), []).append(
-            f
-        )
+        label = (labels or {}).get(f) or "{} ({})".format(*_label(f))
+        groups.setdefault((label, read_eval_file(f / "eval.json").scenario), []).append(f)
     rows = ["| Algorithm | Map | Runs | Greedy completeness at the end | Runs reaching 0.9 greedy |"
             " Episodes to 0.9 | Updates per UAV to 0.9 | Env steps to 0.9 | Wall time to 0.9 (s) |"
             " Wall time, both stages (s) |",
             "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
-    for (variant, reading, scenario), fs in sorted(groups.items()):
+    for (label, scenario), fs in sorted(groups.items()):
         final, reach, walls = [], [], []
         for f in fs:
             train, common = _read(f / "train.jsonl"), _read(f / "common.jsonl")
@@ -284,7 +299,7 @@ def extra_table(folders: list[Path]) -> str:
                               common_wall + hit["wall_s"]))  # fmt: skip
         cols = [list(x) for x in zip(*reach, strict=True)] if reach else [[], [], [], []]
         rows.append(
-            f"| {variant} ({reading}) | {scenario} | {len(fs)} | {_mean_std(final)} |"
+            f"| {label} | {scenario} | {len(fs)} | {_mean_std(final)} |"
             f" {len(reach)}/{len(fs)} | {_mean_std(cols[0], '{:.0f}')} |"
             f" {_mean_std(cols[1], '{:.0f}')} | {_mean_std(cols[2], '{:.0f}')} |"
             f" {_mean_std(cols[3], '{:.0f}')} | {_mean_std(walls, '{:.0f}')} |"
@@ -305,13 +320,15 @@ def report(spec: ExperimentSpec, rrt_budget: float = 0.2) -> list[Path]:
     their checkpoints exist); written into RESULTS/ and returned."""
     from rvsdrl.report import learning_curves, rrg_picture, table, value_map
 
-    folders = [spec.results / r.name for r in grid(spec) if finished(spec.results / r.name)]
-    if not folders:
+    done = [r for r in grid(spec) if finished(spec.results / r.name)]
+    if not done:
         raise ConfigError(f"{spec.results}: no finished run of {spec.name} to report")
+    folders = [spec.results / r.name for r in done]
+    labels = {spec.results / r.name: r.label for r in done}
     out = spec.results
-    files = [table(folders, out, rrt_budget), learning_curves(folders, out)]
+    files = [table(folders, out, rrt_budget, labels), learning_curves(folders, out, labels)]
     extra = out / "table_extra.md"
-    extra.write_text(extra_table(folders))
+    extra.write_text(extra_table(folders, labels))
     paper = out / "table_paper.md"
     paper.write_text(paper_table())
     files += [extra, paper]

@@ -78,7 +78,7 @@ def _variant(run: Path) -> str:
     return f"{variant} ({cfg['reading']})" if "reading" in cfg else variant
 
 
-def learning_curves(runs: list[Path], out: Path) -> Path:
+def learning_curves(runs: list[Path], out: Path, labels: dict[Path, str] | None = None) -> Path:
     """Return and completeness per episode: one curve per variant (and map, when the runs span
     several), mean ± std over its runs."""
     import matplotlib.pyplot as plt
@@ -87,7 +87,8 @@ def learning_curves(runs: list[Path], out: Path) -> Path:
     several = len(set(maps.values())) > 1
     groups: dict[str, list[list[dict]]] = defaultdict(list)
     for run in runs:
-        name = f"{_variant(run)} on {maps[run]}" if several else _variant(run)
+        variant = (labels or {}).get(run) or _variant(run)
+        name = f"{variant} on {maps[run]}" if several else variant
         groups[name].append(_read_jsonl(run / "train.jsonl"))
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
     for variant, logs in sorted(groups.items()):
@@ -213,14 +214,16 @@ def _mean_std(values: list[float]) -> str:
     return f"{a.mean():.3f} ± {a.std():.3f}" if len(a) > 1 else f"{a[0]:.3f}"  # one run: no spread
 
 
-def table(runs: list[Path], out: Path, rrt_budget: float = 1.0) -> Path:
+def table(
+    runs: list[Path], out: Path, rrt_budget: float = 1.0, labels: dict[Path, str] | None = None
+) -> Path:
     """Table II layout: per variant and map, mean ± std over its runs (seeds) of each run's
     swarm average."""
     groups: dict[tuple[str, str], list[EvalFile]] = defaultdict(list)
     refs = {}
     for run in runs:
         ev = read_eval_file(run / "eval.json")
-        groups[(ev.label(), ev.scenario)].append(ev)
+        groups[((labels or {}).get(run) or ev.label(), ev.scenario)].append(ev)
         sc = load_scenario(run / "scenario.json")
         if ev.scenario not in refs:
             refs[ev.scenario] = reference_lengths(

@@ -77,3 +77,18 @@ def test_a_bad_experiment_file_names_the_field(tmp_path: Path) -> None:
     spec_file.write_text(spec_file.read_text().replace('"ddpg-vs"', '"ddpg-xyz"'))
     with pytest.raises(ConfigError, match="ddpg-xyz"):
         load_spec(spec_file)
+
+
+def test_named_settings_are_one_more_axis_with_their_own_rows(tmp_path: Path) -> None:
+    spec_file = write_spec(tmp_path)
+    spec_file.write_text(spec_file.read_text() + "\n[settings]\n\"\" = []\n"
+                         "no-graph-targets = [\"guidance.graph_targets=false\"]\n")  # fmt: skip
+    spec = load_spec(spec_file)
+    runs = grid(spec)
+    assert len(runs) == 6 and len({r.name for r in runs}) == 6
+    ablated = next(r for r in runs if r.setting == "no-graph-targets" and r.variant == "rvsddpg")
+    assert ablated.name == "rvsddpg-guided-no-graph-targets-tiny-s0"
+    assert ablated.label == "rvsddpg (guided, no-graph-targets)"
+    from rvsdrl.experiment import command
+
+    assert command(spec, ablated)[-2:] == ["--set", "guidance.graph_targets=false"]
