@@ -90,7 +90,7 @@ def learning_curves(runs: list[Path], out: Path, labels: dict[Path, str] | None 
         variant = (labels or {}).get(run) or _variant(run)
         name = f"{variant} on {maps[run]}" if several else variant
         groups[name].append(_read_jsonl(run / "train.jsonl"))
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    fig, axes = plt.subplots(1, 2, figsize=(12, 6.5))
     for variant, logs in sorted(groups.items()):
         n = min(len(x) for x in logs)
         if n == 0:
@@ -105,14 +105,19 @@ def learning_curves(runs: list[Path], out: Path, labels: dict[Path, str] | None 
             at = [i for i in range(n) if all(greedy in log[i] for log in logs)]
             if at:
                 g = np.array([[log[i][greedy] for i in at] for log in logs]).mean(0)
-                ax.plot(np.array(at) + 1, g, "--o", ms=3, color=line.get_color(),
-                        label=f"{variant}, greedy")  # fmt: skip
-    axes[0].set(xlabel="decentralized episode", ylabel="mean return of the swarm (eq. 16)")
+                ax.plot(np.array(at) + 1, g, "--o", ms=3, color=line.get_color())
+    axes[0].set(
+        xlabel="decentralized episode",
+        ylabel="mean return of the swarm (eq. 16)\n(solid: exploring, dashed: greedy)",
+    )
     axes[1].set(
         xlabel="decentralized episode", ylabel="completeness (solid: exploring, dashed: greedy)",
         ylim=(0, 1),
     )  # fmt: skip
-    axes[0].legend()
+    handles, names = axes[0].get_legend_handles_labels()
+    rows = -(-len(names) // 3)  # three columns under the plots
+    fig.legend(handles, names, loc="lower center", ncol=3, fontsize="small", frameon=False)
+    fig.subplots_adjust(bottom=0.14 + 0.045 * rows)
     for ax in axes:
         ax.grid(alpha=0.3)
     return save_figure(fig, out / "learning_curves.png")
