@@ -219,8 +219,10 @@ def run_grid(spec: ExperimentSpec, log=print, poll_s: float = 2.0) -> list[Run]:
 def _thin(lines: list[str], keys: tuple[str, ...] | None) -> list[str]:
     """At most KEEP_LINES lines (evenly spaced, the last kept), with only ``keys``."""
     if len(lines) > KEEP_LINES:
-        idx = np.unique(np.linspace(0, len(lines) - 1, KEEP_LINES).round().astype(int))
-        lines = [lines[i] for i in idx]
+        idx = set(np.linspace(0, len(lines) - 1, KEEP_LINES).round().astype(int).tolist())
+        walls = [json.loads(x).get("wall_s", 0.0) for x in lines]
+        idx |= {i for i in range(len(lines) - 1) if walls[i + 1] < walls[i]}  # before a resume
+        lines = [lines[i] for i in sorted(idx)]
     if keys is None:
         return lines
     out = []
@@ -249,6 +251,20 @@ def keep_results(spec: ExperimentSpec) -> list[Path]:
                 (dst / log.name).write_text("".join(x + "\n" for x in _thin(lines, keys)))
         kept.append(dst)
     return kept
+
+
+def wall_times(log: list[dict]) -> list[float]:
+    """Seconds of the stage up to each line: a resumed run restarts ``wall_s`` at 0, so the
+    segments before each restart are added up (the work redone after a checkpoint is not in
+    the log, and not counted)."""
+    total, prev, out = 0.0, 0.0, []
+    for m in log:
+        w = float(m.get("wall_s", 0.0))
+        if w < prev:
+            total += prev
+        prev = w
+        out.append(total + w)
+    return out
 
 
 def first_reaching(log: list[dict], key: str, level: float) -> dict | None:
@@ -290,13 +306,15 @@ def extra_table(folders: list[Path], labels: dict[Path, str] | None = None) -> s
         for f in fs:
             train, common = _read(f / "train.jsonl"), _read(f / "common.jsonl")
             final.append(read_eval_file(f / "eval.json").summary.completeness)
-            common_wall = common[-1]["wall_s"] if common else 0.0
-            walls.append(common_wall + (train[-1]["wall_s"] if train else 0.0))
+            common_wall = wall_times(common)[-1] if common else 0.0
+            train_wall = wall_times(train)
+            walls.append(common_wall + (train_wall[-1] if train else 0.0))
             hit = first_reaching(train, "greedy_swarm_completeness", 0.9)
             if hit is not None:
                 n_uavs = len(read_eval_file(f / "eval.json").uavs)
-                reach.append((hit["episode"], hit.get("updates", 0), hit.get("env_steps", 0) / n_uavs,
-                              common_wall + hit["wall_s"]))  # fmt: skip
+                at = common_wall + train_wall[train.index(hit)]
+                reach.append((hit["episode"], hit.get("updates", 0),
+                              hit.get("env_steps", 0) / n_uavs, at))  # fmt: skip
         cols = [list(x) for x in zip(*reach, strict=True)] if reach else [[], [], [], []]
         rows.append(
             f"| {label} | {scenario} | {len(fs)} | {_mean_std(final)} |"

@@ -92,3 +92,10 @@ def test_named_settings_are_one_more_axis_with_their_own_rows(tmp_path: Path) ->
     from rvsdrl.experiment import command
 
     assert command(spec, ablated)[-2:] == ["--set", "guidance.graph_targets=false"]
+
+
+def test_wall_time_adds_up_the_segments_of_a_resumed_run() -> None:
+    from rvsdrl.experiment import wall_times
+
+    log = [{"wall_s": w} for w in (1.0, 2.0, 5.0, 0.5, 3.0)]  # resumed after the third line
+    assert wall_times(log) == [1.0, 2.0, 5.0, 5.5, 8.0]

@@ -82,3 +82,22 @@ def test_each_uav_starts_learning_when_its_own_buffer_is_warm() -> None:
         assert stage.agent.agent_updates.tolist() == expected.tolist()
     first = [int(np.argmax([s[k] >= 25 for s in sizes])) for k in range(3)]
     assert len(set(first)) > 1, (first, sizes)  # the UAVs did warm up at different episodes
+
+
+def test_a_torch_adam_state_of_an_older_checkpoint_loads() -> None:
+    """Checkpoints written before per-agent step counts hold a torch.optim.Adam state: every
+    agent resumes at its step with its moments."""
+    gen = torch.Generator().manual_seed(1)
+    params = [torch.randn(3, 4, 5, generator=gen, requires_grad=True),
+              torch.randn(3, 1, 5, generator=gen, requires_grad=True)]  # fmt: skip
+    old = torch.optim.Adam(params, lr=0.01)
+    for _ in range(4):
+        for p in params:
+            p.grad = torch.randn(p.shape, generator=gen)
+        old.step()
+    new = StackedAdam([p.detach().clone() for p in params], 3, lr=0.01)
+    new.load_state_dict(old.state_dict())
+    assert new.steps.tolist() == [4, 4, 4]
+    for i, p in enumerate(params):
+        assert torch.equal(new.exp_avg[i], old.state[p]["exp_avg"])
+        assert torch.equal(new.exp_avg_sq[i], old.state[p]["exp_avg_sq"])
