@@ -116,16 +116,18 @@ def test_a_hostile_client_cannot_write_forge_bloat_or_stop_the_swarm(swarm: Swar
         # ... or the name of a real node on another's key, or a node that never joined
         s.put(k.final_weights("na"), encode(FinalWeightsMsg(run=run, node="nb", uav_ids=[1],
                                                             epoch=stage.epoch, state=state)))  # fmt: skip
-        s.put(k.final_weights("ghost"), encode(FinalWeightsMsg(
-            run=run, node="ghost", uav_ids=[0], epoch=stage.epoch, state=state)))  # fmt: skip
+        # (a stranger never holds a token; the ghost's token comes later, and the server may
+        # see it before messages sent earlier: no order between two subscriptions)
+        s.put(k.final_weights("stranger"), encode(FinalWeightsMsg(
+            run=run, node="stranger", uav_ids=[0], epoch=stage.epoch, state=state)))  # fmt: skip
         # 4. a forged evaluation (never joined; then joined but claiming others' UAVs)
-        s.put(k.evaluation("ghost"), forged_goal_eval(swarm, stage.epoch))
+        s.put(k.evaluation("stranger"), forged_goal_eval(swarm, stage.epoch, node="stranger"))
         token = s.liveliness().declare_token(k.alive_node("ghost"))
         forged = forged_goal_eval(swarm, stage.epoch)
 
         def counted() -> dict:
-            # sent again until counted: the server may see the eval before the ghost's token
-            # (two subscriptions, no order between them), which counts it as not joined
+            # sent again until counted: the server may see it before the ghost's token, which
+            # counts it as not joined
             s.put(k.evaluation("ghost"), forged)
             drops = stage_of(s, swarm)[0].dropped
             need = (Drop.INVALID, Drop.WRONG_NODE, Drop.NOT_JOINED, Drop.NOT_ASSIGNED)
