@@ -32,6 +32,7 @@ from common.sim.default_scenarios import load_scenario
 from common.sim.eval_file import read_eval_file
 from common.sim.scenario import save_scenario
 from common.variants import VARIANTS
+from rvsdrl.report import mean_std, read_jsonl
 
 # Table II of the paper (mean ± std over its runs), for the column beside ours
 PAPER_TABLE_II: dict[str, tuple[str, str, str]] = {
@@ -272,19 +273,6 @@ def first_reaching(log: list[dict], key: str, level: float) -> dict | None:
     return next((m for m in log if m.get(key) is not None and m[key] >= level), None)
 
 
-def _read(path: Path) -> list[dict]:
-    return (
-        [json.loads(x) for x in path.read_text().splitlines() if x.strip()] if path.exists() else []
-    )
-
-
-def _mean_std(values: list[float], fmt: str = "{:.3f}") -> str:
-    if not values:
-        return "—"
-    a = np.asarray(values, float)
-    return fmt.format(a.mean()) + (f" ± {fmt.format(a.std())}" if len(a) > 1 else "")
-
-
 def _label(folder: Path) -> tuple[str, str]:
     cfg = json.loads((folder / "config.json").read_text())
     return cfg["variant"], cfg.get("reading", "guided")
@@ -304,7 +292,7 @@ def extra_table(folders: list[Path], labels: dict[Path, str] | None = None) -> s
     for (label, scenario), fs in sorted(groups.items()):
         final, reach, walls = [], [], []
         for f in fs:
-            train, common = _read(f / "train.jsonl"), _read(f / "common.jsonl")
+            train, common = read_jsonl(f / "train.jsonl"), read_jsonl(f / "common.jsonl")
             final.append(read_eval_file(f / "eval.json").summary.completeness)
             common_wall = wall_times(common)[-1] if common else 0.0
             train_wall = wall_times(train)
@@ -317,10 +305,10 @@ def extra_table(folders: list[Path], labels: dict[Path, str] | None = None) -> s
                               hit.get("env_steps", 0) / n_uavs, at))  # fmt: skip
         cols = [list(x) for x in zip(*reach, strict=True)] if reach else [[], [], [], []]
         rows.append(
-            f"| {label} | {scenario} | {len(fs)} | {_mean_std(final)} |"
-            f" {len(reach)}/{len(fs)} | {_mean_std(cols[0], '{:.0f}')} |"
-            f" {_mean_std(cols[1], '{:.0f}')} | {_mean_std(cols[2], '{:.0f}')} |"
-            f" {_mean_std(cols[3], '{:.0f}')} | {_mean_std(walls, '{:.0f}')} |"
+            f"| {label} | {scenario} | {len(fs)} | {mean_std(final)} |"
+            f" {len(reach)}/{len(fs)} | {mean_std(cols[0], '{:.0f}')} |"
+            f" {mean_std(cols[1], '{:.0f}')} | {mean_std(cols[2], '{:.0f}')} |"
+            f" {mean_std(cols[3], '{:.0f}')} | {mean_std(walls, '{:.0f}')} |"
         )
     return "\n".join(rows) + "\n"
 

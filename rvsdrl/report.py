@@ -30,7 +30,7 @@ from common.sim.scenario import Scenario
 from rvsdrl.drawing import draw_paths, draw_scenario, new_axes, save_figure
 
 
-def _read_jsonl(path: Path) -> list[dict]:
+def read_jsonl(path: Path) -> list[dict]:
     if not path.exists():
         return []
     return [json.loads(x) for x in path.read_text().splitlines() if x.strip()]
@@ -89,7 +89,7 @@ def learning_curves(runs: list[Path], out: Path, labels: dict[Path, str] | None 
     for run in runs:
         variant = (labels or {}).get(run) or _variant(run)
         name = f"{variant} on {maps[run]}" if several else variant
-        groups[name].append(_read_jsonl(run / "train.jsonl"))
+        groups[name].append(read_jsonl(run / "train.jsonl"))
     fig, axes = plt.subplots(1, 2, figsize=(12, 6.5))
     for variant, logs in sorted(groups.items()):
         n = min(len(x) for x in logs)
@@ -212,11 +212,12 @@ def reference_lengths(
     return data
 
 
-def _mean_std(values: list[float]) -> str:
+def mean_std(values: list[float], fmt: str = "{:.3f}") -> str:
+    """``mean ± std`` over runs; one run: its value, no spread; none: a dash."""
     if not values:
         return "—"
     a = np.array(values, float)
-    return f"{a.mean():.3f} ± {a.std():.3f}" if len(a) > 1 else f"{a[0]:.3f}"  # one run: no spread
+    return fmt.format(a.mean()) + (f" ± {fmt.format(a.std())}" if len(a) > 1 else "")
 
 
 def table(
@@ -252,8 +253,8 @@ def table(
             if q:
                 ratio.append(float(np.mean(q)))
         lines.append(
-            f"| {variant} | {scenario} | {len(evs)} | {_mean_std(rew)} | {_mean_std(comp)} |"
-            f" {_mean_std(diff)} | {_mean_std(ratio)} |"
+            f"| {variant} | {scenario} | {len(evs)} | {mean_std(rew)} | {mean_std(comp)} |"
+            f" {mean_std(diff)} | {mean_std(ratio)} |"
         )
     lines += ["", f"Average reward: undiscounted reward sum of the greedy test episode, mean over UAVs; "
               f"RRT*: OMPL, {rrt_budget:g} s per start, re-checked exactly and cut at the goal entry."]  # fmt: skip

@@ -39,15 +39,14 @@ class StackedAdam:
     def step(self, active: torch.Tensor | None = None) -> None:
         """One step of the agents in ``active`` (K bools; None: all)."""
         b1, b2 = self.betas
-        params = [p for p in self.params if p.grad is not None]
-        if not params:
+        held = [(p, m, v) for p, m, v in zip(self.params, self.exp_avg, self.exp_avg_sq,
+                                              strict=True) if p.grad is not None]  # fmt: skip
+        if not held:
             return
-        idx = [i for i, p in enumerate(self.params) if p.grad is not None]
-        m = [self.exp_avg[i] for i in idx]
-        v = [self.exp_avg_sq[i] for i in idx]
+        params, m, v = (list(x) for x in zip(*held, strict=True))
         grads = [p.grad for p in params]
-        everyone = active is None or bool(active.all())
-        if everyone and bool((self.steps == self.steps[0]).all()) and params[0].is_cpu:
+        on = torch.ones(self.k, dtype=torch.bool) if active is None else active
+        if bool(on.all()) and bool((self.steps == self.steps[0]).all()) and params[0].is_cpu:
             # all agents in step (the usual case): torch's own fused kernel, one pass
             self.steps += 1
             step = [torch.tensor(float(self.steps[0]))] * len(params)
@@ -55,32 +54,17 @@ class StackedAdam:
                                beta1=b1, beta2=b2, weight_decay=0.0, eps=self.eps,
                                maximize=False)  # fmt: skip
             return
-        if everyone:
-            self.steps += 1
-            rate1, rate2 = 1 - b1, 1 - b2
-            on = None
-        else:
-            self.steps += active
-            on = active.to(torch.float64)
-            rate1 = [per_agent((1 - b1) * on, p) for p in params]
-            rate2 = [per_agent((1 - b2) * on, p) for p in params]
+        self.steps += on
+        w = on.to(torch.float64)  # inactive agents: moments and weights stay
         t = self.steps.to(torch.float64).clamp_min(1)
-        step_size = self.lr / (1 - b1**t)
-        if on is not None:
-            step_size = step_size * on  # inactive agents do not move
-        bc2_sqrt = (1 - b2**t).sqrt()
-        if on is None:
-            torch._foreach_lerp_(m, grads, rate1)
-            torch._foreach_mul_(v, b2)
-            torch._foreach_addcmul_(v, grads, grads, rate2)
-        else:
-            torch._foreach_lerp_(m, grads, rate1)
-            torch._foreach_lerp_(v, torch._foreach_mul(grads, grads), rate2)
+        torch._foreach_lerp_(m, grads, [per_agent((1 - b1) * w, p) for p in params])
+        torch._foreach_lerp_(v, torch._foreach_mul(grads, grads),
+                             [per_agent((1 - b2) * w, p) for p in params])  # fmt: skip
         denom = torch._foreach_sqrt(v)
-        torch._foreach_div_(denom, [per_agent(bc2_sqrt, p) for p in params])
+        torch._foreach_div_(denom, [per_agent((1 - b2**t).sqrt(), p) for p in params])
         torch._foreach_add_(denom, self.eps)
         upd = torch._foreach_div(m, denom)
-        torch._foreach_mul_(upd, [per_agent(step_size, p) for p in params])
+        torch._foreach_mul_(upd, [per_agent(self.lr / (1 - b1**t) * w, p) for p in params])
         torch._foreach_sub_(params, upd)
 
     def state_dict(self) -> dict:
