@@ -105,6 +105,15 @@ def save_checkpoint(folder: Path, state: dict[str, Any], meta: dict[str, Any]) -
     (folder / LEGACY_STATE).unlink(missing_ok=True)
 
 
+def checkpoint_bytes(folder: Path) -> int:
+    """Size of the latest checkpoint's state file in ``folder`` (0 if none)."""
+    manifest = _read_json(folder / MANIFEST)
+    if manifest is None or "state_file" not in manifest:
+        return 0
+    f = folder / manifest["state_file"]
+    return f.stat().st_size if f.is_file() else 0
+
+
 def _load_one(folder: Path, manifest_name: str) -> tuple[dict[str, Any], dict[str, Any]] | str:
     """The checkpoint a manifest names, or why it cannot be used."""
     m = _read_json(folder / manifest_name)

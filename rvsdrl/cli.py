@@ -29,6 +29,7 @@ from common.cli.options import (
     stop_flag,
     stopped,
 )
+from common.memory import read_memory
 from rvsdrl.scenario_commands import scenario_app
 
 app = typer.Typer(
@@ -228,6 +229,21 @@ def print_eval(ev) -> None:
     console.print(table)
 
 
+def print_memory(out: Path) -> None:
+    """The launch's memory figures (``out/memory.json``), if it wrote them."""
+    m = read_memory(out)
+    if m is None or not m.get("uavs"):
+        return
+    mib = 2.0**20
+    table = Table(title="memory (MiB; per UAV: above what a node's UAVs share)")
+    for col in ("procs", "UAVs", "peak RSS, all", "RSS/UAV", "ckpt/UAV", "replay/UAV", "agent/UAV"):
+        table.add_column(col, justify="right")
+    table.add_row(str(m["processes"]), str(m["uavs"]), f"{m['peak_rss_bytes_sum'] / mib:,.0f}",
+                  *(f"{m[k] / mib:.2f}" for k in ("rss_bytes_per_uav", "checkpoint_bytes_per_uav",
+                                                  "replay_bytes_per_uav", "agent_bytes_per_uav")))  # fmt: skip
+    console.print(table)
+
+
 @app.command()
 def evaluate(
     run: Annotated[Path, typer.Argument(help="Run folder written by rvsdrl train.")],
@@ -346,7 +362,11 @@ def launch(
     ] = Path("runs/launch"),
     uavs: Annotated[
         int | None,
-        typer.Option(min=1, help="Fly the first N starts of the scenario (default: all of them)."),
+        typer.Option(
+            min=1,
+            help="Fly the first N starts of the scenario (default: all of them); a built-in map"
+            " is drawn with N starts when N is above its 100 (e.g. --uavs 1000).",
+        ),
     ] = None,
     procs: Annotated[int, typer.Option(min=1, help="UAV node processes (UAVs split evenly).")] = 4,
     variant: VariantOpt = "rvsddpg",
@@ -399,7 +419,7 @@ def launch(
         overrides = launch_overrides(preset, config, set_, seed)
     except ConfigError as err:
         raise fail(str(err)) from None
-    sc = get_scenario(scenario)
+    sc = get_scenario(scenario, uavs)
     if uavs is not None:
         if uavs > len(sc.starts):
             raise fail(f"--uavs = {uavs}: the scenario has {len(sc.starts)} starts")
@@ -417,6 +437,7 @@ def launch(
             f"no evaluation ({stop.reason or 'the server ended without one'}); logs in {out / 'logs'}"
         )
     print_eval(ev)
+    print_memory(out)
     console.print(f"wrote {out / 'eval.json'}")
     for path in report_launch(out, rrt_budget):
         console.print(f"wrote {path}")

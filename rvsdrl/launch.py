@@ -8,6 +8,7 @@ own, stops every child by PID on Ctrl-C or on error, and at the end copies the s
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import signal
@@ -21,6 +22,7 @@ from typing import Any
 
 from common.config import ConfigError
 from common.config_files import read_config_file
+from common.memory import MEMORY_FILE, peak_rss_of, read_memory
 from common.sim.eval_file import EvalFile, read_eval_file
 from common.sim.scenario import Scenario, save_scenario
 from common.wire.keys import Keys
@@ -118,7 +120,15 @@ class Children:
 
     def __init__(self) -> None:
         self.procs: dict[str, subprocess.Popen] = {}
+        self.peak_rss: dict[str, int] = {}  # largest resident size seen of each (Linux)
         self._files = []
+
+    def watch_memory(self) -> None:
+        """Read each running child's peak resident size (its VmHWM) into ``peak_rss``."""
+        for name, p in self.procs.items():
+            peak = peak_rss_of(p.pid) if p.poll() is None else None
+            if peak is not None:
+                self.peak_rss[name] = max(peak, self.peak_rss.get(name, 0))
 
     def start(self, name: str, args: list[str], log: Path) -> subprocess.Popen:
         log.parent.mkdir(parents=True, exist_ok=True)
@@ -153,6 +163,8 @@ def launch(plan: LaunchPlan, stop: StopFlag) -> EvalFile | None:
     run_id = plan.run_id or f"launch-{port}"
     endpoint = f"tcp/127.0.0.1:{port}"
     kids = Children()
+    for stale in (out / "nodes").glob(f"node-*/{MEMORY_FILE}"):  # of an earlier launch here
+        stale.unlink()
     try:
         server = _start_swarm(plan, kids, run_id, endpoint)
         session = _watch_session(server, endpoint, stop, out / "logs" / "server.log")
@@ -162,10 +174,34 @@ def launch(plan: LaunchPlan, stop: StopFlag) -> EvalFile | None:
             _watch(plan, kids, server, session, run_id, stop)
     finally:
         kids.stop()
+        _write_launch_memory(out, kids.peak_rss)
     if not (out / "server" / "eval.json").is_file():
         return None
     shutil.copy(out / "server" / "eval.json", out / "eval.json")
     return read_eval_file(out / "eval.json")
+
+
+def _write_launch_memory(out: Path, peak_rss: dict[str, int]) -> dict[str, Any] | None:
+    """``out/memory.json``: every process's peak resident size, their sum, and what a UAV costs
+    on top of what its node's UAVs share (from the nodes' own ``memory.json``)."""
+    nodes = {p.name: m for p in sorted((out / "nodes").glob("node-*")) if (m := read_memory(p))}
+    if not peak_rss and not nodes:
+        return None
+    uavs = sum(m["uavs"] for m in nodes.values())
+
+    def per_uav(key: str) -> float | None:
+        return sum(m[key] * m["uavs"] for m in nodes.values()) / uavs if uavs else None
+
+    info = {
+        "processes": len(peak_rss),
+        "uavs": uavs,
+        "peak_rss_bytes": peak_rss,
+        "peak_rss_bytes_sum": sum(peak_rss.values()),
+        **{k: per_uav(k) for k in ("rss_bytes_per_uav", "checkpoint_bytes_per_uav",
+                                   "replay_bytes_per_uav", "agent_bytes_per_uav")},
+    }  # fmt: skip
+    (out / MEMORY_FILE).write_text(json.dumps(info, indent=1))
+    return info
 
 
 def _start_swarm(plan: LaunchPlan, kids: Children, run_id: str, endpoint: str):
@@ -220,6 +256,7 @@ def _watch(plan: LaunchPlan, kids: Children, server, session, run_id: str, stop:
                     stop.set("launch timeout")
                     break
                 obs.update(0.25)
+                kids.watch_memory()
                 if plan.monitor:
                     live.update(render(obs.view.snapshot()))
                 dead = [n for n, p in kids.procs.items() if p.poll() not in (None, 0)]

@@ -218,6 +218,16 @@ def test_launch_runs_the_swarm_and_draws_the_report(tmp_path: Path) -> None:
     for name in ("learning_curves.png", "value_map_server.png", "rrg_server.png", "table.md"):
         assert (report / name).stat().st_size > 0, name
     assert "completeness" in res.stdout
+    # memory: every process's peak, and what a UAV holds alone (its replay: 9 bytes per common
+    # transition at least; its checkpoint never holds the common rows)
+    mem = json.loads((out / "memory.json").read_text())
+    assert mem["uavs"] == 3 and sorted(mem["peak_rss_bytes"]) == ["node-0", "node-1", "server"]
+    assert all(v > 10 * 2**20 for v in mem["peak_rss_bytes"].values())  # python + torch at least
+    common_log = (out / "server" / "common" / "common.jsonl").read_text().splitlines()
+    n_common = json.loads(common_log[-1])["transitions"]
+    assert mem["replay_bytes_per_uav"] >= 9 * n_common
+    assert 0 < mem["checkpoint_bytes_per_uav"] < mem["replay_bytes_per_uav"] + 10 * 2**20
+    assert "RSS/UAV" in res.stdout
     assert sorted(p.name for p in (out / "logs").iterdir()) == [
         "node-0.log",
         "node-1.log",

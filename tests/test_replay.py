@@ -179,3 +179,29 @@ def test_mixed_replay_takes_the_own_share_from_own_transitions(rng) -> None:
     assert b.split == 12
     mixed.update_priorities(b, rng.normal(size=b.index.shape))
     assert np.isfinite(mixed.own.prio[0, :1]).all()
+
+
+def test_an_agent_holds_9_bytes_per_common_transition_and_starts_from_store_order(rng) -> None:
+    """Over a shared common part each agent keeps a priority, a rank and a stale flag per row
+    (no copy of the rows, no list of new ones): 9 bytes. Before any update the common rows rank
+    in store order (row 0 first), and the first update re-ranks them exactly."""
+    n, k = 400, 5
+    store = TransitionStore(2, 3)
+    store.append(fake(n, rng))
+    rep = SwarmReplay(2, 3, n_agents=k, common=store)
+    per_common = sum(a[:, :n].nbytes for a in (rep.prio, rep.order, rep.stale)) / k / n
+    assert per_common == 9
+    assert rep.bytes_per_agent() == 9 * (n + 1024) + 8 * 1024  # room for 1024 own rows
+    for a in range(k):
+        np.testing.assert_array_equal(rep.ranked(a), np.arange(n))
+    b = rep.sample(16, rng)
+    td = rng.exponential(size=b.index.shape)
+    rep.update_priorities(b, td)
+    for a in range(k):
+        got = rep.ranked(a)
+        last = {int(i): abs(t) for i, t in zip(b.index[a], td[a], strict=True)}  # last write
+        hit = np.array(sorted(last))
+        untouched = np.setdiff1d(np.arange(n), hit)
+        np.testing.assert_array_equal(got[: len(untouched)], untouched)  # never replayed: top
+        want = hit[np.argsort([-last[i] for i in hit], kind="stable")]
+        np.testing.assert_array_equal(got[len(untouched) :], want)

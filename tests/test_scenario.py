@@ -128,6 +128,18 @@ def test_builtin_scenarios_follow_the_paper_setting(name: str) -> None:
     assert np.median(nearest_gap) < 2.0
 
 
+@pytest.mark.parametrize("name", sorted(BUILTIN_SCENARIOS))
+def test_a_builtin_map_with_more_starts_keeps_its_first_hundred(name: str) -> None:
+    """``launch --uavs 1000`` flies a built-in map drawn with 1,000 starts: the same map, its
+    first 100 starts those of the 100-start map, every start in free space."""
+    base, big = load_scenario(name), load_scenario(name, n_starts=1000)
+    assert len(big.starts) == 1000 and big.obstacles == base.obstacles and big.goal == base.goal
+    np.testing.assert_array_equal(big.start_points[:100], base.start_points)
+    c, r = big.obstacle_centers, big.obstacle_radii
+    assert (np.linalg.norm(big.start_points[:, None] - c[None], axis=-1) > r).all()
+    assert len(np.unique(big.start_points, axis=0)) == 1000
+
+
 def run_cli(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", "rvsdrl.cli", *args], capture_output=True, text=True, timeout=120

@@ -143,6 +143,13 @@ class DecentralizedStage:
             "greedy_swarm_completeness": float(goal.mean()),
         }
 
+    def bytes_per_uav(self) -> dict[str, float]:
+        """What each UAV holds alone: its replay's priorities, ranks and own rows, and its
+        agent (networks, targets, Adam moments)."""
+        k = self.starts.shape[0] * self.starts.shape[1]
+        return {"replay_bytes_per_uav": self.replay.bytes_per_agent() * self.agent.k / k,
+                "agent_bytes_per_uav": self.agent.nbytes() / k}  # fmt: skip
+
     # ------------------------------------------------------------ persistence
     def _replays(self) -> dict[str, SwarmReplay]:
         if isinstance(self.replay, MixedReplay):

@@ -26,10 +26,11 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from common.checkpoint import load_checkpoint, save_checkpoint
+from common.checkpoint import checkpoint_bytes, load_checkpoint, save_checkpoint
 from common.config import RunConfig
 from common.config_files import build_config
 from common.learning.transition_store import TransitionStore
+from common.memory import rss_bytes, write_memory
 from common.sim.eval_file import write_eval_file
 from common.sim.scenario import Scenario
 from common.types import Guidance
@@ -357,8 +358,10 @@ class UavNode:
             session.declare_queryable(k.evaluation(node), self._reply("_eval_msg")),
             session.declare_queryable(k.final_weights(node), self._reply("_weights_msg")),
         ]
+        shared_rss = 0
         try:
             fetched = self.fetch(stop)
+            shared_rss = rss_bytes()  # the common buffer, its guidance, torch: shared by the UAVs
             self.stage = self.build_stage(fetched)
             self.episodes_total = self.stage.config.decentralized.episodes
             self.train(stop)
@@ -376,6 +379,9 @@ class UavNode:
         finally:
             if self.stage is not None and self.stage.episodes:
                 self.stage.save(self.opt.out / "decentralized")
+                write_memory(self.opt.out, len(self.opt.uav_ids), shared_rss,
+                             checkpoint_bytes(self.opt.out / "decentralized"),
+                             **self.stage.bytes_per_uav())  # fmt: skip
             session.put(k.status(node), self.status_msg())
             for h in handles:
                 h.undeclare()

@@ -51,9 +51,9 @@ def fail(message: str) -> typer.Exit:
     return typer.Exit(code=2)
 
 
-def get_scenario(name: str) -> Scenario:
+def get_scenario(name: str, n_starts: int | None = None) -> Scenario:
     try:
-        return load_scenario(name)
+        return load_scenario(name, n_starts)
     except ScenarioError as err:
         raise fail(str(err)) from None
 

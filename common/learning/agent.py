@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import copy
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -244,6 +244,20 @@ class EnsembleDDPG:
             "updates": torch.tensor(self.updates),
             "agent_updates": torch.as_tensor(self.agent_updates).view(-1, 1),  # stacked: (K, 1)
         }
+
+    def nbytes(self) -> int:
+        """Bytes of the ensemble's tensors: networks, targets and optimiser moments."""
+
+        def size(tree: Any) -> int:
+            if isinstance(tree, torch.Tensor):
+                return tree.numel() * tree.element_size()
+            if isinstance(tree, dict):
+                return sum(size(v) for v in tree.values())
+            if isinstance(tree, list | tuple):
+                return sum(size(v) for v in tree)
+            return 0
+
+        return size(self.state_dict())
 
     def load_state_dict(self, state: dict) -> None:
         self.actor.load_state_dict(state["actor"])

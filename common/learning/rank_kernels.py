@@ -43,6 +43,9 @@ def rerank_ranks(order, n_sorted, prio, stale, fresh, n_fresh, size):
     keep_p = np.empty(n_sorted, prio.dtype)  # their priorities, contiguous for the merge
     moved = np.empty(size, order.dtype)
     nk = nm = 0
+    for j in range(n_fresh - 1, -1, -1):  # most recent first among equal (top) priorities
+        moved[nm] = fresh[j]
+        nm += 1
     for j in range(n_sorted):
         o = order[j]
         if stale[o]:
@@ -52,9 +55,6 @@ def rerank_ranks(order, n_sorted, prio, stale, fresh, n_fresh, size):
             keep[nk] = o
             keep_p[nk] = prio[o]
             nk += 1
-    for j in range(n_fresh - 1, -1, -1):  # most recent first among equal (top) priorities
-        moved[nm] = fresh[j]
-        nm += 1
     moved_p = np.empty(nm, prio.dtype)
     for j in range(nm):
         moved_p[j] = prio[moved[j]]

@@ -76,21 +76,23 @@ class SwarmReplay:
         self.prioritized, self.alpha = prioritized, alpha
         self.beta0, self.beta_steps, self.rerank_fraction = beta0, beta_steps, rerank_fraction
         self.samples_drawn = 0
-        # per agent and local index: 4 + 4 + 4 + 1 bytes (a 100-UAV swarm over 1.9 M common
-        # transitions holds 2.5 GB of them); room for 1024 own transitions before growing
-        cap = self.n_common + 1024
-        self.size = np.full(n_agents, self.n_common, np.int64)
-        self.own = np.zeros((n_agents, cap - self.n_common), INDEX)  # local → store row
+        # per agent and local index: prio 4 + order 4 + stale 1 bytes (a 100-UAV swarm over
+        # 1.9 M common transitions holds 1.7 GB of them), + fresh 4 + own 4 per own transition;
+        # room for 1024 own transitions before growing
+        n, cap = self.n_common, self.n_common + 1024
+        self.size = np.full(n_agents, n, np.int64)
+        self.own = np.zeros((n_agents, cap - n), INDEX)  # local → store row
         self.prio = np.full((n_agents, cap), np.inf, np.float32)  # |δ|, inf = never replayed
         self.order = np.zeros((n_agents, cap), INDEX)
-        self.n_sorted = np.zeros(n_agents, np.int64)
-        self.fresh = np.zeros((n_agents, cap), INDEX)
+        self.fresh = np.zeros((n_agents, cap - n), INDEX)  # new own transitions (local ≥ n)
         self.n_fresh = np.zeros(n_agents, np.int64)
         self.stale = np.zeros((n_agents, cap), bool)
-        self.n_stale = np.zeros(n_agents, np.int64)
-        # the common transitions start as "new" for every agent: all at the top, in store order
-        self.fresh[:, : self.n_common] = np.arange(self.n_common)[::-1]
-        self.n_fresh[:] = self.n_common
+        # the common transitions start at the top for every agent, in store order: ranked, and
+        # all stale so that the first update re-ranks them (no per-agent "new" list over them)
+        self.order[:, :n] = np.arange(n, dtype=INDEX)
+        self.n_sorted = np.full(n_agents, n, np.int64)
+        self.stale[:, :n] = True
+        self.n_stale = np.full(n_agents, n, np.int64)
         self._cum = np.zeros(1)
         self._log_rank = np.zeros(1)
         self._guide = np.zeros(2, np.int64)
@@ -118,8 +120,10 @@ class SwarmReplay:
             return out
 
         self.prio = widen(self.prio, np.inf)
-        self.order, self.fresh = widen(self.order, 0), widen(self.fresh, 0)
-        self.stale = widen(self.stale, False)
+        self.order, self.stale = widen(self.order, 0), widen(self.stale, False)
+        fresh = np.zeros((self.k, new_cap - self.n_common), INDEX)
+        fresh[:, : self.fresh.shape[1]] = self.fresh
+        self.fresh = fresh
         self._grow_cum(new_cap)
 
     # ------------------------------------------------------------------- add
@@ -241,6 +245,12 @@ class SwarmReplay:
         self.n_fresh[agent] = 0
         self.n_stale[agent] = 0
 
+    def bytes_per_agent(self) -> float:
+        """Bytes of the arrays each agent holds alone (priorities, ranks, own rows), on average;
+        the common store they share is not counted."""
+        per_agent = (self.prio, self.order, self.fresh, self.stale, self.own)
+        return sum(a.nbytes for a in per_agent) / self.k
+
     # --------------------------------------------------------------- persist
     _STATE = ("size", "own", "prio", "order", "n_sorted", "fresh", "n_fresh", "stale", "n_stale")
 
@@ -299,7 +309,9 @@ class SwarmReplay:
             return out
 
         self.prio, self.stale = pad(self.prio, cap, np.inf), pad(self.stale, cap, False)
-        self.order, self.fresh = pad(self.order, cap, 0), pad(self.fresh, cap, 0)
+        self.order = pad(self.order, cap, 0)
+        # older checkpoints also kept the common part's "new" list: never wider than saved
+        self.fresh = pad(self.fresh, max(cap - self.n_common, self.fresh.shape[1]), 0)
         self.own = pad(self.own, cap - self.n_common, 0)
         self._grow_cum(cap)
 
@@ -326,6 +338,9 @@ class MixedReplay:
 
     def add(self, agent: np.ndarray, t: Transitions) -> None:
         self.own.add(agent, t)
+
+    def bytes_per_agent(self) -> float:
+        return self.common.bytes_per_agent() + self.own.bytes_per_agent()
 
     def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
         n_own = round(self.own_fraction * batch_size) if self.own.size.min() > 0 else 0

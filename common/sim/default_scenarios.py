@@ -97,20 +97,24 @@ def random_2d(seed: int, n_starts: int = 100) -> Scenario:
     return _build(f"random-2d-{seed}", 2, obstacles, _GOAL_2D, n_starts)
 
 
-BUILTIN_SCENARIOS: dict[str, Callable[[], Scenario]] = {
+# name → factory of the map with n starts (100 by default; the first 100 of any n are the same)
+BUILTIN_SCENARIOS: dict[str, Callable[..., Scenario]] = {
     "default-2d": default_2d,
     "default-3d": default_3d,
     # other maps of the same kind (the 2-D learning target is checked on these too)
-    "random-2d-1": lambda: random_2d(1),
-    "random-2d-2": lambda: random_2d(2),
+    "random-2d-1": lambda n_starts=100: random_2d(1, n_starts),
+    "random-2d-2": lambda n_starts=100: random_2d(2, n_starts),
 }
 
 
-def load_scenario(path_or_name: str | Path) -> Scenario:
-    """A scenario from a JSON or TOML file, or a built-in by name (``default-2d``...)."""
+def load_scenario(path_or_name: str | Path, n_starts: int | None = None) -> Scenario:
+    """A scenario from a JSON or TOML file, or a built-in by name (``default-2d``...).
+
+    ``n_starts``: a built-in map drawn with that many starts (its first 100 are those of the
+    100-start map); a file keeps its own starts."""
     key = str(path_or_name)
     if key in BUILTIN_SCENARIOS and not Path(key).exists():
-        return BUILTIN_SCENARIOS[key]()
+        return BUILTIN_SCENARIOS[key](n_starts or 100)
     if not Path(key).is_file():
         raise ScenarioError(
             f"{key}: no such file, and not a built-in scenario ({', '.join(BUILTIN_SCENARIOS)})"
