@@ -83,7 +83,8 @@ class GraphPaths:
             end = world_states(self.stage.scenario, self.t.next_obs[e][None])[0]
             pts.append(end)
             if self.t.terminal[e]:
-                return np.array(pts), bool(self.stage.scenario.in_goal(end[None])[0])
+                sc = self.stage.scenario
+                return np.array(pts), bool(sc.in_goal(end[None], sc.stored_tol)[0])
             v = int(self.dst[e])
         return np.array(pts), False
 

@@ -48,5 +48,5 @@ def test_the_graph_path_starts_at_the_start_and_ends_in_the_goal(tmp_path: Path)
     for f, gp in zip(failures, graph, strict=True):
         np.testing.assert_allclose(gp[0], sc.start_points[f.uav])
         if f.graph_reaches_goal:
-            assert sc.in_goal(gp[-1:])[0]
+            assert sc.in_goal(gp[-1:], sc.stored_tol)[0]
             assert f.graph_length == np.linalg.norm(np.diff(gp, axis=0), axis=1).sum()

@@ -64,6 +64,29 @@ def test_value_is_the_straight_path_return_off_the_vertices(dim: int) -> None:
     assert ((lengths > 0) & (lengths <= env.step_max)).all()
 
 
+@pytest.mark.parametrize("dim", [2, 3])
+def test_every_goal_entry_is_a_terminal_candidate(dim: int) -> None:
+    """Edges into the goal are cut at its boundary, and stored in float32 their ends may lie a
+    rounding outside it: each still counts as a goal end (value 0), none is lost."""
+    env = EnvConfig()
+    sc, verts = corridor(dim)
+    # edges from points around the goal into it: each enters at a different boundary point
+    rng = np.random.default_rng(3)
+    ring = rng.normal(size=(40, dim))
+    around = np.asarray(sc.goal.center) + 1.5 * ring / np.linalg.norm(ring, axis=1)[:, None]
+    pts = np.concatenate([verts, around])
+    n = len(verts)
+    src = np.arange(n, len(pts))
+    dst = np.full(len(src), n - 1)  # into the goal's centre vertex
+    t, stats = edge_transitions(Dynamics(sc, env), pts, src, dst)
+    assert t.terminal.all() and stats.transitions == len(src)
+    ends = world_states(sc, t.next_obs)
+    assert not sc.in_goal(ends).all()  # the float32 rounding this test is about
+    guidance = Guidance(np.full(len(src), -1.0, np.float32), np.full((len(src), dim + 1), np.nan))
+    look = GraphLookahead(sc, env, t, guidance)
+    assert (look.values == 0).sum() == len(np.unique(t.next_obs, axis=0))
+
+
 def test_no_free_step_into_the_graph_gives_nan() -> None:
     """Behind an obstacle (every segment to the graph cut) or beyond Δs_max: no value."""
     sc, verts = corridor(2, obstacles=[{"center": [4.0, 5.9], "radius": 0.7}])

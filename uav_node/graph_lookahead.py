@@ -39,7 +39,8 @@ class GraphLookahead:
         value = np.full(len(verts), -np.inf)
         np.maximum.at(value, inverse.ravel(), guidance.target[ok].astype(np.float64))
         goal_ends = common.next_obs[
-            common.terminal & scenario.in_goal(world_states(scenario, common.next_obs))
+            common.terminal
+            & scenario.in_goal(world_states(scenario, common.next_obs), scenario.stored_tol)
         ]
         goal_ends = np.unique(goal_ends, axis=0)
         self.points = world_states(scenario, np.concatenate([verts, goal_ends]))

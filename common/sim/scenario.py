@@ -111,10 +111,16 @@ class Scenario(BaseModel):
         diff = points[..., None, :] - self.obstacle_centers
         return (np.einsum("...md,...md->...m", diff, diff) <= self.obstacle_radii**2).any(-1)
 
-    def in_goal(self, points: np.ndarray) -> np.ndarray:
-        """Boolean mask of points inside (or on) the goal ball."""
+    def in_goal(self, points: np.ndarray, tol: float = 0.0) -> np.ndarray:
+        """Boolean mask of points inside (or on) the goal ball, grown by ``tol``."""
         diff = points - self.goal_center
-        return np.einsum("...d,...d->...", diff, diff) <= self.goal.radius**2
+        return np.einsum("...d,...d->...", diff, diff) <= (self.goal.radius + tol) ** 2
+
+    @property
+    def stored_tol(self) -> float:
+        """How far a stored (float32, normalized) state may lie from where it was: a step cut
+        at the goal's boundary is stored up to this far outside it."""
+        return 1e-5 * float(np.max(self.high - self.low))
 
     def in_bounds(self, points: np.ndarray) -> np.ndarray:
         """Boolean mask of points inside the closed arena box."""
