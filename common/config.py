@@ -175,6 +175,12 @@ class AgentConfig(StrictModel):
         " 'displacement' (variable steps only) = [a_0, ℓ·u], the step's length share times its"
         " unit direction, so that all directions of a vanishing step look alike to the critic.",
     )  # fmt: skip
+    fourier_octaves: int = Field(
+        0, ge=0, le=12,
+        description="Beyond the paper: the networks also see sin and cos of each position"
+        " coordinate times π·2^j, j < this (positional encoding, Tancik et al. 2020: an MLP of raw"
+        " coordinates learns fine detail slowly); 0 = the raw position only.",
+    )  # fmt: skip
     device: str = Field("cpu", description="torch device: cpu or cuda[:N].")
     precision: Precision = Field(
         Precision.AUTO,

@@ -34,8 +34,9 @@ def take(batch: Batch, j: int) -> Batch:
         AgentConfig(hidden=[32, 32]),
         AgentConfig(hidden=[16, 16], twin_critic=True, actor_delay=2, bc_weight=0.5),
         AgentConfig(hidden=[16, 16], critic_input="displacement"),
+        AgentConfig(hidden=[16, 16], fourier_octaves=3),
     ],
-    ids=["ddpg", "td3-bc", "displacement"],
+    ids=["ddpg", "td3-bc", "displacement", "fourier"],
 )
 def test_ensemble_equals_separate_agents(cfg: AgentConfig, rng) -> None:
     k = 4
@@ -125,3 +126,24 @@ def test_displacement_critic_sees_all_directions_of_a_vanishing_step_alike(rng) 
     u.requires_grad_(True)
     q(0.0, u).sum().backward()
     assert u.grad is not None and u.grad.abs().sum() > 0
+
+
+def test_fourier_features_are_the_position_and_its_octaves(rng) -> None:
+    """fourier_octaves = L: the networks see [s, sin(π·2^j·s), cos(π·2^j·s)] (j < L) in place of
+    s; the state round-trips (the observation size is read back through the feature width)."""
+    cfg = AgentConfig(hidden=[8, 8], fourier_octaves=3)
+    agent = EnsembleDDPG(2, 3, 4, cfg, seed=1)
+    s = torch.as_tensor(rng.uniform(-1, 1, (2, 5, 3)), dtype=torch.float32)
+    f = agent.features(s)
+    assert f.shape == (2, 5, 3 * 7)
+    torch.testing.assert_close(f[..., :3], s)
+    j = 2  # the third octave of coordinate 1: sin at 9·… (coordinate-major, octave-minor)
+    torch.testing.assert_close(f[..., 3 + 1 * 3 + j], torch.sin(torch.pi * 4.0 * s[..., 1]))
+    torch.testing.assert_close(f[..., 3 + 9 + 1 * 3 + j], torch.cos(torch.pi * 4.0 * s[..., 1]))
+    assert agent.actor.weights[0].shape[1] == 21 and agent.critics[0].weights[0].shape[1] == 25
+    agent.update(random_batch(rng, 2, 32, d=3))
+    back = EnsembleDDPG.from_state(agent.state_dict(), cfg)
+    assert back.obs_dim == 3
+    obs = rng.uniform(-1, 1, (2, 4, 3)).astype(np.float32)
+    np.testing.assert_array_equal(back.act(obs), agent.act(obs))
+    np.testing.assert_array_equal(back.value(obs), agent.value(obs))

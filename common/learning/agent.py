@@ -39,6 +39,11 @@ class UpdateStats(NamedTuple):
     td_error: np.ndarray  # (K, B) δ = y − Q(s, a), for the priority update
 
 
+def feature_width(obs_dim: int, config: AgentConfig) -> int:
+    """Inputs of the networks for observations of ``obs_dim`` (``EnsembleDDPG.features``)."""
+    return obs_dim * (1 + 2 * config.fourier_octaves)
+
+
 class EnsembleDDPG:
     """K DDPG agents (optionally TD3-style) trained as one batched ensemble."""
 
@@ -47,10 +52,13 @@ class EnsembleDDPG:
         self.device = torch.device(config.device)
         gen = torch.Generator().manual_seed(seed)
         h = list(config.hidden)
-        self.actor = StackedMLP(k, [obs_dim, *h, act_dim], True, gen).to(self.device)
+        octaves = torch.pi * 2.0 ** torch.arange(config.fourier_octaves, dtype=torch.float32)
+        self._freqs = octaves.to(self.device) if config.fourier_octaves else None
+        n_in = feature_width(obs_dim, config)
+        self.actor = StackedMLP(k, [n_in, *h, act_dim], True, gen).to(self.device)
         n_critics = 2 if config.twin_critic else 1
         self.critics = nn.ModuleList(
-            StackedMLP(k, [obs_dim + act_dim, *h, 1], False, gen) for _ in range(n_critics)
+            StackedMLP(k, [n_in + act_dim, *h, 1], False, gen) for _ in range(n_critics)
         ).to(self.device)
         self.precision = precision.resolve(config.precision, self.device, h)
         dt = precision.compute_dtype(self.precision)
@@ -70,12 +78,20 @@ class EnsembleDDPG:
         self.updates = 0  # update calls of the ensemble
         self.agent_updates = np.zeros(k, np.int64)  # critic updates of each agent
 
+    def features(self, obs: torch.Tensor) -> torch.Tensor:
+        """What the networks see of an observation: itself, and with ``fourier_octaves = L``
+        also ``sin``/``cos`` of each coordinate times ``π·2^j``, ``j < L``."""
+        if self._freqs is None:
+            return obs
+        z = (obs.unsqueeze(-1) * self._freqs).flatten(-2)
+        return torch.cat([obs, torch.sin(z), torch.cos(z)], -1)
+
     # ---------------------------------------------------------------- acting
     @torch.no_grad()
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Greedy actions μ(s) for observations (K, M, d) → (K, M, d+1)."""
         x = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
-        return self.actor(x).cpu().numpy()
+        return self.actor(self.features(x)).cpu().numpy()
 
     def explore(self, obs: np.ndarray, rng: np.random.Generator, std: float | None = None):
         """μ(s) + Gaussian noise, clipped to the actor space."""
@@ -89,11 +105,11 @@ class EnsembleDDPG:
     @torch.no_grad()
     def value(self, obs: np.ndarray) -> np.ndarray:
         """V(s) = Q(s, μ(s)) for observations (K, M, d) → (K, M)."""
-        x = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
+        x = self.features(torch.as_tensor(obs, dtype=torch.float32, device=self.device))
         return self.critics[0](self.critic_input(x, self.actor(x))).squeeze(-1).cpu().numpy()
 
     def critic_input(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        """What the critic sees of (s, a): ``[s, a]``, or with ``critic_input = displacement``
+        """What the critic sees of (s, a), ``obs`` as ``features`` gives it: ``[s, a]``, or with ``critic_input = displacement``
         ``[s, a_0, ℓ·u]``, ``ℓ = (a_0 + 1)/2`` the step length's share of its range and ``u`` the
         unit direction, so that every direction of a step of length → 0 is the same input: the
         SCMDP's ``Q(s, ℓ → 0, u) → V(s)`` for all ``u`` holds by continuity, and the actor
@@ -124,7 +140,7 @@ class EnsembleDDPG:
         d = batch.data
         on = np.ones(self.k, bool) if active is None else np.asarray(active, bool)
         on_t = None if on.all() else torch.as_tensor(on)
-        obs, act = self._tensor(d.obs), self._tensor(d.action)
+        obs, act = self.features(self._tensor(d.obs)), self._tensor(d.action)
         targets, bc_actions, bc_weight = guide if guide is not None else (None, None, 0.0)
         y = self._critic_target(batch, targets)
         critic_loss, q, td = self._critic_step(obs, act, y, self._tensor(batch.weight), on_t)
@@ -153,7 +169,7 @@ class EnsembleDDPG:
         own γ_k (eq. 15), the minimum of the target critics with TD3; ``targets`` replace it
         where they are finite."""
         cfg, d = self.config, batch.data
-        rew, nxt = self._tensor(d.reward), self._tensor(d.next_obs)
+        rew, nxt = self._tensor(d.reward), self.features(self._tensor(d.next_obs))
         disc, term = self._tensor(d.discount), self._tensor(d.terminal)
         next_act = self.actor_target(nxt)
         if cfg.target_noise > 0:
@@ -284,7 +300,8 @@ class EnsembleDDPG:
         networks only (``actor`` and ``critics``, as a node's final weights) loads those.
         """
         first, last = state["actor"]["weights.0"], state["actor"][f"weights.{len(config.hidden)}"]
-        k_state, obs_dim, act_dim = first.shape[0], first.shape[1], last.shape[2]
+        k_state, act_dim = first.shape[0], last.shape[2]
+        obs_dim = first.shape[1] // feature_width(1, config)
         agent = cls(k_state, obs_dim, act_dim, config, seed)
         if "actor_opt" in state:
             agent.load_state_dict(state)
