@@ -251,7 +251,7 @@ class DecentralizedConfig(StrictModel):
     checkpoint_every: int = Field(
         25, ge=1,
         description="Episodes between checkpoints of the stage (each holds every agent's"
-        " priorities over the whole common buffer: about 17 MB per UAV on the default map).",
+        " priorities over the whole common buffer: 9 bytes per common transition and UAV).",
     )  # fmt: skip
     own_fraction: float | None = Field(
         0.25, ge=0, le=1,
@@ -355,11 +355,12 @@ def migrate_config(data: dict[str, Any]) -> dict[str, Any]:
 
 
 # What ``reading = 'as_written'`` sets, under the fields a run gives explicitly: no graph
-# guidance, the plain DDPG actor loss, one buffer B_j = B ∪ own (Algorithm 1 line 33).
+# guidance, the plain DDPG actor loss, networks of the raw position, one buffer B_j = B ∪ own
+# (Algorithm 1 line 33).
 AS_WRITTEN: dict[str, dict[str, Any]] = {
     "guidance": {"graph_targets": False, "behaviour_weight": 0.0, "shortcut_hops": 0,
                  "swarm": False, "own_targets": "bootstrap", "own_behaviour": False},
-    "agent": {"length_bonus": 0.0, "action_reg": 0.0, "bc_weight": 0.0},
+    "agent": {"length_bonus": 0.0, "action_reg": 0.0, "bc_weight": 0.0, "fourier_octaves": 0},
     "decentralized": {"own_fraction": None, "length_bonus": 0.0, "action_reg": 0.0,
                       "actor_warmup_episodes": 0},
 }  # fmt: skip
