@@ -176,10 +176,10 @@ class AgentConfig(StrictModel):
         " unit direction, so that all directions of a vanishing step look alike to the critic.",
     )  # fmt: skip
     fourier_octaves: int = Field(
-        0, ge=0, le=12,
+        5, ge=0, le=12,
         description="Beyond the paper: the networks also see sin and cos of each position"
         " coordinate times π·2^j, j < this (positional encoding, Tancik et al. 2020: an MLP of raw"
-        " coordinates learns fine detail slowly); 0 = the raw position only.",
+        " coordinates learns fine detail slowly); 0 = the raw position only (the paper's).",
     )  # fmt: skip
     device: str = Field("cpu", description="torch device: cpu or cuda[:N].")
     precision: Precision = Field(
@@ -243,7 +243,7 @@ class CommonStageConfig(StrictModel):
 class DecentralizedConfig(StrictModel):
     """The decentralized stage (Algorithm 1, lines 30–39; DESIGN.md §4)."""
 
-    episodes: int = Field(300, ge=0, description="N_epi: rollout episodes of every UAV.")
+    episodes: int = Field(150, ge=0, description="N_epi: rollout episodes of every UAV.")
     updates_per_episode: int = Field(50, ge=0, description="Agent updates after each episode.")
     warmup_transitions: int = Field(
         256, ge=1, description="Own + common transitions before updates."
@@ -336,6 +336,16 @@ MOVED_TO_GUIDANCE = {
     ("decentralized", "own_bc"): "own_behaviour",
     ("decentralized", "lookahead_neighbours"): "lookahead_neighbours",
 }
+
+
+def saved_run_config(data: dict[str, Any]) -> dict[str, Any]:
+    """A run's saved ``config.json`` data as it ran: a field it lacks was added later, with a
+    default that may differ from what the run used (``agent.fourier_octaves``: 0 before)."""
+    agent = data.get("agent") if isinstance(data, dict) else None
+    if isinstance(agent, dict) and "fourier_octaves" not in agent:
+        data = copy.deepcopy(data)
+        data["agent"]["fourier_octaves"] = 0
+    return data
 
 
 def migrate_config(data: dict[str, Any]) -> dict[str, Any]:

@@ -8,11 +8,12 @@ nodes. Folder layout of a run: ``common/`` (common-stage checkpoint and ``common
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from common.config import RunConfig
+from common.config import RunConfig, saved_run_config
 from common.learning.agent import EnsembleDDPG, load_swarm
 from common.sim.eval_file import EvalFile, eval_file_from_rollout, write_eval_file
 from common.sim.evaluation import fly
@@ -76,7 +77,7 @@ def load_swarm_agent(run: Path) -> tuple[RunConfig, EnsembleDDPG]:
     cfg_file = run / "config.json"
     if not cfg_file.is_file():
         raise FileNotFoundError(f"{run}: not a training run (no config.json)")
-    config = RunConfig.model_validate_json(cfg_file.read_text())
+    config = RunConfig.model_validate(saved_run_config(json.loads(cfg_file.read_text())))
     return config, load_swarm(run, config.agent)
 
 

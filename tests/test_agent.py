@@ -76,17 +76,14 @@ def test_critic_target_uses_per_transition_discount_and_terminal(rng) -> None:
     batch = random_batch(rng, 1, 32)
     d = batch.data
     with torch.no_grad():
-        nxt = torch.as_tensor(d.next_obs)
+        nxt = agent.features(torch.as_tensor(d.next_obs))  # the networks' view of s'
         q_next = (
             agent.critic_targets[0](torch.cat([nxt, agent.actor_target(nxt)], -1))
             .squeeze(-1)
             .numpy()
         )
-        q = (
-            agent.critics[0](torch.cat([torch.as_tensor(d.obs), torch.as_tensor(d.action)], -1))
-            .squeeze(-1)
-            .numpy()
-        )
+        obs = agent.features(torch.as_tensor(d.obs))
+        q = agent.critics[0](torch.cat([obs, torch.as_tensor(d.action)], -1)).squeeze(-1).numpy()
     expected_td = d.reward + (~d.terminal) * d.discount * q_next - q
     stats = agent.update(batch)
     np.testing.assert_allclose(stats.td_error, expected_td, rtol=1e-5, atol=1e-6)
@@ -109,6 +106,7 @@ def test_displacement_critic_sees_all_directions_of_a_vanishing_step_alike(rng) 
     SCMDP's limit), Q still depends on u for longer steps, and the actor gets dQ/du from it."""
     agent = EnsembleDDPG(2, 3, 4, AgentConfig(hidden=[16, 16], critic_input="displacement"))
     s = torch.as_tensor(rng.uniform(-1, 1, (2, 1, 3)), dtype=torch.float32).expand(2, 50, 3)
+    s = agent.features(s)  # what the critic sees of the state
     u = torch.as_tensor(rng.normal(size=(2, 50, 3)), dtype=torch.float32)
 
     def q(first: float, dirs: torch.Tensor) -> torch.Tensor:

@@ -105,3 +105,16 @@ def test_reading_as_written_is_algorithm_1_literally_and_refuses_contradictions(
         build_config(RunConfig, overrides=["reading=as_written", "guidance.graph_targets=true"])
     with pytest.raises(ConfigError, match="reading"):
         build_config(RunConfig, overrides=["reading=literally"])
+
+
+def test_a_run_saved_before_the_positional_encoding_loads_as_it_ran() -> None:
+    """agent.fourier_octaves came later with a default of 5: a saved config.json without it ran
+    with the raw position (0), and a config given today keeps the default."""
+    from common.config import RunConfig, saved_run_config
+
+    old = RunConfig().model_dump(mode="json")
+    del old["agent"]["fourier_octaves"]
+    assert RunConfig.model_validate(saved_run_config(old)).agent.fourier_octaves == 0
+    assert RunConfig.model_validate(old).agent.fourier_octaves == 5
+    now = RunConfig().model_dump(mode="json") | {"seed": 3}
+    assert RunConfig.model_validate(saved_run_config(now)).agent.fourier_octaves == 5
