@@ -74,6 +74,9 @@ class ExperimentSpec(StrictModel):
         " '<!-- BEGIN experiment NAME -->' and '<!-- END experiment NAME -->' is rewritten with"
         " the tables and pictures (added at its end if missing).",
     )
+    paper_table: bool = Field(
+        True, description="Add the paper's Table II to the tables (for grids of its variants)."
+    )
     as_written_variants: list[str] | None = Field(
         None,
         description="Variants that also run as written (default: those with an RRG common"
@@ -335,9 +338,11 @@ def report(spec: ExperimentSpec, rrt_budget: float = 0.2) -> list[Path]:
     files = [table(folders, out, rrt_budget, labels), learning_curves(folders, out, labels)]
     extra = out / "table_extra.md"
     extra.write_text(extra_table(folders, labels))
-    paper = out / "table_paper.md"
-    paper.write_text(paper_table())
-    files += [extra, paper]
+    files.append(extra)
+    if spec.paper_table:
+        paper = out / "table_paper.md"
+        paper.write_text(paper_table())
+        files.append(paper)
     graphs: set[str] = set()  # one RRG per map: the variants and readings of a seed share it
     for r in grid(spec):
         run_folder = spec.out / r.name

@@ -71,6 +71,11 @@ def test_a_grid_runs_once_keeps_its_results_and_regenerates_its_tables(tmp_path:
     assert (tmp_path / "kept" / "table.md").read_text() == table
     assert doc.count("<!-- BEGIN experiment") == 1
 
+    plain = experiment(str(write_spec(tmp_path, paper_table="false")), "--report-only")
+    assert plain.returncode == 0, plain.stdout[-3000:] + plain.stderr[-3000:]
+    doc = (tmp_path / "RESULTS.md").read_text()
+    assert "| rvsddpg (as_written) | tiny | 1 |" in doc and "0.939 ± 0.073" not in doc
+
 
 def test_a_bad_experiment_file_names_the_field(tmp_path: Path) -> None:
     spec_file = write_spec(tmp_path)
