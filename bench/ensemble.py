@@ -124,7 +124,8 @@ def main() -> None:
         f"torch {torch.__version__}, {torch.get_num_threads()} threads, K = {k}, batch {args.batch}"
     )
     for h in args.hidden:
-        cfg = AgentConfig(hidden=[h, h])
+        # the raw position, as the conventional agents below see it
+        cfg = AgentConfig(hidden=[h, h], fourier_octaves=0)
         ens = EnsembleDDPG(k, 2, 3, cfg)
         ens16 = EnsembleDDPG(k, 2, 3, cfg.model_copy(update={"precision": "bf16"}))
         singles = [EnsembleDDPG(1, 2, 3, cfg, seed=j) for j in range(k)]
@@ -146,6 +147,10 @@ def main() -> None:
         print(
             f"   {k} conventional DDPG agents: {t_plain * 1e3:8.1f} ms, ratio {t_plain / t_ens:5.1f} ×"
         )
+        ff = EnsembleDDPG(k, 2, 3, cfg.model_copy(update={"fourier_octaves": 5}))
+        t_ff = timed(lambda ens=ff, b=b: ens.update(b), 5)
+        print(f"   with the positional encoding (fourier_octaves = 5, the default):"
+              f" {t_ff * 1e3:8.1f} ms, {t_ff / t_ens:4.2f} × the raw-position ensemble")  # fmt: skip
         if t_16 is None:
             print("   bf16: not native on this CPU (skipped)")
         else:

@@ -34,7 +34,9 @@ def main() -> None:
         b = batch(rng, args.agents, args.batch)
         ms = {}
         for p in ("fp32", "bf16"):
-            ens = EnsembleDDPG(args.agents, 2, 3, AgentConfig(hidden=[h, h], precision=p))
+            ens = EnsembleDDPG(
+                args.agents, 2, 3, AgentConfig(hidden=[h, h], precision=p, fourier_octaves=0)
+            )
             ms[p] = timed(lambda ens=ens, b=b: ens.update(b), 20 if h <= 128 else 6) * 1e3
         print(f"hidden 2×{h}: fp32 {ms['fp32']:7.1f} ms, bf16 {ms['bf16']:7.1f} ms,"
               f" bf16 speed {ms['fp32'] / ms['bf16']:4.2f} ×")  # fmt: skip
