@@ -20,6 +20,8 @@ setup() {
     # The CPU build of torch first: a bare 'torch' requirement would pull a multi-GB CUDA build.
     "$VENV/bin/python" -m pip install -q "torch==2.13.0"
     "$VENV/bin/python" -m pip install -q -e ".[dev]"
+    # numba compiles its kernels into their on-disk cache now, not in the first run
+    "$VENV/bin/python" -m rvsdrl.warmup
     echo "$want" >"$stamp"
   fi
 }
@@ -30,7 +32,7 @@ case "$cmd" in
   setup) setup ;;
   demo)
     setup
-    # 20 UAVs, 2 node processes, preset demo: a trained swarm in about 6 minutes on 2 cores
+    # 20 UAVs, 2 node processes, preset demo: a trained swarm in under 6 minutes on 2 cores
     exec "$VENV/bin/rvsdrl" launch --out runs/demo --uavs 20 --procs 2 --preset demo "$@"
     ;;
   test)

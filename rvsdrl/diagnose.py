@@ -17,15 +17,17 @@ from pathlib import Path
 
 import numpy as np
 
+from common.config import CommonKind, RunConfig
 from common.sim.default_scenarios import load_scenario
 from common.sim.env import Dynamics, normalize_states
 from common.sim.eval_file import read_eval_file
 from common.sim.scenario import Scenario
 from common.types import Outcome
 from ground_server.common_stage import CommonStage
-from rvsdrl.train import load_swarm_agent
+from rvsdrl.train import load_run_config, load_swarm_agent
 from uav_node.graph_lookahead import GraphLookahead
 
+GRAPH_PATHS_FILE = "graph_paths.json"  # the graph's own path from every start (reaches, length)
 HOVER_FACTOR = 3.0  # a UAV "hovers" when its mean step is below this many Δs_min
 AGREE_DEG = 30.0  # the actor's direction agrees with the graph's within this angle
 
@@ -101,6 +103,36 @@ def _cause(f: Failure, step_min: float) -> str:
     return f"{f.outcome.replace('_', ' ')}: the graph's direction, another step length"
 
 
+def _graph_of(run: Path, sc: Scenario, config: RunConfig) -> tuple[CommonStage, GraphLookahead]:
+    """The run's common stage restored from its checkpoint, and the graph lookahead over it."""
+    if config.common.kind is not CommonKind.RRG:
+        raise ValueError(f"{run}: its common stage is {config.common.kind.value}, without an RRG")
+    stage = CommonStage(sc, config)
+    if not stage.restore(run / "common"):
+        raise FileNotFoundError(f"{run}: no common-stage checkpoint")
+    if stage.guide is None:
+        raise ValueError(f"{run}: its common stage kept no graph values (guidance.graph_targets"
+                         " and guidance.swarm off): nothing to compare the swarm with")  # fmt: skip
+    look = GraphLookahead(sc, config.env, stage.replay.store.view(), stage.guidance(),
+                          config.guidance.lookahead_neighbours)  # fmt: skip
+    return stage, look
+
+
+def graph_paths(run: Path, scenario: Scenario | None = None) -> dict[str, list]:
+    """The graph's own best path from every start of ``run``: whether it reaches the goal and
+    its length (None where it does not), what the swarm could have learnt from its RRG."""
+    config = load_run_config(run)
+    sc = scenario or load_scenario(run / "scenario.json")
+    stage, look = _graph_of(run, sc, config)
+    paths_of = GraphPaths(stage, look)
+    reaches, lengths = [], []
+    for start in sc.start_points:
+        gp, ok = paths_of(start, 10 * stage.rrg.n)
+        reaches.append(bool(ok))
+        lengths.append(float(np.linalg.norm(np.diff(gp, axis=0), axis=1).sum()) if ok else None)
+    return {"reaches": reaches, "length": lengths}
+
+
 def diagnose(
     run: Path, scenario: Scenario | None = None
 ) -> tuple[list[Failure], list[np.ndarray], list[np.ndarray]]:
@@ -109,14 +141,7 @@ def diagnose(
     config, agent = load_swarm_agent(run)
     sc = scenario or load_scenario(run / "scenario.json")
     ev = read_eval_file(run / "eval.json")
-    stage = CommonStage(sc, config)
-    if not stage.restore(run / "common"):
-        raise FileNotFoundError(f"{run}: no common-stage checkpoint (a variant without the RRG?)")
-    if stage.guide is None:
-        raise ValueError(f"{run}: its common stage kept no graph values (guidance.graph_targets"
-                         " and guidance.swarm off): nothing to compare the swarm with")  # fmt: skip
-    look = GraphLookahead(sc, config.env, stage.replay.store.view(), stage.guidance(),
-                          config.guidance.lookahead_neighbours)  # fmt: skip
+    stage, look = _graph_of(run, sc, config)
     dyn = Dynamics(sc, config.env)
     paths_of = GraphPaths(stage, look)
     failing = [u for u in ev.uavs if u.outcome != "goal"]
@@ -185,13 +210,14 @@ def cause_table(failures: list[Failure]) -> str:
 
 
 def write_diagnosis(run: Path, out: Path) -> list[Path]:
-    """``diagnosis.{json,md,png}`` of ``run`` in ``out``."""
+    """``diagnosis.{json,md,png}`` and ``graph_paths.json`` of ``run`` in ``out``."""
     sc = load_scenario(run / "scenario.json")
     failures, flown, graph = diagnose(run, sc)
     out.mkdir(parents=True, exist_ok=True)
     (out / "diagnosis.json").write_text(json.dumps([asdict(f) for f in failures], indent=1))
-    (out / "diagnosis.md").write_text(f"# Failures of {run}\n\n" + cause_table(failures))
-    paths = [out / "diagnosis.json", out / "diagnosis.md"]
+    (out / "diagnosis.md").write_text(f"# Failures of {run.name}\n\n" + cause_table(failures))
+    (out / GRAPH_PATHS_FILE).write_text(json.dumps(graph_paths(run, sc)))
+    paths = [out / "diagnosis.json", out / "diagnosis.md", out / GRAPH_PATHS_FILE]
     if sc.dim <= 3:
         paths.append(draw(sc, failures, flown, graph, out / "diagnosis.png"))
     return paths

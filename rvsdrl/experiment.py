@@ -5,7 +5,8 @@ pictures of the results from the run folders.
 Each run is one ``rvsdrl train`` process in ``OUT/<run>``: a finished run (its ``eval.json``
 exists) is skipped, an unfinished one resumes from its checkpoints. Every finished run's small
 results (``config.json``, ``scenario.json``, ``eval.json``, thinned ``train.jsonl`` and
-``common.jsonl``) are kept under ``RESULTS/<run>/``, so the tables regenerate on a fresh clone
+``common.jsonl``; for an RRG run its ``rvsdrl diagnose`` output and the graph's own paths from
+every start) are kept under ``RESULTS/<run>/``, so the tables regenerate on a fresh clone
 without the checkpoints (``--report-only``); the value maps need the run folders.
 """
 
@@ -32,6 +33,7 @@ from common.sim.default_scenarios import load_scenario
 from common.sim.eval_file import read_eval_file
 from common.sim.scenario import save_scenario
 from common.variants import VARIANTS
+from rvsdrl.diagnose import GRAPH_PATHS_FILE, write_diagnosis
 from rvsdrl.report import mean_std, read_jsonl
 
 # Table II of the paper (mean ± std over its runs), for the column beside ours
@@ -253,6 +255,9 @@ def keep_results(spec: ExperimentSpec) -> list[Path]:
             if log.exists():
                 lines = [x for x in log.read_text().splitlines() if x.strip()]
                 (dst / log.name).write_text("".join(x + "\n" for x in _thin(lines, keys)))
+        if not (dst / GRAPH_PATHS_FILE).exists():
+            with contextlib.suppress(FileNotFoundError, ValueError):  # no RRG, or no checkpoint
+                write_diagnosis(src, dst)
         kept.append(dst)
     return kept
 
@@ -281,24 +286,85 @@ def _label(folder: Path) -> tuple[str, str]:
     return cfg["variant"], cfg.get("reading", "guided")
 
 
-def extra_table(folders: list[Path], labels: dict[Path, str] | None = None) -> str:
-    """The columns Table II lacks, per row of the table and map: time, updates and env steps
-    to 0.9 greedy completeness, and the wall time of both stages."""
+def _walls(f: Path) -> tuple[float, list[float], list[dict]]:
+    """The common stage's wall time, the decentralized stage's per logged episode, its log."""
+    train, common = read_jsonl(f / "train.jsonl"), read_jsonl(f / "common.jsonl")
+    return (wall_times(common)[-1] if common else 0.0), wall_times(train), train
+
+
+def _groups(
+    folders: list[Path], labels: dict[Path, str] | None
+) -> dict[tuple[str, str], list[Path]]:
     groups: dict[tuple[str, str], list[Path]] = {}
     for f in folders:
         label = (labels or {}).get(f) or "{} ({})".format(*_label(f))
         groups.setdefault((label, read_eval_file(f / "eval.json").scenario), []).append(f)
+    return dict(sorted(groups.items()))
+
+
+FAILURE_NAMES = {"collision": "collision", "out_of_bounds": "out of bounds",
+                 "max_steps": "out of steps"}  # fmt: skip
+
+
+def maps_table(folders: list[Path], out: Path, rrt_budget: float,
+               labels: dict[Path, str] | None = None) -> str:  # fmt: skip
+    """Per row and map: what the swarm learnt against what its own RRG knows. Greedy
+    completeness, the failures' outcomes (all runs together), feasible length over the exact
+    shortest, the graph's own best path from the same starts (``graph_paths.json`` of
+    ``rvsdrl diagnose``) over the exact shortest and over the swarm's, and the wall time."""
+    from rvsdrl.report import reference_lengths
+
+    rows = ["| Algorithm | Map | Runs | Greedy completeness | Failures (all runs) |"
+            " Length / exact shortest | RRG reaches the goal | RRG's best path / exact shortest |"
+            " Swarm / RRG length (both reach) | Wall time (min) |",
+            "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for (label, scenario), fs in _groups(folders, labels).items():
+        comp, fails, ratio, g_reach, g_ratio, vs_graph, walls = [], {}, [], [], [], [], []
+        for f in fs:
+            ev = read_eval_file(f / "eval.json")
+            sc = load_scenario(f / "scenario.json")
+            exact = reference_lengths(sc, out / f"references_{sc.name}.json", rrt_budget)["exact"]
+            comp.append(ev.summary.completeness)
+            for u in ev.uavs:
+                if u.outcome != "goal":
+                    fails[u.outcome] = fails.get(u.outcome, 0) + 1
+            if q := [
+                u.length / exact[u.id] for u in ev.uavs if u.outcome == "goal" and exact[u.id]
+            ]:
+                ratio.append(float(np.mean(q)))
+            if (gp := f / GRAPH_PATHS_FILE).exists():
+                g = json.loads(gp.read_text())
+                g_reach.append(float(np.mean(g["reaches"])))
+                if q := [n / e for n, e in zip(g["length"], exact, strict=True) if n and e]:
+                    g_ratio.append(float(np.mean(q)))
+                both = [u.length / g["length"][u.id] for u in ev.uavs
+                        if u.outcome == "goal" and g["length"][u.id]]  # fmt: skip
+                if both:
+                    vs_graph.append(float(np.mean(both)))
+            common_wall, train_wall, _ = _walls(f)
+            walls.append((common_wall + (train_wall[-1] if train_wall else 0.0)) / 60)
+        failures = ", ".join(f"{n} {FAILURE_NAMES.get(o, o)}" for o, n in
+                             sorted(fails.items(), key=lambda x: -x[1])) or "none"  # fmt: skip
+        rows.append(
+            f"| {label} | {scenario} | {len(fs)} | {mean_std(comp)} | {failures} |"
+            f" {mean_std(ratio)} | {mean_std(g_reach, '{:.2f}')} | {mean_std(g_ratio)} |"
+            f" {mean_std(vs_graph)} | {mean_std(walls, '{:.1f}')} |"
+        )
+    return "\n".join(rows) + "\n"
+
+
+def extra_table(folders: list[Path], labels: dict[Path, str] | None = None) -> str:
+    """The columns Table II lacks, per row of the table and map: time, updates and env steps
+    to 0.9 greedy completeness, and the wall time of both stages."""
     rows = ["| Algorithm | Map | Runs | Greedy completeness at the end | Runs reaching 0.9 greedy |"
             " Episodes to 0.9 | Updates per UAV to 0.9 | Env steps to 0.9 | Wall time to 0.9 (s) |"
             " Wall time, both stages (s) |",
             "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
-    for (label, scenario), fs in sorted(groups.items()):
+    for (label, scenario), fs in _groups(folders, labels).items():
         final, reach, walls = [], [], []
         for f in fs:
-            train, common = read_jsonl(f / "train.jsonl"), read_jsonl(f / "common.jsonl")
             final.append(read_eval_file(f / "eval.json").summary.completeness)
-            common_wall = wall_times(common)[-1] if common else 0.0
-            train_wall = wall_times(train)
+            common_wall, train_wall, train = _walls(f)
             walls.append(common_wall + (train_wall[-1] if train else 0.0))
             hit = first_reaching(train, "greedy_swarm_completeness", 0.9)
             if hit is not None:
@@ -339,6 +405,10 @@ def report(spec: ExperimentSpec, rrt_budget: float = 0.2) -> list[Path]:
     extra = out / "table_extra.md"
     extra.write_text(extra_table(folders, labels))
     files.append(extra)
+    if any((f / GRAPH_PATHS_FILE).exists() for f in folders):
+        maps = out / "table_maps.md"
+        maps.write_text(maps_table(folders, out, rrt_budget, labels))
+        files.append(maps)
     if spec.paper_table:
         paper = out / "table_paper.md"
         paper.write_text(paper_table())

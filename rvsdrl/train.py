@@ -72,12 +72,17 @@ def run_training(
     return stage, ev
 
 
-def load_swarm_agent(run: Path) -> tuple[RunConfig, EnsembleDDPG]:
-    """The trained swarm (config and K-agent ensemble) of a finished or interrupted run."""
+def load_run_config(run: Path) -> RunConfig:
+    """The config a training run ran with (its ``config.json``)."""
     cfg_file = run / "config.json"
     if not cfg_file.is_file():
         raise FileNotFoundError(f"{run}: not a training run (no config.json)")
-    config = RunConfig.model_validate(saved_run_config(json.loads(cfg_file.read_text())))
+    return RunConfig.model_validate(saved_run_config(json.loads(cfg_file.read_text())))
+
+
+def load_swarm_agent(run: Path) -> tuple[RunConfig, EnsembleDDPG]:
+    """The trained swarm (config and K-agent ensemble) of a finished or interrupted run."""
+    config = load_run_config(run)
     return config, load_swarm(run, config.agent)
 
 

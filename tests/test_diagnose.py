@@ -36,6 +36,18 @@ def test_diagnose_explains_every_failing_uav(tmp_path: Path) -> None:
     assert sum(int(line.rsplit("|", 2)[1]) for line in table.splitlines()[4:]) == len(failing)
     assert (run / "diagnosis" / "diagnosis.png").stat().st_size > 0
     assert "| cause | UAVs |" in res.stdout
+    graph = json.loads((run / "diagnosis" / "graph_paths.json").read_text())
+    assert len(graph["reaches"]) == len(graph["length"]) == len(sc.starts)
+    for r in rows:  # the failing UAVs' graph paths are those of every start's
+        assert graph["reaches"][r["uav"]] == r["graph_reaches_goal"]
+        assert graph["length"][r["uav"]] == r["graph_length"]
+    assert any(graph["reaches"]), "the graph reaches the goal from some start"
+    for start, reaches, length in zip(sc.start_points, graph["reaches"], graph["length"],
+                                      strict=True):  # fmt: skip
+        assert (length is None) == (not reaches)
+        if reaches:  # no shorter than the straight line to the goal disc
+            gap = np.linalg.norm(start - sc.goal_center) - sc.goal.radius
+            assert length >= gap - 1e-6
 
 
 def test_the_graph_path_starts_at_the_start_and_ends_in_the_goal(tmp_path: Path) -> None:

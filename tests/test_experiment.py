@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from common.config import ConfigError
+from common.sim.eval_file import read_eval_file
 from rvsdrl.experiment import grid, load_spec
 from tests.swarm import TINY, TINY_SCENARIO
 
@@ -53,6 +54,20 @@ def test_a_grid_runs_once_keeps_its_results_and_regenerates_its_tables(tmp_path:
         kept = tmp_path / "kept" / name
         assert {p.name for p in kept.iterdir()} >= {"config.json", "scenario.json", "eval.json",
                                                       "train.jsonl"}  # fmt: skip
+    guided = tmp_path / "kept" / "rvsddpg-guided-tiny-s0"  # its diagnosis and the graph's paths
+    assert {"diagnosis.md", "diagnosis.json", "graph_paths.json"} <= {
+        p.name for p in guided.iterdir()
+    }
+    for name in names[1:]:  # as written keeps no graph values; ddpg-vs has no RRG
+        assert not (tmp_path / "kept" / name / "graph_paths.json").exists()
+    maps = (tmp_path / "kept" / "table_maps.md").read_text()
+    failing = sum(u.outcome != "goal" for u in read_eval_file(guided / "eval.json").uavs)
+    row = next(x for x in maps.splitlines() if x.startswith("| rvsddpg (guided) | tiny | 1 |"))
+    cells = [c.strip() for c in row.split("|")[1:-1]]
+    counts = 0 if cells[4] == "none" else sum(int(w.split()[0]) for w in cells[4].split(", "))
+    assert counts == failing
+    reach = float(cells[6])
+    assert 0 <= reach <= 1 and float(cells[9]) > 0  # RRG reaches from a share; minutes of wall time
     table = (tmp_path / "kept" / "table.md").read_text()
     for label in ("rvsddpg (guided)", "rvsddpg (as_written)", "ddpg-vs (guided)"):
         assert f"| {label} | tiny | 1 |" in table
@@ -69,6 +84,7 @@ def test_a_grid_runs_once_keeps_its_results_and_regenerates_its_tables(tmp_path:
     only = experiment(str(spec_file), "--report-only")
     assert only.returncode == 0, only.stdout[-3000:] + only.stderr[-3000:]
     assert (tmp_path / "kept" / "table.md").read_text() == table
+    assert (tmp_path / "kept" / "table_maps.md").read_text() == maps
     assert doc.count("<!-- BEGIN experiment") == 1
 
     plain = experiment(str(write_spec(tmp_path, paper_table="false")), "--report-only")

@@ -69,6 +69,10 @@ def record(folder: Path, agent_config: AgentConfig, device: torch.device) -> dic
     info = describe(agent_config.precision, device, agent_config.hidden)
     log.info("agent precision: %s (requested %s; bf16 native here: %s)", info["precision"],
              info["requested"], info["bf16_native"])  # fmt: skip
+    if info["precision"] == Precision.BF16.value and not info["bf16_native"]:
+        log.warning("bf16 asked for on %s, which does not multiply bf16 natively: torch emulates"
+                    " it, many times slower than fp32 (22-55x on an AMD EPYC Zen 3); 'auto' takes fp32",
+                    device)  # fmt: skip
     folder.mkdir(parents=True, exist_ok=True)
     (folder / RUNTIME_FILE).write_text(json.dumps(info, indent=1) + "\n")
     return info
