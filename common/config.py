@@ -279,6 +279,34 @@ class DecentralizedConfig(StrictModel):
         description="Episodes between greedy evaluations during training: every UAV's greedy"
         " policy is flown from its start and logged (also after the last episode); 0 = never.",
     )  # fmt: skip
+    keep_best: bool = Field(
+        True,
+        description="Each UAV keeps the actor and critics of its best greedy evaluation (most of"
+        " its starts reached, then the highest greedy return) and ends the stage with them: its"
+        " result is the best policy it flew, not its last. False: the last (Algorithm 1).",
+    )  # fmt: skip
+    stop_patience: int = Field(
+        2, ge=0,
+        description="A UAV stops learning once its kept policy reaches the goal and its best"
+        " greedy return has not risen by more than stop_tol for this many evaluations in a row;"
+        " the stage ends when every UAV has stopped, or after `episodes`. 0: every UAV learns"
+        " for all episodes (Algorithm 1).",
+    )  # fmt: skip
+    stop_tol: float = Field(
+        0.005, ge=0,
+        description="The rise of the best greedy return, relative to it, that stop_patience"
+        " counts as progress.",
+    )  # fmt: skip
+
+    @model_validator(mode="after")
+    def _evaluated(self) -> DecentralizedConfig:
+        if self.eval_every == 0 and (self.keep_best or self.stop_patience):
+            raise ValueError(
+                f"decentralized.eval_every = 0 with keep_best = {self.keep_best} and"
+                f" stop_patience = {self.stop_patience}: both act on the greedy evaluations;"
+                " set eval_every > 0, or keep_best = false and stop_patience = 0"
+            )
+        return self
 
 
 class GuidanceConfig(StrictModel):
@@ -340,11 +368,15 @@ MOVED_TO_GUIDANCE = {
 
 def saved_run_config(data: dict[str, Any]) -> dict[str, Any]:
     """A run's saved ``config.json`` data as it ran: a field it lacks was added later, with a
-    default that may differ from what the run used (``agent.fourier_octaves``: 0 before)."""
+    default that may differ from what the run used (``agent.fourier_octaves``: 0 before;
+    ``decentralized.keep_best`` and ``stop_patience``: off before)."""
+    data = copy.deepcopy(data)
     agent = data.get("agent") if isinstance(data, dict) else None
     if isinstance(agent, dict) and "fourier_octaves" not in agent:
-        data = copy.deepcopy(data)
-        data["agent"]["fourier_octaves"] = 0
+        agent["fourier_octaves"] = 0
+    dec = data.get("decentralized") if isinstance(data, dict) else None
+    if isinstance(dec, dict) and "keep_best" not in dec:
+        dec |= {"keep_best": False, "stop_patience": 0}
     return data
 
 
@@ -372,7 +404,7 @@ AS_WRITTEN: dict[str, dict[str, Any]] = {
                  "swarm": False, "own_targets": "bootstrap", "own_behaviour": False},
     "agent": {"length_bonus": 0.0, "action_reg": 0.0, "bc_weight": 0.0, "fourier_octaves": 0},
     "decentralized": {"own_fraction": None, "length_bonus": 0.0, "action_reg": 0.0,
-                      "actor_warmup_episodes": 0},
+                      "actor_warmup_episodes": 0, "keep_best": False, "stop_patience": 0},
 }  # fmt: skip
 
 

@@ -196,6 +196,8 @@ def train(
 
         def on_episode(m: dict) -> None:
             info = f"return={m['swarm_return']:.2f} complete={m['swarm_completeness']:.2f}"
+            if "kept_swarm_completeness" in m:
+                info += f" kept={m['kept_swarm_completeness']:.2f} stopped={m['stopped']}"
             bar.update(dec, completed=m["episode"], info=info)
 
         stop = stop_flag()
@@ -207,6 +209,9 @@ def train(
     if stop:
         where = "the common stage" if stage is None else f"episode {stage.episodes}"
         raise stopped(stop, f"checkpoint of {where} in {out}")
+    if stage.episodes < cfg.decentralized.episodes:
+        console.print(f"every UAV stopped learning (decentralized.stop_patience) by episode"
+                      f" {stage.episodes} of {cfg.decentralized.episodes}")  # fmt: skip
     print_eval(ev)
     console.print(f"wrote {out / 'eval.json'}")
 

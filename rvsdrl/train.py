@@ -65,7 +65,7 @@ def run_training(
         return None, None
     run_decentralized_stage(stage, out, fresh, on_episode, checkpoint_every, stop_after,
                             should_stop)  # fmt: skip
-    if stage.episodes < config.decentralized.episodes:
+    if not stage.complete:
         return stage, None
     ev = evaluate(stage)
     write_eval_file(ev, out / "eval.json")

@@ -22,7 +22,8 @@ def test_greedy_metrics_every_eval_every_episodes_and_after_the_last() -> None:
     cfg = build_config(RunConfig, overrides=[
         "agent.hidden=[16, 16]", "agent.batch_size=16", "decentralized.updates_per_episode=2",
         "decentralized.warmup_transitions=20", "env.max_steps=10", "decentralized.episodes=7",
-        "decentralized.eval_every=3",
+        "decentralized.eval_every=3", "decentralized.keep_best=false",
+        "decentralized.stop_patience=0",  # the live policy at each evaluation: tests/test_keep_best.py
     ])  # fmt: skip
     stage = DecentralizedStage(sc, cfg, EnsembleDDPG(3, 1, 2, cfg.agent), sc.start_points[:, None])
     logged = []

@@ -84,10 +84,10 @@ def test_decentralized_graph_guidance_fixes_common_targets(tmp_path: Path) -> No
     )
     for _ in range(15):
         dec.episode()
-    sa = torch.cat([torch.as_tensor(np.broadcast_to(store.view().obs[:500], (2, 500, 2)).copy()),
-                    torch.as_tensor(np.broadcast_to(store.view().action[:500], (2, 500, 3)).copy())], -1)  # fmt: skip
+    obs = torch.as_tensor(np.broadcast_to(store.view().obs[:500], (2, 500, 2)).copy())
+    act = torch.as_tensor(np.broadcast_to(store.view().action[:500], (2, 500, 3)).copy())
     with torch.no_grad():
-        q = agent.critics[0](sa).numpy()
+        q = agent.critics[0](agent.critic_input(agent.features(obs), act)).numpy()
     assert abs(np.median(q) - 7.0) < 2.0  # the fixed targets won over the bootstrapped ones
     off = small_config("guidance.swarm=false")
     plain = DecentralizedStage(sc, off, stage.agent.replicate(2), sc.start_points[:, None, :], store,
@@ -157,6 +157,6 @@ def test_action_reg_pulls_the_actor_out_of_saturation(rng) -> None:
             agent.update(random_batch(gen, 1, 64))
         obs = torch.as_tensor(gen.uniform(-1, 1, (1, 256, 2)), dtype=torch.float32)
         with torch.no_grad():
-            return agent.actor.preactivation(obs).abs().mean().item()
+            return agent.actor.preactivation(agent.features(obs)).abs().mean().item()
 
     assert pre_after(1.0) < 0.5 * pre_after(0.0)

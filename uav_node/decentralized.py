@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from common.checkpoint import load_checked, run_identity, save_checkpoint
 from common.config import RunConfig
@@ -31,8 +32,10 @@ from uav_node.swarm_guide import SwarmGuide
 # episodes or change how often it checkpoints, or the device)
 DECENTRALIZED_DROP = (
     "decentralized.episodes", "decentralized.checkpoint_every", "decentralized.eval_every",
+    "decentralized.keep_best", "decentralized.stop_patience", "decentralized.stop_tol",
     "agent.device", "agent.precision",
 )  # fmt: skip
+KEPT = ("best_completeness", "best_return", "kept_at", "calm", "stopped_at")  # per-UAV arrays
 
 
 class DecentralizedStage:
@@ -82,6 +85,26 @@ class DecentralizedStage:
         self.episodes = 0
         self.updates = 0
         self.env_steps = 0
+        # each UAV's best greedy evaluation so far (keep_best) and its stop rule (stop_patience)
+        self.best_completeness = np.full(k, -1.0)
+        self.best_return = np.full(k, -np.inf)
+        self.kept_at = np.full(k, -1, np.int64)  # episode of the kept networks; -1: none yet
+        self.calm = np.zeros(k, np.int64)  # evaluations in a row without progress
+        self.stopped_at = np.full(k, -1, np.int64)  # episode it stopped learning; -1: learning
+        self.kept: list[torch.Tensor] | None = None
+
+    @property
+    def stopped(self) -> np.ndarray:
+        return self.stopped_at >= 0
+
+    @property
+    def done(self) -> bool:
+        """Every UAV has stopped learning (stop_patience): the stage ends before its episodes."""
+        return bool(self.config.decentralized.stop_patience and self.stopped.all())
+
+    @property
+    def complete(self) -> bool:
+        return self.done or self.episodes >= self.config.decentralized.episodes
 
     def _store(self, obs: np.ndarray, act: np.ndarray, step) -> None:
         moved = step_transitions(self.scenario, self.config.env, obs, act, step)
@@ -109,9 +132,9 @@ class DecentralizedStage:
         t1 = time.perf_counter()
         dc = self.config.decentralized
         losses = []
-        # each UAV's agent learns once its own buffer holds the warm-up size: its updates do
-        # not depend on which UAVs share this process
-        active = self.replay.size >= dc.warmup_transitions
+        # each UAV's agent learns once its own buffer holds the warm-up size, until it stops:
+        # its updates do not depend on which UAVs share this process
+        active = (self.replay.size >= dc.warmup_transitions) & ~self.stopped
         if active.any():
             for _ in range(dc.updates_per_episode):
                 batch = self.replay.sample(self.config.agent.batch_size, self.rng)  # 35–36: eq. 10
@@ -128,8 +151,39 @@ class DecentralizedStage:
         every = dc.eval_every
         if every and (self.episodes % every == 0 or self.episodes == dc.episodes):
             m |= self.greedy_metrics()
-            m["eval_s"] = round(time.perf_counter() - t2, 4)
+            self._judge(np.array(m["greedy_completeness"]), np.array(m["greedy_return"]))
+            m |= {"kept_swarm_completeness": float(np.clip(self.best_completeness, 0, 1).mean()),
+                  "stopped": int(self.stopped.sum()), "eval_s": round(time.perf_counter() - t2, 4)}  # fmt: skip
         return m
+
+    def _judge(self, completeness: np.ndarray, returns: np.ndarray) -> None:
+        """After a greedy evaluation: keep the networks of each UAV that flew its best yet, stop
+        the UAVs without progress for stop_patience evaluations (they take their kept networks
+        back), and at the end of the stage give every UAV its kept networks."""
+        dc = self.config.decentralized
+        learning = ~self.stopped
+        same = completeness == self.best_completeness
+        better = learning & (
+            (completeness > self.best_completeness) | (same & (returns > self.best_return))
+        )
+        rise = dc.stop_tol * np.abs(np.where(np.isfinite(self.best_return), self.best_return, 0.0))
+        progress = (completeness > self.best_completeness) | (
+            same & (returns > self.best_return + rise)
+        )
+        if dc.keep_best and better.any():
+            self.kept = self.agent.keep(self.kept, better)
+            self.kept_at[better] = self.episodes
+        self.best_completeness = np.where(better, completeness, self.best_completeness)
+        self.best_return = np.where(better, returns, self.best_return)
+        self.calm = np.where(learning, np.where(progress, 0, self.calm + 1), self.calm)
+        stop = np.zeros_like(learning)
+        if dc.stop_patience:
+            stop = learning & (self.best_completeness >= 1.0) & (self.calm >= dc.stop_patience)
+            self.stopped_at[stop] = self.episodes
+        back = stop if not self.complete else self.kept_at >= 0  # the end: every UAV
+        back &= (self.kept_at >= 0) & (self.kept_at != self.episodes)  # not the ones just kept
+        if dc.keep_best and back.any():
+            self.agent.restore_kept(self.kept, back)
 
     def greedy_metrics(self) -> dict[str, Any]:
         """Every UAV's greedy episode from its start (no noise, nothing stored)."""
@@ -163,6 +217,9 @@ class DecentralizedStage:
             state |= self.guide.state_dict()
         for name, rep in self._replays().items():
             state |= {f"{name}.{k}": v for k, v in rep.state_dict(include_common=False).items()}
+        state |= {f"kept.{k}": getattr(self, k) for k in KEPT}
+        if self.kept is not None:
+            state["kept.networks"] = self.kept
         meta = self._identity() | {
             "stage": "decentralized", "episodes": self.episodes, "updates": self.updates,
             "env_steps": self.env_steps, "rng": self.rng.bit_generator.state,
@@ -193,6 +250,10 @@ class DecentralizedStage:
                 if k.startswith(f"{name}.")
             }
             rep.load_state_dict(part)
+        if "kept.calm" in state:  # written before keep_best: nothing kept yet
+            for k in KEPT:
+                setattr(self, k, state[f"kept.{k}"].numpy().copy())
+            self.kept = state.get("kept.networks")
         self.rng.bit_generator.state = meta["rng"]
         self.episodes, self.updates, self.env_steps = (
             meta["episodes"],
@@ -243,5 +304,6 @@ def run_decentralized_stage(
     precision.record(out / "decentralized", stage.config.agent, stage.agent.device)
     total = dc.episodes if stop_after is None else min(dc.episodes, stop_after)
     run_resumable(stage, out / "decentralized", out / TRAIN_LOG, "episode", total,
-                  checkpoint_every or dc.checkpoint_every, fresh, on_episode, should_stop)  # fmt: skip
+                  checkpoint_every or dc.checkpoint_every, fresh, on_episode, should_stop,
+                  done=lambda: stage.done)  # fmt: skip
     return stage

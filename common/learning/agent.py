@@ -246,6 +246,30 @@ class EnsembleDDPG:
                 weights = [per_agent(active.to(p.dtype) * tau, p) for p in dst]
                 torch._foreach_lerp_(dst, src, weights)
 
+    # ------------------------------------------------------- kept policies
+    @torch.no_grad()
+    def keep(self, kept: list[torch.Tensor] | None, mask: np.ndarray) -> list[torch.Tensor]:
+        """Copy the online actor and critics of the agents in ``mask`` into ``kept`` (a copy of
+        every agent's if None); the other agents' kept entries stay as they were."""
+        online = [*self._pairs[0][1], *self._pairs[1][1]]
+        if kept is None:
+            return [p.detach().clone() for p in online]
+        m = torch.as_tensor(mask, device=self.device)
+        for dst, src in zip(kept, online, strict=True):
+            dst[m] = src[m]
+        return kept
+
+    @torch.no_grad()
+    def restore_kept(self, kept: list[torch.Tensor], mask: np.ndarray) -> None:
+        """The agents in ``mask`` take their kept actor and critics back, as online networks and
+        as targets (their optimiser moments stay)."""
+        m = torch.as_tensor(mask, device=self.device)
+        targets = [*self._pairs[0][0], *self._pairs[1][0]]
+        online = [*self._pairs[0][1], *self._pairs[1][1]]
+        for src, dst, tgt in zip(kept, online, targets, strict=True):
+            dst[m] = src[m]
+            tgt[m] = src[m]
+
     # ----------------------------------------------------------- persistence
     def state_dict(self) -> dict[str, torch.Tensor | dict]:
         """Weights, targets and optimiser states (plain tensors: loads with weights_only)."""

@@ -3,8 +3,8 @@
 A stage counts its steps (``progress``: RRG iterations or episodes), takes one with ``step()``
 (its metrics, with ``key`` = the new count) and saves / restores itself in a folder. The loop
 restores it unless ``fresh``, trims the metrics log to the checkpoint (the steps after it are
-redone), appends one JSON line a step, checkpoints every ``every`` steps, at the end and when
-``should_stop()`` says so.
+redone), appends one JSON line a step, checkpoints every ``every`` steps, at the end (also an
+early one, when ``done()`` says so) and when ``should_stop()`` says so.
 """
 
 from __future__ import annotations
@@ -37,9 +37,10 @@ def trim_log(path: Path, key: str, upto: int) -> None:
 def run_resumable(
     stage: Resumable, folder: Path, log: Path, key: str, total: int, every: int,
     fresh: bool = False, on_step: Callable[[dict[str, Any]], None] | None = None,
-    should_stop: Callable[[], bool] | None = None,
+    should_stop: Callable[[], bool] | None = None, done: Callable[[], bool] | None = None,
 ) -> None:  # fmt: skip
-    """Step ``stage`` until its ``progress`` reaches ``total`` (or a stop), resumably."""
+    """Step ``stage`` until its ``progress`` reaches ``total``, ``done()`` says it has ended
+    early (a stop rule of the stage's own), or a stop, resumably."""
     folder.mkdir(parents=True, exist_ok=True)
     if not fresh:
         stage.restore(folder)
@@ -48,14 +49,15 @@ def run_resumable(
     trim_log(log, key, stage.progress)
     t0 = time.perf_counter()
     with log.open("a") as f:
-        while stage.progress < total:
+        while stage.progress < total and not (done is not None and done()):
             m = stage.step()
             m["wall_s"] = round(time.perf_counter() - t0, 4)
             f.write(json.dumps(m) + "\n")
             if on_step:
                 on_step(m)
             stopping = should_stop is not None and should_stop()
-            if stage.progress % every == 0 or stage.progress == total or stopping:
+            ended = stage.progress == total or (done is not None and done())
+            if stage.progress % every == 0 or ended or stopping:
                 f.flush()
                 stage.save(folder)
             if stopping:
