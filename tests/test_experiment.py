@@ -12,7 +12,7 @@ import pytest
 
 from common.config import ConfigError
 from common.sim.eval_file import read_eval_file
-from rvsdrl.experiment import grid, load_spec
+from rvsdrl.experiment import _walls, grid, load_spec
 from tests.swarm import TINY, TINY_SCENARIO
 
 pytestmark = pytest.mark.timeout(400)
@@ -66,8 +66,9 @@ def test_a_grid_runs_once_keeps_its_results_and_regenerates_its_tables(tmp_path:
     cells = [c.strip() for c in row.split("|")[1:-1]]
     counts = 0 if cells[4] == "none" else sum(int(w.split()[0]) for w in cells[4].split(", "))
     assert counts == failing
-    reach = float(cells[6])
-    assert 0 <= reach <= 1 and float(cells[9]) > 0  # RRG reaches from a share; minutes of wall time
+    assert 0 <= float(cells[6]) <= 1  # the share of starts from which the RRG reaches the goal
+    common_wall, train_wall, _ = _walls(guided)
+    assert float(cells[9]) == pytest.approx((common_wall + train_wall[-1]) / 60, abs=0.05)
     table = (tmp_path / "kept" / "table.md").read_text()
     for label in ("rvsddpg (guided)", "rvsddpg (as_written)", "ddpg-vs (guided)"):
         assert f"| {label} | tiny | 1 |" in table

@@ -37,7 +37,12 @@ pytestmark = pytest.mark.timeout(300)
 BLOCK = zenoh.CongestionControl.BLOCK
 
 # the nodes train long enough that every attack lands while they do
-LONG = [*TINY, "decentralized.episodes=1500", "decentralized.updates_per_episode=4"]
+LONG = [
+    *TINY,
+    "decentralized.episodes=1500",
+    "decentralized.updates_per_episode=4",
+    "decentralized.stop_patience=0",
+]  # every episode flown: no UAV stops early
 
 
 @pytest.fixture

@@ -53,7 +53,12 @@ def test_nodes_before_server_then_all_finish(swarm: Swarm) -> None:
 
 # long enough that a restarted node is still training when the monitor looks (an episode of
 # TINY takes milliseconds: 400 could all be done before the snapshot)
-LONG = [*TINY, "decentralized.episodes=1500", "decentralized.updates_per_episode=4"]
+LONG = [
+    *TINY,
+    "decentralized.episodes=1500",
+    "decentralized.updates_per_episode=4",
+    "decentralized.stop_patience=0",
+]  # every episode flown: no UAV stops early
 
 
 def test_killed_node_resumes_from_its_checkpoint(swarm: Swarm) -> None:
