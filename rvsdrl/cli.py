@@ -378,7 +378,7 @@ def launch(
     preset: Annotated[
         str,
         typer.Option(
-            help="Budget: demo (14,000 RRG iterations, 250 episodes: what ./dev.sh demo trains"
+            help="Budget: demo (14,000 RRG iterations, at most 150 episodes: what ./dev.sh demo trains"
             " 20 UAVs with), small (8,000 iterations, 30 short episodes: the whole system in a"
             " few minutes, untrained), default (the config defaults) or paper-episodes (the"
             " paper's 5,000 common + 35,000 decentralized episodes, the common ones read as RRG"
