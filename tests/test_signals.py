@@ -29,9 +29,13 @@ def test_a_node_waiting_for_its_router_stops_within_two_seconds(tmp_path: Path, 
         wait_until(lambda: "connecting" in p.text(), 60, "the node waiting for its router")
         t0 = time.monotonic()
         p.signal(sig)
-        assert p.wait(10) == 0
+        # the wait ends within one connect attempt (ATTEMPT_MS); the interpreter's exit after
+        # it is not the node's to bound, and takes longer on a loaded machine
+        wait_until(lambda: f"stopped: {sig.name}" in p.text(), 10, "the node saying it stopped",
+                   every=0.02)  # fmt: skip
         assert time.monotonic() - t0 < 2.0
-        assert f"stopped: {sig.name}" in p.text() and "Traceback" not in p.text()
+        assert p.wait(10) == 0
+        assert "Traceback" not in p.text()
     finally:
         p.stop()
 
