@@ -118,12 +118,14 @@ def _graph_of(run: Path, sc: Scenario, config: RunConfig) -> tuple[CommonStage, 
     return stage, look
 
 
-def graph_paths(run: Path, scenario: Scenario | None = None) -> dict[str, list]:
+def graph_paths(
+    run: Path, scenario: Scenario | None = None, graph: tuple | None = None
+) -> dict[str, list]:
     """The graph's own best path from every start of ``run``: whether it reaches the goal and
-    its length (None where it does not), what the swarm could have learnt from its RRG."""
-    config = load_run_config(run)
+    its length (None where it does not), what the swarm could have learnt from its RRG.
+    ``graph``: the run's ``_graph_of``, if already restored."""
     sc = scenario or load_scenario(run / "scenario.json")
-    stage, look = _graph_of(run, sc, config)
+    stage, look = graph or _graph_of(run, sc, load_run_config(run))
     paths_of = GraphPaths(stage, look)
     reaches, lengths = [], []
     for start in sc.start_points:
@@ -134,14 +136,14 @@ def graph_paths(run: Path, scenario: Scenario | None = None) -> dict[str, list]:
 
 
 def diagnose(
-    run: Path, scenario: Scenario | None = None
+    run: Path, scenario: Scenario | None = None, graph: tuple | None = None
 ) -> tuple[list[Failure], list[np.ndarray], list[np.ndarray]]:
     """The failures of ``run``, their flown paths and the graph's paths from their starts
-    (``scenario``: the run's own, if already loaded)."""
+    (``scenario``: the run's own, if already loaded; ``graph``: its ``_graph_of``, likewise)."""
     config, agent = load_swarm_agent(run)
     sc = scenario or load_scenario(run / "scenario.json")
     ev = read_eval_file(run / "eval.json")
-    stage, look = _graph_of(run, sc, config)
+    stage, look = graph or _graph_of(run, sc, config)
     dyn = Dynamics(sc, config.env)
     paths_of = GraphPaths(stage, look)
     failing = [u for u in ev.uavs if u.outcome != "goal"]
@@ -212,11 +214,12 @@ def cause_table(failures: list[Failure]) -> str:
 def write_diagnosis(run: Path, out: Path) -> list[Path]:
     """``diagnosis.{json,md,png}`` and ``graph_paths.json`` of ``run`` in ``out``."""
     sc = load_scenario(run / "scenario.json")
-    failures, flown, graph = diagnose(run, sc)
+    restored = _graph_of(run, sc, load_run_config(run))  # the common checkpoint, read once
+    failures, flown, graph = diagnose(run, sc, restored)
     out.mkdir(parents=True, exist_ok=True)
     (out / "diagnosis.json").write_text(json.dumps([asdict(f) for f in failures], indent=1))
     (out / "diagnosis.md").write_text(f"# Failures of {run.name}\n\n" + cause_table(failures))
-    (out / GRAPH_PATHS_FILE).write_text(json.dumps(graph_paths(run, sc)))
+    (out / GRAPH_PATHS_FILE).write_text(json.dumps(graph_paths(run, sc, restored)))
     paths = [out / "diagnosis.json", out / "diagnosis.md", out / GRAPH_PATHS_FILE]
     if sc.dim <= 3:
         paths.append(draw(sc, failures, flown, graph, out / "diagnosis.png"))

@@ -180,8 +180,10 @@ class DecentralizedStage:
         if dc.stop_patience:
             stop = learning & (self.best_completeness >= 1.0) & (self.calm >= dc.stop_patience)
             self.stopped_at[stop] = self.episodes
-        back = stop if not self.complete else self.kept_at >= 0  # the end: every UAV
-        back &= (self.kept_at >= 0) & (self.kept_at != self.episodes)  # not the ones just kept
+        # those that stop take their kept networks back, at the end every UAV; not the ones
+        # whose kept networks are the ones just evaluated
+        ending = np.ones_like(stop) if self.complete else stop
+        back = ending & (self.kept_at >= 0) & (self.kept_at != self.episodes)
         if dc.keep_best and back.any():
             self.agent.restore_kept(self.kept, back)
 
