@@ -151,6 +151,14 @@ def main() -> None:
         t_ff = timed(lambda ens=ff, b=b: ens.update(b), 5)
         print(f"   with the positional encoding (fourier_octaves = 5, the default):"
               f" {t_ff * 1e3:8.1f} ms, {t_ff / t_ens:4.2f} × the raw-position ensemble")  # fmt: skip
+        few = max(1, k // 10)  # e.g. the UAVs not yet stopped (decentralized.stop_patience)
+        on = np.arange(k) < few
+        t_part = timed(lambda ens=ens, b=b, on=on: ens.update(b, active=on), 5)
+        alone = EnsembleDDPG(few, 2, 3, cfg)
+        b_few = Batch(Transitions(*(x[:few] for x in b.data)), b.weight[:few], b.index[:few])
+        t_alone = timed(lambda e=alone, b=b_few: e.update(b), 5)
+        print(f"   {few} of {k} agents active: {t_part * 1e3:8.1f} ms, {t_ens / t_part:4.1f} × less"
+              f" than all {k}; an ensemble of {few} alone {t_alone * 1e3:6.1f} ms")  # fmt: skip
         if t_16 is None:
             print("   bf16: not native on this CPU (skipped)")
         else:

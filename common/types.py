@@ -58,6 +58,7 @@ class Batch(NamedTuple):
     weight: np.ndarray  # (K, B) float32 importance-sampling weights (1 for uniform replay)
     index: np.ndarray  # (K, B) int64 per-agent buffer indices, for the priority update
     split: int | None = None  # MixedReplay: columns [:split] come from the common part
+    agents: np.ndarray | None = None  # the agent of each row; None: all K, in order
 
 
 class Guidance(NamedTuple):

@@ -21,11 +21,11 @@ def random_batch(rng, k: int, b: int, d: int = 2) -> Batch:
 
 
 def take(batch: Batch, j: int) -> Batch:
-    return Batch(
-        Transitions(*(x[j : j + 1] for x in batch.data)),
-        batch.weight[j : j + 1],
-        batch.index[j : j + 1],
-    )
+    return take_agents(batch, np.array([j]))
+
+
+def take_agents(batch: Batch, idx: np.ndarray) -> Batch:
+    return Batch(Transitions(*(x[idx] for x in batch.data)), batch.weight[idx], batch.index[idx])
 
 
 @pytest.mark.parametrize(

@@ -205,3 +205,51 @@ def test_an_agent_holds_9_bytes_per_common_transition_and_starts_from_store_orde
         np.testing.assert_array_equal(got[: len(untouched)], untouched)  # never replayed: top
         want = hit[np.argsort([-last[i] for i in hit], kind="stable")]
         np.testing.assert_array_equal(got[len(untouched) :], want)
+
+
+def test_a_batch_of_some_agents_is_their_rows_of_the_batch_of_all(rng) -> None:
+    """``sample(…, agents)`` draws for those agents only (the UAVs still learning): agent 1's
+    rows, weights and indices are those it gets in a batch of all agents from the same random
+    numbers, and the priority update of such a batch changes agent 1's priorities only."""
+    rep, _ = primed(60, 0.7, rng, k=3)
+    rep.add(np.array([0, 1, 1, 2]), fake(4, rng))
+    twin = SwarmReplay(2, 3, n_agents=3, alpha=0.7, rerank_fraction=10.0)
+    twin.load_state_dict(rep.state_dict())
+    r_all, r_some = np.random.default_rng(7), np.random.default_rng(7)
+    whole = rep.sample(16, r_all)
+    r_some.random(16)  # agent 0's random numbers in the batch of all
+    some = twin.sample(16, r_some, agents=np.array([1]))
+    assert some.index.shape == (1, 16) and some.agents.tolist() == [1]
+    np.testing.assert_array_equal(some.index[0], whole.index[1])
+    np.testing.assert_array_equal(some.weight[0], whole.weight[1])
+    for got, want in zip(some.data, whole.data, strict=True):
+        np.testing.assert_array_equal(got[0], want[1])
+    np.testing.assert_array_equal(twin.own_rows(some)[0], rep.own_rows(whole)[1])
+    before = twin.prio.copy()
+    td = rng.normal(size=(3, 16))  # per K agents, as the ensemble's update reports them
+    twin.update_priorities(some, td)
+    rep.update_priorities(whole, td, active=np.array([False, True, False]))
+    assert np.array_equal(twin.prio[[0, 2]], before[[0, 2]])
+    used = int(rep.size.max())  # (the loaded copy's arrays have another spare width)
+    np.testing.assert_array_equal(twin.prio[:, :used], rep.prio[:, :used])
+
+
+def test_a_mixed_batch_of_some_agents_takes_their_own_rows(rng) -> None:
+    from common.learning.replay import MixedReplay
+
+    store = TransitionStore(2, 3)
+    store.append(fake(100, rng))
+    mixed = MixedReplay(SwarmReplay(2, 3, 3, common=store), SwarmReplay(2, 3, 3), own_fraction=0.25)
+    mixed.add(np.array([0, 1, 1, 2, 2]), fake(5, rng))
+    b = mixed.sample(16, rng, agents=np.array([2, 1]))
+    own_obs = mixed.own.store.view().obs
+    for q, mine in ((0, own_obs[[3, 4]]), (1, own_obs[[1, 2]])):  # agent 2, then agent 1
+        assert all(any(np.array_equal(row, m) for m in mine) for row in b.data.obs[q, 12:])
+    pos = mixed.own_rows(b)
+    assert (pos[:, :12] == -1).all()
+    np.testing.assert_array_equal(own_obs[pos[:, 12:]], b.data.obs[:, 12:])
+    before = (mixed.common.prio.copy(), mixed.own.prio.copy())
+    mixed.update_priorities(b, rng.normal(size=(3, 16)))
+    assert np.array_equal(mixed.common.prio[0], before[0][0])
+    assert np.array_equal(mixed.own.prio[0], before[1][0])
+    assert not np.array_equal(mixed.common.prio[2], before[0][2])

@@ -4,14 +4,16 @@ later follows the agent it would be alone, and each UAV's warm-up is its own."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from common.config import AgentConfig, RunConfig
 from common.config_files import build_config
 from common.learning.agent import EnsembleDDPG, map_stacked
+from common.learning.guide import GuideOutput
 from common.learning.stacked_adam import StackedAdam
 from common.sim.scenario import Scenario
-from tests.test_agent import random_batch, take
+from tests.test_agent import random_batch, take, take_agents
 from uav_node.decentralized import DecentralizedStage
 
 
@@ -59,6 +61,58 @@ def test_an_inactive_agent_does_not_change_and_a_late_one_learns_as_alone(rng) -
                                        rtol=1e-5, atol=1e-6)  # fmt: skip
     assert ens.agent_updates.tolist() == [6, 0, 4]
     assert ens.critic_opt.steps.tolist() == [6, 0, 4]
+
+
+@pytest.mark.parametrize("cfg", [
+    AgentConfig(hidden=[16, 16], fourier_octaves=2),
+    AgentConfig(hidden=[16, 16], twin_critic=True, actor_delay=2, target_noise=0.2),
+], ids=["ddpg", "td3"])  # fmt: skip
+def test_a_partial_update_is_the_update_of_the_active_agents_alone(cfg, rng) -> None:
+    """With agents 0 and 2 of 4 active, each step (critic targets and behaviour actions of a
+    guide included) gives them what an ensemble of those two agents alone gets from the same
+    batches, their step counts included; agents 1 and 3 do not change at all."""
+    k, idx = 4, np.array([0, 2])
+    ens = EnsembleDDPG(k, 2, 3, cfg, seed=1)
+    for _ in range(3):  # all four in step for a while, so the pair starts from trained state
+        ens.update(random_batch(rng, k, 32))
+    pair = EnsembleDDPG(2, 2, 3, cfg, seed=5)
+    pair.load_state_dict(map_stacked(ens.state_dict(), k, lambda t: t[idx].clone())
+                         | {"noise_gen": ens.noise_gen.get_state()})  # fmt: skip
+    start = map_stacked(ens.state_dict(), k, lambda t: t.clone())
+    rows = EnsembleDDPG(k, 2, 3, cfg, seed=6)  # fed batches of the active agents' rows only
+    rows.load_state_dict(start | {"noise_gen": ens.noise_gen.get_state()})
+    active = np.array([True, False, True, False])
+    for _ in range(5):
+        batch = random_batch(rng, k, 32)
+        target = np.where(rng.random((k, 32)) < 0.5, rng.normal(size=(k, 32)), np.nan)
+        action = np.where(rng.random((k, 32, 1)) < 0.5, rng.uniform(-1, 1, (k, 32, 3)), np.nan)
+        guide = GuideOutput(target.astype(np.float32), action.astype(np.float32), 0.5)
+        st = ens.update(batch, guide, active=active)
+        some = GuideOutput(guide.target[idx], guide.action[idx], 0.5)
+        st3 = rows.update(take_agents(batch, idx)._replace(agents=idx), some)
+        np.testing.assert_array_equal(st3.td_error, st.td_error)
+        st2 = pair.update(take_agents(batch, idx), GuideOutput(guide.target[idx],
+                                                              guide.action[idx], 0.5))  # fmt: skip
+        np.testing.assert_allclose(st.td_error[idx], st2.td_error, rtol=1e-5, atol=1e-6)
+        assert np.isnan(st.critic_loss[[1, 3]]).all() and (st.td_error[[1, 3]] == 0).all()
+    now, alone = ens.state_dict(), pair.state_dict()
+    for net in ("actor", "critics"):
+        for name, t in rows.state_dict()[net].items():
+            assert torch.equal(t, now[net][name]), (net, name)
+    for net in ("actor", "critics", "actor_target", "critic_targets"):
+        for name, t0 in start[net].items():
+            for j in (1, 3):
+                assert torch.equal(now[net][name][j], t0[j]), (net, name, j)
+            torch.testing.assert_close(now[net][name][idx], alone[net][name], rtol=1e-5, atol=1e-6)
+    for opt in ("actor_opt", "critic_opt"):
+        for key in ("exp_avg", "exp_avg_sq"):
+            for t, t0, t2 in zip(now[opt][key], start[opt][key], alone[opt][key], strict=True):
+                assert torch.equal(t[[1, 3]], t0[[1, 3]])
+                torch.testing.assert_close(t[idx], t2, rtol=1e-5, atol=1e-7)
+    assert ens.agent_updates.tolist() == [8, 3, 8, 3]
+    assert ens.critic_opt.steps.tolist() == [8, 3, 8, 3]
+    assert ens.actor_opt.steps[idx].tolist() == pair.actor_opt.steps.tolist()
+    assert ens.actor_opt.steps[[1, 3]].tolist() == start["actor_opt"]["steps"][[1, 3], 0].tolist()
 
 
 def test_each_uav_starts_learning_when_its_own_buffer_is_warm() -> None:

@@ -136,13 +136,14 @@ class DecentralizedStage:
         # its updates do not depend on which UAVs share this process
         active = (self.replay.size >= dc.warmup_transitions) & ~self.stopped
         if active.any():
+            some = None if active.all() else np.flatnonzero(active)  # sampled for these only
             for _ in range(dc.updates_per_episode):
-                batch = self.replay.sample(self.config.agent.batch_size, self.rng)  # 35–36: eq. 10
+                batch = self.replay.sample(self.config.agent.batch_size, self.rng, some)  # 35–36
                 warm = self.episodes < dc.actor_warmup_episodes
                 guide = self.guide.targets(batch) if self.guide is not None else None
                 st = self.agent.update(batch, guide, train_actor=not warm, active=active)  # 37
                 self.replay.update_priorities(batch, st.td_error, active)
-                losses.append(st.critic_loss[active])
+                losses.append(st.critic_loss[active])  # the others' are NaN
                 self.updates += 1
         self.episodes += 1
         m = self.metrics(roll, losses)

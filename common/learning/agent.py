@@ -27,7 +27,7 @@ from common.learning import precision
 from common.learning.guide import GuideOutput
 from common.learning.stacked_adam import StackedAdam, per_agent
 from common.learning.stacked_mlp import StackedMLP
-from common.types import Batch
+from common.types import Batch, Transitions
 
 
 class UpdateStats(NamedTuple):
@@ -77,6 +77,7 @@ class EnsembleDDPG:
         self.noise_gen = torch.Generator(device=self.device).manual_seed(seed + 1)
         self.updates = 0  # update calls of the ensemble
         self.agent_updates = np.zeros(k, np.int64)  # critic updates of each agent
+        self._part: EnsembleDDPG | None = None  # the last ensemble ``_update_part`` ran in
 
     def features(self, obs: torch.Tensor) -> torch.Tensor:
         """What the networks see of an observation: itself, and with ``fourier_octaves = L``
@@ -136,9 +137,17 @@ class EnsembleDDPG:
         ``train_actor=False``: critic only (actor and target networks left as they are).
         ``active`` (K bools, default all): the agents updated; the others do not change at all
         (networks, targets, optimiser state, update count), as if they had not been called.
+        A batch with ``agents`` holds the rows of those agents only, and they are the active
+        ones. When only some are active, their slices are updated in an ensemble of their own
+        (``_update_part``): the products cost what the active agents cost, not all K.
         """
-        d = batch.data
+        if batch.agents is not None:  # a batch of some agents only: those are the active ones
+            return self._update_part(np.asarray(batch.agents), batch, guide, train_actor)
         on = np.ones(self.k, bool) if active is None else np.asarray(active, bool)
+        if 0 < on.sum() < self.k:
+            idx = np.flatnonzero(on)
+            return self._update_part(idx, _take(batch, idx), _take_guide(guide, idx), train_actor)
+        d = batch.data
         on_t = None if on.all() else torch.as_tensor(on)
         obs, act = self.features(self._tensor(d.obs)), self._tensor(d.action)
         targets, bc_actions, bc_weight = guide if guide is not None else (None, None, 0.0)
@@ -162,6 +171,50 @@ class EnsembleDDPG:
             critic_loss.detach().cpu().numpy(), actor_loss.cpu().numpy(),
             q.detach().mean(1).cpu().numpy(), td.detach().cpu().numpy(),
         )  # fmt: skip
+
+    def _state_tensors(self) -> list[torch.Tensor]:
+        """Every per-agent tensor an update changes (networks, targets, Adam moments)."""
+        (at, a), (ct, c) = self._pairs
+        opts = (self.actor_opt, self.critic_opt)
+        return [*a, *c, *at, *ct, *(t for o in opts for t in (*o.exp_avg, *o.exp_avg_sq))]
+
+    def _update_part(
+        self, idx: np.ndarray, batch: Batch, guide: GuideOutput | None, train_actor: bool
+    ) -> UpdateStats:
+        """``update`` of the agents ``idx`` alone, from ``batch`` and ``guide`` of those agents
+        (row q: agent ``idx[q]``): their slices are copied into an ensemble of ``len(idx)``
+        agents, updated there and copied back. Each agent's update is the one it
+        gets in the full ensemble (its own batch, step counts and Adam state), up to the
+        rounding of a product of another batch count; the target noise (TD3) is drawn for the
+        active agents only."""
+        n = len(idx)
+        if self._part is None or self._part.k != n:
+            self._part = EnsembleDDPG(n, self.obs_dim, self.act_dim, self.config)
+            self._part.noise_gen = self.noise_gen
+        part, t = self._part, torch.as_tensor(idx, device=self.device)
+        mine, theirs = self._state_tensors(), part._state_tensors()
+        with torch.no_grad():
+            for dst, src in zip(theirs, mine, strict=True):
+                torch.index_select(src, 0, t, out=dst)
+        for o, po in ((self.actor_opt, part.actor_opt), (self.critic_opt, part.critic_opt)):
+            po.steps = o.steps[t].clone()
+        part.agent_updates = self.agent_updates[idx].copy()
+        st = part.update(batch._replace(agents=None), guide, train_actor)
+        with torch.no_grad():
+            for dst, src in zip(mine, theirs, strict=True):
+                dst.index_copy_(0, t, src)
+        for o, po in ((self.actor_opt, part.actor_opt), (self.critic_opt, part.critic_opt)):
+            o.steps[t] = po.steps
+        self.agent_updates[idx] = part.agent_updates
+        self.updates += 1
+
+        def full(x: np.ndarray, fill: float) -> np.ndarray:
+            out = np.full((self.k, *x.shape[1:]), fill, x.dtype)
+            out[idx] = x
+            return out
+
+        return UpdateStats(full(st.critic_loss, np.nan), full(st.actor_loss, np.nan),
+                           full(st.q_mean, np.nan), full(st.td_error, 0.0))  # fmt: skip
 
     @torch.no_grad()
     def _critic_target(self, batch: Batch, targets: np.ndarray | None) -> torch.Tensor:
@@ -366,6 +419,20 @@ class EnsembleDDPG:
         new = EnsembleDDPG(k, self.obs_dim, self.act_dim, config or self.config, seed)
         new.load_state_dict(_tile_state(self.state_dict(), self.k, k))
         return new
+
+
+def _take(batch: Batch, idx: np.ndarray) -> Batch:
+    """The agents ``idx`` of a batch for K agents."""
+    return batch._replace(data=Transitions(*(x[idx] for x in batch.data)),
+                          weight=batch.weight[idx], index=batch.index[idx])  # fmt: skip
+
+
+def _take_guide(guide: GuideOutput | None, idx: np.ndarray) -> GuideOutput | None:
+    """The agents ``idx`` of a guide's output for K agents."""
+    if guide is None:
+        return None
+    pick = [None if x is None else x[idx] for x in guide[:2]]
+    return guide._replace(target=pick[0], action=pick[1])
 
 
 def map_stacked(state, k: int, fn):

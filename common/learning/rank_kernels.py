@@ -87,8 +87,10 @@ GUIDE_CELLS = 1 << 16
 
 
 @njit(cache=True, parallel=True)
-def sample_ranks(cum, log_rank, guide, size, n_fresh, fresh, order, own, n_common, u, alpha, beta):
-    """Stratified eq. 10 sampling for all agents: (local indices, store rows, IS weights) (K, B).
+def sample_ranks(cum, log_rank, guide, agents, size, n_fresh, fresh, order, own, n_common, u,
+                 alpha, beta):  # fmt: skip
+    """Stratified eq. 10 sampling for the agents ``agents`` (row q of ``u`` and of the result
+    is agent ``agents[q]``): (local indices, store rows, IS weights), each (len(agents), B).
 
     The rank of a draw t ∈ (0, C[n]] is the r with C[r] < t ≤ C[r+1]; ``guide`` (the first
     index of each of GUIDE_CELLS equal-mass cells of the whole table) narrows the binary search
@@ -104,14 +106,15 @@ def sample_ranks(cum, log_rank, guide, size, n_fresh, fresh, order, own, n_commo
     cells = guide.shape[0] - 1
     scale = cells / cum[cum.shape[0] - 1]
     ab = alpha * beta
-    for k in prange(k_agents):
+    for q in prange(k_agents):
+        k = agents[q]
         n = size[k]
         total = cum[n]
         f = n_fresh[k]
         log_n = log_rank[n - 1]
         ranks = np.empty(batch, np.int64)
         for j in range(batch):
-            t = u[k, j] * total
+            t = u[q, j] * total
             c = min(int(t * scale), cells - 1)
             lo, hi = guide[c], min(guide[c + 1] + 1, n + 1)  # first i ≥ lo with C[i] ≥ t
             while lo < hi:
@@ -122,15 +125,15 @@ def sample_ranks(cum, log_rank, guide, size, n_fresh, fresh, order, own, n_commo
                     hi = mid
             r = min(max(lo - 1, 0), n - 1)
             ranks[j] = r
-            weight[k, j] = np.exp(ab * (log_rank[r] - log_n))  # ((r + 1)/n)^(αβ)
+            weight[q, j] = np.exp(ab * (log_rank[r] - log_n))  # ((r + 1)/n)^(αβ)
         ok = order[k]
         fk = fresh[k]
         for j in range(batch):
             r = ranks[j]
-            local[k, j] = fk[f - 1 - r] if r < f else ok[r - f]
+            local[q, j] = fk[f - 1 - r] if r < f else ok[r - f]
         for j in range(batch):
-            i = local[k, j]
-            rows[k, j] = i if i < n_common else own[k, i - n_common]
+            i = local[q, j]
+            rows[q, j] = i if i < n_common else own[k, i - n_common]
     return local, rows, weight
 
 

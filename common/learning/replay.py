@@ -42,6 +42,22 @@ def _index(sampled: Batch | np.ndarray) -> np.ndarray:
     return sampled.index if isinstance(sampled, Batch) else sampled
 
 
+def _agents(sampled: Batch | np.ndarray, k: int) -> np.ndarray:
+    """The agent of each row of a batch (or of indices: all K in order)."""
+    agents = sampled.agents if isinstance(sampled, Batch) else None
+    return np.arange(k) if agents is None else agents
+
+
+def _full_index(sampled: Batch | np.ndarray, k: int) -> np.ndarray:
+    """The indices of a batch as (K, B), −1 in the rows of agents it does not hold."""
+    index = _index(sampled)
+    if not isinstance(sampled, Batch) or sampled.agents is None:
+        return index
+    full = np.full((k, index.shape[1]), -1, index.dtype)
+    full[sampled.agents] = index
+    return full
+
+
 class SwarmReplay:
     """Replay of K agents over a shared common store; each agent has its own priorities."""
 
@@ -179,29 +195,35 @@ class SwarmReplay:
         )
 
     def draw(
-        self, batch_size: int, rng: np.random.Generator
+        self, batch_size: int, rng: np.random.Generator, agents: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Which transitions a batch takes, per agent: (local indices, store rows, IS weights),
-        each (K, B); stratified over ranks by eq. 10, or uniform."""
+        each (K, B), or (len(agents), B) for the agents ``agents`` only; stratified over ranks
+        by eq. 10, or uniform."""
         k, n = self.k, self.size
         if (n == 0).any():
             raise ValueError("cannot sample: an agent's replay buffer is empty")
         self.samples_drawn += 1
+        ids = np.arange(k) if agents is None else np.asarray(agents, np.int64)
         if self.prioritized:
-            u = (np.arange(batch_size) + rng.random((k, batch_size))) / batch_size
+            u = (np.arange(batch_size) + rng.random((len(ids), batch_size))) / batch_size
             return sample_ranks(
-                self._cum, self._log_rank, self._guide, n, self.n_fresh, self.fresh, self.order, self.own,
-                self.n_common, u, float(self.alpha), float(self.beta_at(self.samples_drawn - 1)),
+                self._cum, self._log_rank, self._guide, ids, n, self.n_fresh, self.fresh, self.order,
+                self.own, self.n_common, u, float(self.alpha),
+                float(self.beta_at(self.samples_drawn - 1)),
             )  # fmt: skip
-        local = (rng.random((k, batch_size)) * n[:, None]).astype(np.int64)
+        local = (rng.random((len(ids), batch_size)) * n[ids, None]).astype(np.int64)
         own = np.clip(local - self.n_common, 0, None)
-        rows = np.where(local < self.n_common, local, self.own[np.arange(k)[:, None], own])
-        return local, rows, np.ones((k, batch_size), np.float32)
+        rows = np.where(local < self.n_common, local, self.own[ids[:, None], own])
+        return local, rows, np.ones((len(ids), batch_size), np.float32)
 
-    def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
-        """B transitions per agent: ``draw`` and the gathered rows."""
-        local, rows, weight = self.draw(batch_size, rng)
-        return Batch(self.store.gather(rows), weight, local)
+    def sample(
+        self, batch_size: int, rng: np.random.Generator, agents: np.ndarray | None = None
+    ) -> Batch:
+        """B transitions per agent (of ``agents`` only, if given): ``draw`` and the gathered
+        rows."""
+        local, rows, weight = self.draw(batch_size, rng, agents)
+        return Batch(self.store.gather(rows), weight, local, agents=agents)
 
     def common_rows(self, sampled: Batch | np.ndarray) -> np.ndarray:
         """Store row of each sampled index (a batch's, or indices) that is a common transition,
@@ -212,7 +234,7 @@ class SwarmReplay:
     def own_rows(self, sampled: Batch | np.ndarray) -> np.ndarray:
         """Position among the rows added after the common ones (``add`` order), else −1."""
         index = _index(sampled)
-        rows = np.arange(self.k)[:, None]
+        rows = _agents(sampled, self.k)[:, None]
         own = np.clip(index - self.n_common, 0, None)
         return np.where(index < self.n_common, -1, self.own[rows, own] - self.n_common)
 
@@ -223,7 +245,7 @@ class SwarmReplay:
         agents whose ranks grew stale. ``active`` (K bools): only those agents' priorities."""
         if not self.prioritized:
             return
-        index = _index(sampled)
+        index = _full_index(sampled, self.k)
         if active is not None and not np.all(active):
             index = np.where(np.asarray(active, bool)[:, None], index, -1)
         mark_stale(self.prio, self.stale, self.n_stale, np.ascontiguousarray(index, np.int64),
@@ -342,19 +364,22 @@ class MixedReplay:
     def bytes_per_agent(self) -> float:
         return self.common.bytes_per_agent() + self.own.bytes_per_agent()
 
-    def sample(self, batch_size: int, rng: np.random.Generator) -> Batch:
-        n_own = round(self.own_fraction * batch_size) if self.own.size.min() > 0 else 0
+    def sample(
+        self, batch_size: int, rng: np.random.Generator, agents: np.ndarray | None = None
+    ) -> Batch:
+        ids = slice(None) if agents is None else agents
+        n_own = round(self.own_fraction * batch_size) if self.own.size[ids].min() > 0 else 0
         split = batch_size - n_own
         if n_own == 0:
-            return self.common.sample(batch_size, rng)._replace(split=split)
+            return self.common.sample(batch_size, rng, agents)._replace(split=split)
         if split == 0:
-            return self.own.sample(batch_size, rng)._replace(split=0)
-        a, b = self.common.sample(split, rng), self.own.sample(n_own, rng)
+            return self.own.sample(batch_size, rng, agents)._replace(split=0)
+        a, b = self.common.sample(split, rng, agents), self.own.sample(n_own, rng, agents)
         data = Transitions(
             *(np.concatenate([x, y], axis=1) for x, y in zip(a.data, b.data, strict=True))
         )
         weight = np.concatenate([a.weight, b.weight], 1)
-        return Batch(data, weight, np.concatenate([a.index, b.index], 1), split)
+        return Batch(data, weight, np.concatenate([a.index, b.index], 1), split, agents)
 
     def common_rows(self, batch: Batch) -> np.ndarray:
         """Store row of each sampled index that is a common transition, else −1."""
@@ -366,14 +391,13 @@ class MixedReplay:
     def own_rows(self, batch: Batch) -> np.ndarray:
         """Position of each sampled own transition in ``add`` order, else −1."""
         s, index = batch.split, batch.index
-        return np.concatenate(
-            [np.full_like(index[:, :s], -1), self.own.own_rows(index[:, s:])], axis=1
-        )
+        own = self.own.own_rows(batch._replace(index=index[:, s:]))
+        return np.concatenate([np.full_like(index[:, :s], -1), own], axis=1)
 
     def update_priorities(
         self, batch: Batch, td_error: np.ndarray, active: np.ndarray | None = None
     ) -> None:
-        s, index = batch.split, batch.index
+        s, index = batch.split, _full_index(batch, len(self.size))
         self.common.update_priorities(index[:, :s], td_error[:, :s], active)
         if index.shape[1] > s:
             self.own.update_priorities(index[:, s:], td_error[:, s:], active)
