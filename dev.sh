@@ -32,8 +32,9 @@ case "$cmd" in
   setup) setup ;;
   demo)
     setup
-    # 20 UAVs, 2 node processes, preset demo: a trained swarm in under 6 minutes on 2 cores
-    exec "$VENV/bin/rvsdrl" launch --out runs/demo --uavs 20 --procs 2 --preset demo "$@"
+    # 100 UAVs, 2 node processes, preset demo: a trained swarm in under 5 minutes on 2 cores
+    # (Intel with AMX; --uavs 20 where that takes too long: README)
+    exec "$VENV/bin/rvsdrl" launch --out runs/demo --uavs 100 --procs 2 --preset demo "$@"
     ;;
   test)
     setup

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import matplotlib
@@ -82,9 +83,16 @@ def draw_paths(ax: Axes, paths: list[np.ndarray], colors: list[str] | None = Non
 
 
 def save_figure(fig, out: str | Path) -> Path:
-    """Save as PNG (creating the folder) and close the figure."""
+    """Save as PNG (creating the folder) and close the figure. The picture is stored with a
+    palette of 256 colours: a drawing of a 20,000-vertex RRG takes ~4× fewer bytes, and the
+    pictures of docs/results/ live in the repository."""
+    from PIL import Image
+
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120, bbox_inches="tight")
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=120, bbox_inches="tight")
     plt.close(fig)
+    with Image.open(buf) as im:
+        im.convert("RGB").quantize(256, method=Image.Quantize.MEDIANCUT).save(out, optimize=True)
     return out

@@ -33,8 +33,8 @@ from common.wire.transport import ConnectStopped, StopFlag, ZenohOpenError, Zeno
 # "default" is the config defaults (common.config.RunConfig), which are not the paper's budget
 # (5,000 common + 35,000 decentralized episodes).
 PRESETS: dict[str, list[str]] = {
-    # ./dev.sh demo: 20 UAVs trained to a greedy completeness of ~1.0 in under 6 minutes on 2 cores
-    # (at most 150 episodes: each node ends once all its UAVs have stopped, stop_patience)
+    # ./dev.sh demo: 100 UAVs trained to a greedy completeness of ~1.0 in under 5 minutes on 2
+    # cores (at most 150 episodes: each node ends once all its UAVs have stopped, stop_patience)
     "demo": ["common.iterations=14000", "decentralized.episodes=150"],
     "small": [
         "common.iterations=8000", "common.checkpoint_every=2000", "decentralized.episodes=30",

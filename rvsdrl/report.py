@@ -151,8 +151,8 @@ def value_map(run: Path, out: Path, grid: int = 50, label: str | None = None) ->
     draw_paths(ax, paths, colors)
     s = ev.summary
     ax.set_title(
-        f"{ev.label()}: completeness {s.completeness:.2f}, mean return {s.mean_return:.1f}"
-    )
+        f"{ev.label()}\ncompleteness {s.completeness:.2f}, mean return {s.mean_return:.1f}"
+    )  # two lines: one is wider than the axes, and the colour bar covered its end
     return save_figure(fig, out / f"value_map_{label or _safe(run.name)}.png")
 
 
