@@ -155,7 +155,7 @@ def main() -> None:
         on = np.arange(k) < few
         t_part = timed(lambda ens=ens, b=b, on=on: ens.update(b, active=on), 5)
         alone = EnsembleDDPG(few, 2, 3, cfg)
-        b_few = Batch(Transitions(*(x[:few] for x in b.data)), b.weight[:few], b.index[:few])
+        b_few = b.of_agents(np.arange(few))
         t_alone = timed(lambda e=alone, b=b_few: e.update(b), 5)
         print(f"   {few} of {k} agents active: {t_part * 1e3:8.1f} ms, {t_ens / t_part:4.1f} × less"
               f" than all {k}; an ensemble of {few} alone {t_alone * 1e3:6.1f} ms")  # fmt: skip

@@ -60,6 +60,11 @@ class Batch(NamedTuple):
     split: int | None = None  # MixedReplay: columns [:split] come from the common part
     agents: np.ndarray | None = None  # the agent of each row; None: all K, in order
 
+    def of_agents(self, idx: np.ndarray) -> Batch:
+        """The rows of the agents ``idx`` (positions in this batch's K rows)."""
+        return self._replace(data=Transitions(*(x[idx] for x in self.data)),
+                             weight=self.weight[idx], index=self.index[idx])  # fmt: skip
+
 
 class Guidance(NamedTuple):
     """The graph's guidance for the common buffer's rows (NaN where it has none).

@@ -21,11 +21,7 @@ def random_batch(rng, k: int, b: int, d: int = 2) -> Batch:
 
 
 def take(batch: Batch, j: int) -> Batch:
-    return take_agents(batch, np.array([j]))
-
-
-def take_agents(batch: Batch, idx: np.ndarray) -> Batch:
-    return Batch(Transitions(*(x[idx] for x in batch.data)), batch.weight[idx], batch.index[idx])
+    return batch.of_agents(np.array([j]))
 
 
 @pytest.mark.parametrize(

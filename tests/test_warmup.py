@@ -13,7 +13,7 @@ from common.learning.agent import EnsembleDDPG, map_stacked
 from common.learning.guide import GuideOutput
 from common.learning.stacked_adam import StackedAdam
 from common.sim.scenario import Scenario
-from tests.test_agent import random_batch, take, take_agents
+from tests.test_agent import random_batch, take
 from uav_node.decentralized import DecentralizedStage
 
 
@@ -89,9 +89,9 @@ def test_a_partial_update_is_the_update_of_the_active_agents_alone(cfg, rng) -> 
         guide = GuideOutput(target.astype(np.float32), action.astype(np.float32), 0.5)
         st = ens.update(batch, guide, active=active)
         some = GuideOutput(guide.target[idx], guide.action[idx], 0.5)
-        st3 = rows.update(take_agents(batch, idx)._replace(agents=idx), some)
+        st3 = rows.update(batch.of_agents(idx)._replace(agents=idx), some)
         np.testing.assert_array_equal(st3.td_error, st.td_error)
-        st2 = pair.update(take_agents(batch, idx), GuideOutput(guide.target[idx],
+        st2 = pair.update(batch.of_agents(idx), GuideOutput(guide.target[idx],
                                                               guide.action[idx], 0.5))  # fmt: skip
         np.testing.assert_allclose(st.td_error[idx], st2.td_error, rtol=1e-5, atol=1e-6)
         assert np.isnan(st.critic_loss[[1, 3]]).all() and (st.td_error[[1, 3]] == 0).all()

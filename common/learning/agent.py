@@ -27,7 +27,7 @@ from common.learning import precision
 from common.learning.guide import GuideOutput
 from common.learning.stacked_adam import StackedAdam, per_agent
 from common.learning.stacked_mlp import StackedMLP
-from common.types import Batch, Transitions
+from common.types import Batch
 
 
 class UpdateStats(NamedTuple):
@@ -146,7 +146,9 @@ class EnsembleDDPG:
         on = np.ones(self.k, bool) if active is None else np.asarray(active, bool)
         if 0 < on.sum() < self.k:
             idx = np.flatnonzero(on)
-            return self._update_part(idx, _take(batch, idx), _take_guide(guide, idx), train_actor)
+            return self._update_part(
+                idx, batch.of_agents(idx), _take_guide(guide, idx), train_actor
+            )
         d = batch.data
         on_t = None if on.all() else torch.as_tensor(on)
         obs, act = self.features(self._tensor(d.obs)), self._tensor(d.action)
@@ -419,12 +421,6 @@ class EnsembleDDPG:
         new = EnsembleDDPG(k, self.obs_dim, self.act_dim, config or self.config, seed)
         new.load_state_dict(_tile_state(self.state_dict(), self.k, k))
         return new
-
-
-def _take(batch: Batch, idx: np.ndarray) -> Batch:
-    """The agents ``idx`` of a batch for K agents."""
-    return batch._replace(data=Transitions(*(x[idx] for x in batch.data)),
-                          weight=batch.weight[idx], index=batch.index[idx])  # fmt: skip
 
 
 def _take_guide(guide: GuideOutput | None, idx: np.ndarray) -> GuideOutput | None:
