@@ -131,18 +131,19 @@ def load_spec(path: Path) -> ExperimentSpec:
 
 
 def grid(spec: ExperimentSpec) -> list[Run]:
-    """Every run of the experiment, in a stable order."""
+    """Every run of the experiment, in a stable order: seed by seed, so that a grid stopped
+    half-way holds whole seeds of every cell."""
     rrg = [v for v in spec.variants if VARIANTS[v]["common"].get("kind", "rrg") == "rrg"]
     written = set(spec.as_written_variants if spec.as_written_variants is not None else rrg)
-    runs = []
-    for scenario in spec.scenarios:
-        for variant in spec.variants:
-            for reading in spec.readings:
-                if reading is Reading.AS_WRITTEN and variant not in written:
-                    continue
-                for setting in spec.settings:
-                    runs.extend(Run(variant, reading, scenario, s, setting) for s in spec.seeds)
-    return runs
+    return [
+        Run(variant, reading, scenario, seed, setting)
+        for seed in spec.seeds
+        for scenario in spec.scenarios
+        for variant in spec.variants
+        for reading in spec.readings
+        if reading is not Reading.AS_WRITTEN or variant in written
+        for setting in spec.settings
+    ]
 
 
 def finished(folder: Path) -> bool:
