@@ -5,7 +5,10 @@ A checkpoint is one atomic unit: ``state-<seq>.pt`` is written (temporary file, 
 holds the JSON metadata. The manifest before it is kept as ``checkpoint.prev.json`` with its
 state file. A process killed anywhere leaves a manifest naming a complete state file; at load
 a torn or corrupt newest checkpoint (missing file, other hash, unreadable) is reported with a
-log line and the previous good one is used.
+log line and the previous good one is used. The last checkpoint of a finished stage drops that
+fallback (``drop_previous``): a run's decentralized state is gigabytes at the default budget.
+A write that fails (disk full) removes its partial file, leaves the checkpoints before it as
+they were and raises ``CheckpointError`` saying how much space was free.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ import hashlib
 import json
 import logging
 import os
+import shutil
 import signal
 from collections.abc import Callable
 from pathlib import Path
@@ -62,6 +66,19 @@ def _atomic_write(path: Path, write: Callable[[Path], None]) -> None:
     os.replace(tmp, path)
 
 
+def _write_state(path: Path, state: dict[str, Any]) -> None:
+    try:
+        _atomic_write(path, lambda p: torch.save(_to_torch(state), p))
+    except (OSError, RuntimeError) as err:  # torch reports a failed write as a RuntimeError
+        path.with_name(path.name + ".tmp").unlink(missing_ok=True)
+        free = shutil.disk_usage(path.parent).free
+        raise CheckpointError(
+            f"{path}: the checkpoint could not be written ({free / 2**20:.0f} MiB free on its "
+            f"disk: {str(err).splitlines()[0][:200]}); the checkpoints before it are intact: "
+            "free some space and run the same command again to resume"
+        ) from err
+
+
 def _sha256(path: Path) -> str:
     with path.open("rb") as f:
         return hashlib.file_digest(f, "sha256").hexdigest()
@@ -91,7 +108,7 @@ def save_checkpoint(folder: Path, state: dict[str, Any], meta: dict[str, Any]) -
     old = old if old is not None and old.get("format") == FORMAT else None
     seq = old["seq"] + 1 if old else 1
     name = f"state-{seq:06d}.pt"
-    _atomic_write(folder / name, lambda p: torch.save(_to_torch(state), p))
+    _write_state(folder / name, state)
     manifest = {"format": FORMAT, "seq": seq, "state_file": name,
                 "sha256": _sha256(folder / name), "meta": meta}  # fmt: skip
     _fault("kill-between-writes")
@@ -103,6 +120,17 @@ def save_checkpoint(folder: Path, state: dict[str, Any], meta: dict[str, Any]) -
         if f.name not in keep:
             f.unlink(missing_ok=True)
     (folder / LEGACY_STATE).unlink(missing_ok=True)
+
+
+def drop_previous(folder: Path) -> None:
+    """Remove the fallback of the newest checkpoint (for the last one of a finished stage)."""
+    manifest = _read_json(folder / MANIFEST)
+    if manifest is None or manifest.get("format") != FORMAT:
+        return
+    (folder / PREVIOUS).unlink(missing_ok=True)
+    for f in folder.glob("state-*.pt"):
+        if f.name != manifest["state_file"]:
+            f.unlink(missing_ok=True)
 
 
 def checkpoint_bytes(folder: Path) -> int:

@@ -18,6 +18,7 @@ from common.checkpoint import (
     MANIFEST,
     PREVIOUS,
     CheckpointCorrupt,
+    drop_previous,
     load_checkpoint,
     save_checkpoint,
 )
@@ -67,6 +68,45 @@ def test_a_checkpoint_of_the_earlier_layout_still_loads(tmp_path: Path) -> None:
     assert load_checkpoint(tmp_path)[1] == {"iteration": 8}
 
 
+def test_dropping_the_fallback_keeps_the_newest_checkpoint_alone(tmp_path: Path) -> None:
+    _save(tmp_path, 1)
+    _save(tmp_path, 2)
+    drop_previous(tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [MANIFEST, "state-000002.pt"]
+    state, meta = load_checkpoint(tmp_path)
+    assert meta == {"iteration": 2} and state["x"].tolist() == [2.0] * 3
+    _save(tmp_path, 3)  # and the next save keeps a fallback again
+    assert (tmp_path / PREVIOUS).is_file() and load_checkpoint(tmp_path)[1] == {"iteration": 3}
+
+
+FAILED_WRITE = """
+import resource, signal, sys, torch
+from pathlib import Path
+from common.checkpoint import CheckpointError, save_checkpoint
+folder = Path(sys.argv[1])
+save_checkpoint(folder, {"x": torch.zeros(10)}, {"iteration": 1})
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit fails with EFBIG
+resource.setrlimit(resource.RLIMIT_FSIZE, (2**20, resource.getrlimit(resource.RLIMIT_FSIZE)[1]))
+try:
+    save_checkpoint(folder, {"x": torch.zeros(2**20)}, {"iteration": 2})
+except CheckpointError as err:
+    print(err)
+    sys.exit(3)
+"""
+
+
+def test_a_checkpoint_that_cannot_be_written_says_so_and_loses_nothing(tmp_path: Path) -> None:
+    """A write that fails (here: a file-size limit, as a full disk would) raises a clear error,
+    leaves no partial file and keeps the checkpoint before it."""
+    res = subprocess.run([sys.executable, "-c", FAILED_WRITE, str(tmp_path)], capture_output=True,
+                         text=True, timeout=60)  # fmt: skip
+    assert res.returncode == 3, res.stderr[-2000:]
+    assert "could not be written" in res.stdout and "MiB free" in res.stdout
+    assert "run the same command again to resume" in res.stdout
+    assert sorted(p.name for p in tmp_path.iterdir()) == [MANIFEST, "state-000001.pt"]
+    assert load_checkpoint(tmp_path)[1] == {"iteration": 1}
+
+
 def _train_common(out: Path, fault: str | None = None) -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if k != FAULT_ENV}
     if fault:
@@ -92,6 +132,8 @@ def test_killed_between_the_writes_the_run_resumes_from_the_previous_one(tmp_pat
     assert _train_common(straight).returncode == 0
     (a, meta_a), (b, meta_b) = load_checkpoint(killed), load_checkpoint(straight)
     assert meta_a["iteration"] == meta_b["iteration"] == 150
+    for run in (killed, straight):  # a finished stage keeps its last checkpoint alone
+        assert not (run / PREVIOUS).exists() and len(list(run.glob("state-*.pt"))) == 1
     assert meta_a["rng"] == meta_b["rng"] and meta_a["updates"] == meta_b["updates"]
 
     def flat(tree, path=""):

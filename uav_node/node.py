@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from common.checkpoint import checkpoint_bytes, load_checkpoint, save_checkpoint
+from common.checkpoint import checkpoint_bytes, drop_previous, load_checkpoint, save_checkpoint
 from common.config import RunConfig
 from common.config_files import build_config
 from common.learning.transition_store import TransitionStore
@@ -379,6 +379,8 @@ class UavNode:
         finally:
             if self.stage is not None and self.stage.episodes:
                 self.stage.save(self.opt.out / "decentralized")
+                if self.stage.complete:
+                    drop_previous(self.opt.out / "decentralized")
                 write_memory(self.opt.out, len(self.opt.uav_ids), shared_rss,
                              checkpoint_bytes(self.opt.out / "decentralized"),
                              **self.stage.bytes_per_uav())  # fmt: skip

@@ -15,6 +15,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Protocol
 
+from common.checkpoint import drop_previous
+
 
 class Resumable(Protocol):
     @property
@@ -60,5 +62,7 @@ def run_resumable(
             if stage.progress % every == 0 or ended or stopping:
                 f.flush()
                 stage.save(folder)
+            if ended:
+                drop_previous(folder)
             if stopping:
                 return
