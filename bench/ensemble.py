@@ -125,7 +125,7 @@ def main() -> None:
     )
     for h in args.hidden:
         # the raw position, as the conventional agents below see it
-        cfg = AgentConfig(hidden=[h, h], fourier_octaves=0)
+        cfg = AgentConfig(hidden=[h, h], fourier_octaves=0, precision="fp32")
         ens = EnsembleDDPG(k, 2, 3, cfg)
         ens16 = EnsembleDDPG(k, 2, 3, cfg.model_copy(update={"precision": "bf16"}))
         singles = [EnsembleDDPG(1, 2, 3, cfg, seed=j) for j in range(k)]
@@ -166,6 +166,11 @@ def main() -> None:
                 f"   bf16 ensemble {t_16 * 1e3:8.1f} ms: {t_ens / t_16:4.2f} × the fp32 ensemble,"
                 f" {t_sep / t_16:5.1f} × / {t_plain / t_16:5.1f} × the separate agents"
             )
+        auto = EnsembleDDPG(k, 2, 3, cfg.model_copy(update={"precision": "auto"}))
+        probe = auto.precision_probe
+        timed_by = (f" (its probe: fp32 {probe['fp32_ms']:.1f} ms, bf16 {probe['bf16_ms']:.1f} ms)"
+                    if probe else " (no probe: narrow layers or bf16 not native)")  # fmt: skip
+        print(f"   precision 'auto' takes {auto.precision.value}{timed_by}")
         # A floor no implementation beats: an update has 10 products of (B × h)·(h × h) size
         # (5 forward passes, the critic's backward, the actor's backward through critic and actor).
         x, w = torch.randn(k, args.batch, h), torch.randn(k, h, h)

@@ -185,8 +185,10 @@ class AgentConfig(StrictModel):
     precision: Precision = Field(
         Precision.AUTO,
         description="The hidden layers' products: 'fp32'; 'bf16' (master weights, Adam, targets,"
-        " TD targets, losses and the output layers stay fp32); 'auto' = bf16 where the device"
-        " multiplies bf16 natively (oneDNN AMX/AVX512-BF16 CPUs, CUDA with bf16), else fp32.",
+        " TD targets, losses and the output layers stay fp32); 'auto' = fp32, except where the"
+        " device multiplies bf16 natively (oneDNN AMX/AVX512-BF16 CPUs, CUDA with bf16) and the"
+        " hidden layers are at least 128 wide: there a probe times both and bf16 is taken if it"
+        " is 1.2x faster (runtime.json says what was chosen).",
     )  # fmt: skip
 
     @field_validator("device")

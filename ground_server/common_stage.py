@@ -133,7 +133,7 @@ class CommonStage:
         meta = self._identity() | {
             "stage": "common", "iteration": self.iteration, "updates": self.updates,
             "collisions": self.collisions, "zeta": self.zeta, "rng": self.rng.bit_generator.state,
-        }  # fmt: skip
+        } | precision.checkpoint_meta(self.agent)  # fmt: skip
         save_checkpoint(folder, state, meta)
 
     def restore(self, folder: Path) -> bool:
@@ -145,6 +145,7 @@ class CommonStage:
         self.rrg.load_state_dict(numpy_of(state, "rrg."))
         self.replay.load_state_dict(numpy_of(state, "replay.") | numpy_of(state, "store."))
         self.agent.load_state_dict(state["agent"])
+        precision.resume(self.agent, meta)
         if self.guide is not None:
             self.guide.load_state_dict(numpy_of(state, "graph."))
         self.rng.bit_generator.state = meta["rng"]
@@ -174,12 +175,12 @@ def run_common_stage(
         )
     else:
         stage = CommonStage(scenario, config)
-    precision.record(out, config.agent, stage.agent.device)
     total = (
         common_iterations(config)
         if stop_after is None
         else min(stop_after, common_iterations(config))
     )
     run_resumable(stage, out, out / METRICS_FILE, "iteration", total, config.common.checkpoint_every,
-                  fresh, on_iteration, should_stop)  # fmt: skip
+                  fresh, on_iteration, should_stop,
+                  on_start=lambda: precision.record(out, stage.agent))  # fmt: skip
     return stage

@@ -17,6 +17,7 @@ import numpy as np
 
 from common.checkpoint import load_checked, numpy_of, run_identity, save_checkpoint
 from common.config import RunConfig
+from common.learning import precision
 from common.learning.agent import EnsembleDDPG
 from common.learning.replay import SwarmReplay
 from common.sim.evaluation import fly, step_transitions
@@ -97,7 +98,7 @@ class OnlineCommonStage:
             "stage": "common-online", "iteration": self.iteration, "updates": self.updates,
             "env_steps": self.env_steps, "collisions": self.collisions,
             "rng": self.rng.bit_generator.state,
-        }  # fmt: skip
+        } | precision.checkpoint_meta(self.agent)  # fmt: skip
         save_checkpoint(folder, state, meta)
 
     def restore(self, folder: Path) -> bool:
@@ -108,6 +109,7 @@ class OnlineCommonStage:
         state, meta = found
         self.replay.load_state_dict(numpy_of(state, "replay.") | numpy_of(state, "store."))
         self.agent.load_state_dict(state["agent"])
+        precision.resume(self.agent, meta)
         self.rng.bit_generator.state = meta["rng"]
         self.iteration, self.updates = meta["iteration"], meta["updates"]
         self.env_steps, self.collisions = meta["env_steps"], meta["collisions"]

@@ -4,6 +4,8 @@ is not native, and a checkpoint of one precision resumes in the other."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -113,17 +115,63 @@ def test_a_bf16_update_agrees_with_fp32_within_tolerance(cfg: AgentConfig, rng) 
     assert all(p.dtype == torch.float32 for p in lp.actor.parameters())  # master weights
 
 
-def test_auto_picks_fp32_where_bf16_is_not_native() -> None:
+def test_auto_picks_fp32_where_bf16_is_not_native_and_measures_elsewhere() -> None:
     cpu, wide, narrow = torch.device("cpu"), [256, 256], [64, 64]
-    assert precision.resolve(Precision.AUTO, cpu, wide, native=False) is Precision.FP32
-    assert precision.resolve(Precision.AUTO, cpu, wide, native=True) is Precision.BF16
-    # where bf16 does not pay (narrow layers), auto keeps fp32 even on a native CPU
-    assert precision.resolve(Precision.AUTO, cpu, narrow, native=True) is Precision.FP32
+
+    def never() -> dict[str, float]:
+        raise AssertionError("nothing is timed here")
+
+    assert precision.resolve(Precision.AUTO, cpu, wide, never, native=False) == (
+        Precision.FP32,
+        None,
+    )
+    # narrow layers (the defaults): fp32 without a probe, on any CPU
+    assert precision.resolve(Precision.AUTO, cpu, narrow, never, native=True) == (
+        Precision.FP32,
+        None,
+    )
     for p in (Precision.FP32, Precision.BF16):  # an explicit choice is kept either way
-        assert precision.resolve(p, cpu, narrow, native=False) is p
+        assert precision.resolve(p, cpu, wide, never, native=False) == (p, None)
+    # wide layers on a native device: bf16 only where the probe found it PROBE_MARGIN × faster
+    for fp32_ms, bf16_ms, chosen in ((10.0, 9.0, Precision.FP32), (10.0, 5.0, Precision.BF16)):
+        t = {"fp32_ms": fp32_ms, "bf16_ms": bf16_ms}
+        assert precision.resolve(Precision.AUTO, cpu, wide, lambda t=t: t, native=True) == (
+            chosen,
+            t,
+        )
     assert precision.compute_dtype(Precision.FP32) is None
-    info = precision.describe(Precision.AUTO, cpu, wide)
-    assert info["precision"] == ("bf16" if precision.bf16_native(cpu) else "fp32")
+
+
+def test_an_auto_agent_runs_in_what_its_probe_chose_and_says_so(tmp_path) -> None:
+    cpu = torch.device("cpu")
+    agent = EnsembleDDPG(4, 2, 3, AgentConfig(hidden=[128, 128], batch_size=32))
+    info = precision.record(tmp_path, agent)
+    assert json.loads((tmp_path / precision.RUNTIME_FILE).read_text()) == info
+    if not precision.bf16_native(cpu):
+        assert agent.precision is Precision.FP32 and info["probe"] is None
+        return
+    probe = agent.precision_probe
+    assert probe is not None and probe["fp32_ms"] > 0 and probe["bf16_ms"] > 0
+    faster = probe["fp32_ms"] >= precision.PROBE_MARGIN * probe["bf16_ms"]
+    assert agent.precision is (Precision.BF16 if faster else Precision.FP32)
+    assert info["precision"] == agent.precision.value and info["probe"] == probe
+    want = BF16 if faster else None
+    assert all(n.compute_dtype == want for n in (agent.actor, *agent.critics, agent.actor_target))
+
+
+def test_a_resumed_auto_stage_keeps_the_precision_it_started_in() -> None:
+    agent = EnsembleDDPG(2, 2, 3, AgentConfig(hidden=[16, 16]))  # narrow: fp32, no probe
+    assert agent.precision is Precision.FP32
+    precision.resume(agent, {"precision": "bf16"})  # what the stage's checkpoint says
+    assert agent.precision is Precision.BF16 and agent.actor.compute_dtype == BF16
+    assert agent.critic_targets[0].compute_dtype == BF16
+    pinned = EnsembleDDPG(2, 2, 3, AgentConfig(hidden=[16, 16], precision="fp32"))
+    precision.resume(pinned, {"precision": "bf16"})  # an explicit setting is not overridden
+    assert pinned.precision is Precision.FP32
+    assert precision.checkpoint_meta(agent) == {"precision": "bf16"}
+    rng = np.random.default_rng(0)
+    agent.update(random_batch(rng, 2, 32), active=np.array([True, False]))  # a partial update
+    assert agent._part is not None and agent._part.precision is Precision.BF16  # no probe of its own
 
 
 @pytest.mark.parametrize(("first", "then"), [("bf16", "fp32"), ("fp32", "bf16")])

@@ -227,7 +227,7 @@ class DecentralizedStage:
             "stage": "decentralized", "episodes": self.episodes, "updates": self.updates,
             "env_steps": self.env_steps, "rng": self.rng.bit_generator.state,
             "agents": int(self.starts.shape[0]),
-        }  # fmt: skip
+        } | precision.checkpoint_meta(self.agent)  # fmt: skip
         save_checkpoint(folder, state, meta)
 
     def _identity(self) -> dict[str, Any]:
@@ -244,6 +244,7 @@ class DecentralizedStage:
                 f"{folder}: checkpoint of {meta.get('agents')} agents, this stage has {self.starts.shape[0]}"
             )
         self.agent.load_state_dict(state["agent"])
+        precision.resume(self.agent, meta)
         if self.guide is not None:
             self.guide.load_state_dict(state)
         for name, rep in self._replays().items():
@@ -304,9 +305,9 @@ def run_decentralized_stage(
     ``should_stop`` is asked after every episode; a stop checkpoints the episodes done so far.
     """
     dc = stage.config.decentralized
-    precision.record(out / "decentralized", stage.config.agent, stage.agent.device)
     total = dc.episodes if stop_after is None else min(dc.episodes, stop_after)
-    run_resumable(stage, out / "decentralized", out / TRAIN_LOG, "episode", total,
+    folder = out / "decentralized"
+    run_resumable(stage, folder, out / TRAIN_LOG, "episode", total,
                   checkpoint_every or dc.checkpoint_every, fresh, on_episode, should_stop,
-                  done=lambda: stage.done)  # fmt: skip
+                  done=lambda: stage.done, on_start=lambda: precision.record(folder, stage.agent))  # fmt: skip
     return stage

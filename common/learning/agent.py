@@ -15,6 +15,8 @@ the TD errors for the caller to update priorities.
 from __future__ import annotations
 
 import copy
+import functools
+import time
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -22,12 +24,12 @@ import numpy as np
 import torch
 from torch import nn
 
-from common.config import AgentConfig, CriticInput
+from common.config import AgentConfig, CriticInput, Precision
 from common.learning import precision
 from common.learning.guide import GuideOutput
 from common.learning.stacked_adam import StackedAdam, per_agent
 from common.learning.stacked_mlp import StackedMLP
-from common.types import Batch
+from common.types import Batch, Transitions
 
 
 class UpdateStats(NamedTuple):
@@ -60,12 +62,12 @@ class EnsembleDDPG:
         self.critics = nn.ModuleList(
             StackedMLP(k, [n_in + act_dim, *h, 1], False, gen) for _ in range(n_critics)
         ).to(self.device)
-        self.precision = precision.resolve(config.precision, self.device, h)
-        dt = precision.compute_dtype(self.precision)
-        for net in (self.actor, *self.critics):
-            net.compute_dtype = dt
         self.actor_target = copy.deepcopy(self.actor)
         self.critic_targets = copy.deepcopy(self.critics)
+        chosen, self.precision_probe = precision.resolve(
+            config.precision, self.device, h, lambda: probe_precisions(k, obs_dim, act_dim, config)
+        )
+        self.set_precision(chosen)
         # parameter lists built once (module.parameters() costs ~5 µs a tensor, per call)
         self._pairs = [
             (list(self.actor_target.parameters()), list(self.actor.parameters())),
@@ -78,6 +80,14 @@ class EnsembleDDPG:
         self.updates = 0  # update calls of the ensemble
         self.agent_updates = np.zeros(k, np.int64)  # critic updates of each agent
         self._part: EnsembleDDPG | None = None  # the last ensemble ``_update_part`` ran in
+
+    def set_precision(self, p: Precision) -> None:
+        """Run the hidden products of every network (and target) in ``p`` from now on."""
+        self.precision = p
+        dt = precision.compute_dtype(p)
+        for net in (self.actor, *self.critics, self.actor_target, *self.critic_targets):
+            net.compute_dtype = dt
+        self._part = None
 
     def features(self, obs: torch.Tensor) -> torch.Tensor:
         """What the networks see of an observation: itself, and with ``fourier_octaves = L``
@@ -191,7 +201,8 @@ class EnsembleDDPG:
         active agents only."""
         n = len(idx)
         if self._part is None or self._part.k != n:
-            self._part = EnsembleDDPG(n, self.obs_dim, self.act_dim, self.config)
+            cfg = self.config.model_copy(update={"precision": self.precision})
+            self._part = EnsembleDDPG(n, self.obs_dim, self.act_dim, cfg)
             self._part.noise_gen = self.noise_gen
         part, t = self._part, torch.as_tensor(idx, device=self.device)
         mine, theirs = self._state_tensors(), part._state_tensors()
@@ -460,3 +471,35 @@ def load_swarm(run: Path, config: AgentConfig) -> EnsembleDDPG:
         if found is not None:
             return EnsembleDDPG.from_state(found[0]["agent"], config)
     raise FileNotFoundError(f"{run}: no decentralized-stage checkpoint yet")
+
+
+PROBE_AGENTS = 100  # the probe's ensemble: at most this many agents (the ratio barely moves with K)
+
+
+@functools.cache
+def _probe(k: int, obs_dim: int, act_dim: int, config_json: str, threads: int) -> dict[str, float]:
+    config = AgentConfig.model_validate_json(config_json)
+    rng = np.random.default_rng(0)
+    b, f = config.batch_size, np.float32
+    data = Transitions(rng.uniform(-1, 1, (k, b, obs_dim)).astype(f),
+                       rng.uniform(-1, 1, (k, b, act_dim)).astype(f), rng.normal(size=(k, b)).astype(f),
+                       rng.uniform(-1, 1, (k, b, obs_dim)).astype(f), np.full((k, b), 0.9, f),
+                       rng.random((k, b)) < 0.1)  # fmt: skip
+    batch = Batch(data, np.ones((k, b), f), np.zeros((k, b), np.int64))
+    agents = {p: EnsembleDDPG(k, obs_dim, act_dim, config.model_copy(update={"precision": p}))
+              for p in (Precision.FP32, Precision.BF16)}  # fmt: skip
+    best = dict.fromkeys(agents, float("inf"))
+    for rnd in range(4):  # interleaved; the first round warms up, the fastest of three counts
+        for p, agent in agents.items():
+            t0 = time.perf_counter()
+            agent.update(batch)
+            if rnd:
+                best[p] = min(best[p], time.perf_counter() - t0)
+    return {f"{p.value}_ms": round(t * 1e3, 2) for p, t in best.items()}
+
+
+def probe_precisions(k: int, obs_dim: int, act_dim: int, config: AgentConfig) -> dict[str, float]:
+    """Milliseconds of one update in fp32 and in bf16 for an ensemble of ``min(k, PROBE_AGENTS)``
+    agents with ``config``'s networks and batch (random data), once per process and shape."""
+    cfg = config.model_copy(update={"precision": Precision.FP32}).model_dump_json()
+    return _probe(min(k, PROBE_AGENTS), obs_dim, act_dim, cfg, torch.get_num_threads())

@@ -1,20 +1,27 @@
 """Which arithmetic the networks' hidden products use: ``AgentConfig.precision`` resolved for a
 device and a network. bf16 pays only where the hardware multiplies it natively (elsewhere it is
-emulated and slower than fp32) and only for wide layers: the products get 6–8× faster, but the
-update's elementwise passes (ReLU, its backward, casts) get slower in bf16 on CPU, and below
-``BF16_MIN_WIDTH`` they outweigh the products. A 100-agent update, batch 256, 2 threads, bf16
-speed over fp32: 2×64 0.90×, 2×128 1.05×, 2×192 1.45×, 2×256 1.58× (``bench/ensemble.py``).
-``auto`` picks fp32 below 192."""
+emulated and many times slower than fp32), and not always there: the products get 6–8× faster,
+but the update's elementwise passes (ReLU, its backward, the casts) do not, and how the whole
+update comes out differs between CPUs and even between processes of one machine (a 100-agent
+update at 2×256, 2 threads: 1.58× on the Intel machine of sessions 3–7; 0.58–0.78× and 1.6× on
+a later one, in different processes). So ``auto`` measures: on a native device with hidden
+layers at least ``PROBE_MIN_WIDTH`` wide it times a few updates of each precision at the run's
+shapes and takes bf16 only if that is ``PROBE_MARGIN`` × faster. Narrower networks (the
+defaults, 2×64, where bf16 never paid by more than 1.14×) stay fp32 without a probe, so their
+runs are reproducible bit for bit. What was chosen, and the probe's figures, are logged and
+written to the stage's ``runtime.json``; a resumed stage keeps the precision it started in."""
 
 from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import torch
 
-from common.config import AgentConfig, Precision
+from common.config import Precision
 
 log = logging.getLogger("rvsdrl.precision")
 RUNTIME_FILE = "runtime.json"  # in a stage's folder: the precision it ran in, and why
@@ -29,20 +36,26 @@ def bf16_native(device: torch.device) -> bool:
     return False
 
 
-BF16_MIN_WIDTH = 192  # the narrowest hidden layer for which ``auto`` takes bf16 (measured)
+PROBE_MIN_WIDTH = 128  # narrower hidden layers: auto keeps fp32 without timing anything
+PROBE_MARGIN = 1.2  # bf16 must be this much faster in the probe for auto to take it
 
 
 def resolve(
-    requested: Precision, device: torch.device, hidden: list[int] | None = None,
-    native: bool | None = None,
-) -> Precision:  # fmt: skip
-    """``fp32`` or ``bf16`` for ``requested`` on ``device`` with hidden layers ``hidden``;
-    ``native`` overrides the hardware check (tests)."""
+    requested: Precision, device: torch.device, hidden: list[int],
+    measure: Callable[[], dict[str, float]] | None = None, native: bool | None = None,
+) -> tuple[Precision, dict[str, float] | None]:  # fmt: skip
+    """``fp32`` or ``bf16`` for ``requested`` on ``device`` with hidden layers ``hidden``, and
+    the probe's timings (None where nothing was timed). ``measure`` times one update of each
+    precision (``{"fp32_ms": …, "bf16_ms": …}``); without it a wide network on a native device
+    takes fp32. ``native`` overrides the hardware check (tests)."""
     if requested is not Precision.AUTO:
-        return requested
+        return requested, None
     native = bf16_native(device) if native is None else native
-    wide = hidden is None or max(hidden) >= BF16_MIN_WIDTH
-    return Precision.BF16 if native and wide else Precision.FP32
+    if not native or max(hidden) < PROBE_MIN_WIDTH or measure is None:
+        return Precision.FP32, None
+    timings = measure()
+    faster = timings["fp32_ms"] >= PROBE_MARGIN * timings["bf16_ms"]
+    return (Precision.BF16 if faster else Precision.FP32), timings
 
 
 def compute_dtype(precision: Precision) -> torch.dtype | None:
@@ -50,29 +63,45 @@ def compute_dtype(precision: Precision) -> torch.dtype | None:
     return torch.bfloat16 if precision is Precision.BF16 else None
 
 
-def describe(requested: Precision, device: torch.device, hidden: list[int]) -> dict:
-    """What was chosen and why, for the log and the run folder's ``runtime.json``."""
-    chosen = resolve(requested, device, hidden)
+def describe(agent: Any) -> dict:
+    """What an ``EnsembleDDPG`` runs in and why, for the log and ``runtime.json``."""
+    cfg = agent.config
     return {
-        "precision": chosen.value,
-        "requested": requested.value,
-        "device": str(device),
-        "bf16_native": bf16_native(device),
-        "hidden": list(hidden),
+        "precision": agent.precision.value,
+        "requested": cfg.precision.value,
+        "device": str(agent.device),
+        "bf16_native": bf16_native(agent.device),
+        "hidden": list(cfg.hidden),
+        "probe": agent.precision_probe,
         "torch": torch.__version__,
         "threads": torch.get_num_threads(),
     }
 
 
-def record(folder: Path, agent_config: AgentConfig, device: torch.device) -> dict:
-    """Log the precision a stage runs in and write it to ``folder/runtime.json``."""
-    info = describe(agent_config.precision, device, agent_config.hidden)
-    log.info("agent precision: %s (requested %s; bf16 native here: %s)", info["precision"],
-             info["requested"], info["bf16_native"])  # fmt: skip
+def record(folder: Path, agent: Any) -> dict:
+    """Log the precision a stage's agent runs in and write it to ``folder/runtime.json``."""
+    info = describe(agent)
+    probe = info["probe"]
+    timed = (
+        f"; probe: fp32 {probe['fp32_ms']:.1f} ms, bf16 {probe['bf16_ms']:.1f} ms" if probe else ""
+    )
+    log.info("agent precision: %s (requested %s; bf16 native here: %s%s)", info["precision"],
+             info["requested"], info["bf16_native"], timed)  # fmt: skip
     if info["precision"] == Precision.BF16.value and not info["bf16_native"]:
         log.warning("bf16 asked for on %s, which does not multiply bf16 natively: torch emulates"
                     " it, many times slower than fp32 (22-55x on an AMD EPYC Zen 3); 'auto' takes fp32",
-                    device)  # fmt: skip
+                    agent.device)  # fmt: skip
     folder.mkdir(parents=True, exist_ok=True)
     (folder / RUNTIME_FILE).write_text(json.dumps(info, indent=1) + "\n")
     return info
+
+
+def checkpoint_meta(agent: Any) -> dict[str, str]:
+    """What a stage's checkpoint keeps of its agent's precision."""
+    return {"precision": agent.precision.value}
+
+
+def resume(agent: Any, meta: dict) -> None:
+    """A resumed stage keeps the precision ``auto`` chose when it started (not a new probe's)."""
+    if agent.config.precision is Precision.AUTO and "precision" in meta:
+        agent.set_precision(Precision(meta["precision"]))

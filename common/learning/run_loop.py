@@ -40,12 +40,16 @@ def run_resumable(
     stage: Resumable, folder: Path, log: Path, key: str, total: int, every: int,
     fresh: bool = False, on_step: Callable[[dict[str, Any]], None] | None = None,
     should_stop: Callable[[], bool] | None = None, done: Callable[[], bool] | None = None,
+    on_start: Callable[[], None] | None = None,
 ) -> None:  # fmt: skip
     """Step ``stage`` until its ``progress`` reaches ``total``, ``done()`` says it has ended
-    early (a stop rule of the stage's own), or a stop, resumably."""
+    early (a stop rule of the stage's own), or a stop, resumably. ``on_start`` runs once the
+    stage is restored, before its first step."""
     folder.mkdir(parents=True, exist_ok=True)
     if not fresh:
         stage.restore(folder)
+    if on_start is not None:
+        on_start()
     if fresh and log.exists():
         log.unlink()
     trim_log(log, key, stage.progress)
