@@ -7,6 +7,7 @@ from typing import Annotated
 
 import typer
 
+from common.allocator import keep_freed_memory
 from common.checkpoint import CheckpointError
 from common.cli.options import (
     ConfigOpt,
@@ -129,6 +130,7 @@ def main(
 
 def run() -> None:
     """Console-script entry point."""
+    keep_freed_memory()
     app()
 
 

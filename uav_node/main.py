@@ -7,6 +7,7 @@ from typing import Annotated
 
 import typer
 
+from common.allocator import keep_freed_memory
 from common.cli.options import (
     ConnectOpt,
     ConnectTimeoutOpt,
@@ -142,6 +143,7 @@ def main(
 
 def run() -> None:
     """Console-script entry point."""
+    keep_freed_memory()
     app()
 
 
