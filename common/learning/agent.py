@@ -489,10 +489,13 @@ def _probe(k: int, obs_dim: int, act_dim: int, config_json: str, threads: int) -
     agents = {p: EnsembleDDPG(k, obs_dim, act_dim, config.model_copy(update={"precision": p}))
               for p in (Precision.FP32, Precision.BF16)}  # fmt: skip
     best = dict.fromkeys(agents, float("inf"))
+    cuda = torch.device(config.device).type == "cuda"
     for rnd in range(4):  # interleaved; the first round warms up, the fastest of three counts
         for p, agent in agents.items():
             t0 = time.perf_counter()
             agent.update(batch)
+            if cuda:  # the kernels run asynchronously: wait for them
+                torch.cuda.synchronize()
             if rnd:
                 best[p] = min(best[p], time.perf_counter() - t0)
     return {f"{p.value}_ms": round(t * 1e3, 2) for p, t in best.items()}
