@@ -116,6 +116,16 @@ def test_named_settings_are_one_more_axis_with_their_own_rows(tmp_path: Path) ->
     assert command(spec, ablated)[-2:] == ["--set", "guidance.graph_targets=false"]
 
 
+def test_a_grid_runs_seed_by_seed(tmp_path: Path) -> None:
+    """A grid stopped half-way holds whole seeds of every cell, not every seed of a few cells."""
+    spec = load_spec(write_spec(tmp_path))
+    spec = spec.model_copy(update={"seeds": [0, 1]})
+    assert [r.name for r in grid(spec)] == [
+        "rvsddpg-guided-tiny-s0", "rvsddpg-as_written-tiny-s0", "ddpg-vs-guided-tiny-s0",
+        "rvsddpg-guided-tiny-s1", "rvsddpg-as_written-tiny-s1", "ddpg-vs-guided-tiny-s1",
+    ]  # fmt: skip
+
+
 def test_wall_time_adds_up_the_segments_of_a_resumed_run() -> None:
     from rvsdrl.experiment import wall_times
 
