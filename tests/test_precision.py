@@ -171,7 +171,8 @@ def test_a_resumed_auto_stage_keeps_the_precision_it_started_in() -> None:
     assert precision.checkpoint_meta(agent) == {"precision": "bf16"}
     rng = np.random.default_rng(0)
     agent.update(random_batch(rng, 2, 32), active=np.array([True, False]))  # a partial update
-    assert agent._part is not None and agent._part.precision is Precision.BF16  # no probe of its own
+    assert agent._part is not None  # the partial ensemble takes bf16 without a probe of its own
+    assert agent._part.precision is Precision.BF16
 
 
 @pytest.mark.parametrize(("first", "then"), [("bf16", "fp32"), ("fp32", "bf16")])
