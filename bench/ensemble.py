@@ -131,6 +131,9 @@ def main() -> None:
         singles = [EnsembleDDPG(1, 2, 3, cfg, seed=j) for j in range(k)]
         b = batch(rng, k, args.batch)
         parts = [split(b, j) for j in range(k)]
+        for e in (ens, ens16):  # the heap grows to what an update needs before any timing
+            for _ in range(3):
+                e.update(b)
         t_ens = timed(lambda ens=ens, b=b: ens.update(b), 5)
         t_16 = timed(lambda ens=ens16, b=b: ens.update(b), 5) if bf16_native(ens.device) else None
         t_sep = timed(

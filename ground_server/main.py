@@ -7,7 +7,6 @@ from typing import Annotated
 
 import typer
 
-from common.allocator import keep_freed_memory
 from common.checkpoint import CheckpointError
 from common.cli.options import (
     ConfigOpt,
@@ -130,7 +129,6 @@ def main(
 
 def run() -> None:
     """Console-script entry point."""
-    keep_freed_memory()
     app()
 
 

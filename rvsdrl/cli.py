@@ -9,7 +9,6 @@ import numpy as np
 import typer
 from rich.table import Table
 
-from common.allocator import keep_freed_memory
 from common.cli.options import (
     ConfigOpt,
     RunIdOpt,
@@ -484,7 +483,6 @@ def experiment(
 
 def main() -> None:
     """Console-script entry point."""
-    keep_freed_memory()
     app()
 
 

@@ -7,7 +7,6 @@ from typing import Annotated
 
 import typer
 
-from common.allocator import keep_freed_memory
 from common.cli.options import (
     ConnectOpt,
     ConnectTimeoutOpt,
@@ -143,7 +142,6 @@ def main(
 
 def run() -> None:
     """Console-script entry point."""
-    keep_freed_memory()
     app()
 
 

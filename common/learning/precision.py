@@ -48,6 +48,7 @@ def resolve(
     the probe's timings (None where nothing was timed). ``measure`` times one update of each
     precision (``{"fp32_ms": …, "bf16_ms": …}``); without it a wide network on a native device
     takes fp32. ``native`` overrides the hardware check (tests)."""
+    requested = Precision(requested)
     if requested is not Precision.AUTO:
         return requested, None
     native = bf16_native(device) if native is None else native
