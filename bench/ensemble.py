@@ -28,23 +28,13 @@ from timing import timed  # bench/timing.py (scripts run from bench/)
 from torch import nn
 
 from common.config import AgentConfig
-from common.learning.agent import EnsembleDDPG
+from common.learning.agent import EnsembleDDPG, synthetic_batch
 from common.learning.precision import bf16_native
-from common.types import Batch, Transitions
+from common.types import Batch
 
 
 def batch(rng, k: int, b: int, d: int = 2) -> Batch:
-    f = np.float32
-    t = Transitions(rng.uniform(-1, 1, (k, b, d)).astype(f), rng.uniform(-1, 1, (k, b, d + 1)).astype(f),
-                    rng.normal(size=(k, b)).astype(f), rng.uniform(-1, 1, (k, b, d)).astype(f),
-                    np.full((k, b), 0.9, f), rng.random((k, b)) < 0.1)  # fmt: skip
-    return Batch(t, np.ones((k, b), f), np.zeros((k, b), np.int64))
-
-
-def split(b: Batch, j: int) -> Batch:
-    return Batch(
-        Transitions(*(x[j : j + 1] for x in b.data)), b.weight[j : j + 1], b.index[j : j + 1]
-    )
+    return synthetic_batch(rng, k, b, d, d + 1)
 
 
 class PlainDDPG:
@@ -130,7 +120,7 @@ def main() -> None:
         ens16 = EnsembleDDPG(k, 2, 3, cfg.model_copy(update={"precision": "bf16"}))
         singles = [EnsembleDDPG(1, 2, 3, cfg, seed=j) for j in range(k)]
         b = batch(rng, k, args.batch)
-        parts = [split(b, j) for j in range(k)]
+        parts = [b.of_agents(np.array([j])) for j in range(k)]
         for e in (ens, ens16):  # the heap grows to what an update needs before any timing
             for _ in range(3):
                 e.update(b)

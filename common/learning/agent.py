@@ -476,16 +476,20 @@ def load_swarm(run: Path, config: AgentConfig) -> EnsembleDDPG:
 PROBE_AGENTS = 100  # the probe's ensemble: at most this many agents (the ratio barely moves with K)
 
 
-@functools.cache
-def _probe(k: int, obs_dim: int, act_dim: int, config_json: str, threads: int) -> dict[str, float]:
-    config = AgentConfig.model_validate_json(config_json)
-    rng = np.random.default_rng(0)
-    b, f = config.batch_size, np.float32
+def synthetic_batch(rng: np.random.Generator, k: int, b: int, obs_dim: int, act_dim: int) -> Batch:
+    """Random transitions of the right shapes for timing updates (the probe, the benchmarks)."""
+    f = np.float32
     data = Transitions(rng.uniform(-1, 1, (k, b, obs_dim)).astype(f),
                        rng.uniform(-1, 1, (k, b, act_dim)).astype(f), rng.normal(size=(k, b)).astype(f),
                        rng.uniform(-1, 1, (k, b, obs_dim)).astype(f), np.full((k, b), 0.9, f),
                        rng.random((k, b)) < 0.1)  # fmt: skip
-    batch = Batch(data, np.ones((k, b), f), np.zeros((k, b), np.int64))
+    return Batch(data, np.ones((k, b), f), np.zeros((k, b), np.int64))
+
+
+@functools.cache
+def _probe(k: int, obs_dim: int, act_dim: int, config_json: str, threads: int) -> dict[str, float]:
+    config = AgentConfig.model_validate_json(config_json)
+    batch = synthetic_batch(np.random.default_rng(0), k, config.batch_size, obs_dim, act_dim)
     agents = {p: EnsembleDDPG(k, obs_dim, act_dim, config.model_copy(update={"precision": p}))
               for p in (Precision.FP32, Precision.BF16)}  # fmt: skip
     best = dict.fromkeys(agents, float("inf"))
