@@ -15,7 +15,8 @@ from common.config import ConfigError, migrate_config
 M = TypeVar("M", bound=BaseModel)
 
 
-def _format_error(model: type[BaseModel], err: ValidationError, source: str) -> str:
+def format_error(model: type[BaseModel], err: ValidationError, source: str) -> str:
+    """One line naming each invalid field and its value: ``source: invalid Model: a.b = 3: …``."""
     parts = []
     for e in err.errors():
         loc = ".".join(str(p) for p in e["loc"])
@@ -108,4 +109,4 @@ def build_config(
     try:
         return model.model_validate(data)
     except ValidationError as err:
-        raise ConfigError(_format_error(model, err, source)) from None
+        raise ConfigError(format_error(model, err, source)) from None

@@ -462,9 +462,13 @@ def experiment(
 ) -> None:
     """Run a grid of trainings side by side (finished runs skipped, unfinished resumed), keep
     their small results and regenerate the tables, pictures and document block."""
+    from common.config import ConfigError
     from rvsdrl import experiment as ex
 
-    spec = ex.load_spec(file)
+    try:
+        spec = ex.load_spec(file)
+    except ConfigError as err:
+        raise fail(str(err)) from None
     if not report_only:
         failed = ex.run_grid(spec, log=console.print)
         if failed:

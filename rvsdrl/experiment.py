@@ -26,9 +26,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from pydantic import Field, field_validator
+from pydantic import Field, ValidationError, field_validator
 
 from common.config import ConfigError, Reading, StrictModel
+from common.config_files import format_error
 from common.sim.default_scenarios import load_scenario
 from common.sim.eval_file import read_eval_file
 from common.sim.scenario import save_scenario
@@ -126,8 +127,8 @@ def load_spec(path: Path) -> ExperimentSpec:
         raise ConfigError(f"{path}: {err}") from None
     try:
         return ExperimentSpec.model_validate(data)
-    except ValueError as err:
-        raise ConfigError(f"{path}: {err}") from None
+    except ValidationError as err:
+        raise ConfigError(format_error(ExperimentSpec, err, str(path))) from None
 
 
 def grid(spec: ExperimentSpec) -> list[Run]:

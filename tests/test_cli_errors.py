@@ -170,7 +170,22 @@ CASES: dict[str, Case] = {
     "node --run-id a/b": lambda c: (node("--run-id", "a/b"), "'a/b'"),
     "node --node-id x/y": lambda c: (node("--node-id", "x/y"), "'x/y'"),
     "monitor --run-id too long": lambda c: (cli("monitor", "--once", "--run-id", "r" * 65), "rrrr"),
+    # 8. experiment files: TOML syntax, a field of the wrong kind (a dotted key is a table)
+    "experiment, bad TOML": lambda c: (
+        cli("experiment", text_file(c, "x.toml", "name = ")),
+        "x.toml",
+    ),
+    "experiment, dotted setting": lambda c: (
+        cli("experiment", text_file(c, "y.toml", 'name = "y"\n[settings]\nown-0.25 = []\n')),
+        "settings.own-0",
+    ),
 }
+
+
+def text_file(ctx: Ctx, name: str, text: str) -> str:
+    path = ctx.dir / name
+    path.write_text(text)
+    return str(path)
 
 
 def _run(argv: list[str], cwd: Path) -> subprocess.CompletedProcess | Exception:
