@@ -256,7 +256,7 @@ class DecentralizedConfig(StrictModel):
         " priorities over the whole common buffer: 9 bytes per common transition and UAV).",
     )  # fmt: skip
     own_fraction: float | None = Field(
-        0.25, ge=0, le=1,
+        0.1, ge=0, le=1,
         description="Share of each batch drawn from the UAV's own transitions, the rest from the"
         " common buffer (eq. 10 within each part); None = one buffer B_j = B ∪ own (line 33).",
     )  # fmt: skip

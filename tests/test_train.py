@@ -30,15 +30,22 @@ def small_map(n: int = 3) -> Scenario:
     )  # fmt: skip
 
 
-@pytest.mark.parametrize("variant", sorted(VARIANTS))
-def test_each_variant_runs_and_its_flags_reach_the_code(variant: str, tmp_path: Path) -> None:
-    cfg = variant_config(variant, overrides=TINY)
+@pytest.mark.parametrize(
+    ("variant", "extra"),
+    [(v, []) for v in sorted(VARIANTS)] + [("rvsddpg", ["decentralized.own_fraction=none"])],
+)
+def test_each_variant_runs_and_its_flags_reach_the_code(
+    variant: str, extra: list[str], tmp_path: Path
+) -> None:
+    cfg = variant_config(variant, overrides=[*TINY, *extra])
     stage, ev = run_training(small_map(), cfg, tmp_path)
     assert ev is not None
     assert ev.variant == variant
     assert len(ev.uavs) == 3
     rep = stage.replay
-    if isinstance(rep, MixedReplay):  # decentralized.own_fraction: own rows in a store of their own
+    split = cfg.decentralized.own_fraction is not None and cfg.common.enabled
+    assert isinstance(rep, MixedReplay) == split
+    if split:  # decentralized.own_fraction: own rows in a store of their own
         own, n_common, rows, prioritized = (
             rep.own.store.view(),
             rep.common.n_common,
@@ -95,7 +102,7 @@ def test_resume_with_another_config_is_refused_but_more_episodes_continue(tmp_pa
     run_training(sc, variant_config("rvsddpg", overrides=TINY), tmp_path, checkpoint_every=2,
                  stop_after=4)  # fmt: skip
     other = variant_config("rvsddpg", overrides=[*TINY, "decentralized.own_fraction=0.5"])
-    with pytest.raises(CheckpointMismatch, match=r"decentralized.own_fraction: 0.25 → 0.5"):
+    with pytest.raises(CheckpointMismatch, match=r"decentralized.own_fraction: 0.1 → 0.5"):
         run_training(sc, other, tmp_path)
     longer = variant_config("rvsddpg", overrides=[*TINY, "decentralized.episodes=8"])
     stage, ev = run_training(sc, longer, tmp_path)
