@@ -5,8 +5,8 @@
   own swept-segment test and clipped where it first enters the goal ball.
 * ``exact_shortest_2d``: for 2-D disc maps, the exact shortest path to the goal disc by the
   tangent (visibility) graph with arcs: straight tangent segments between discs and arcs along
-  them, searched by Dijkstra. Exact when the goal disc meets no obstacle and the optimal path
-  stays inside the box (checked: otherwise None).
+  them, searched by Dijkstra, inside the box (tangent points and arcs outside it are left
+  out). Exact when the goal disc meets no obstacle (otherwise None).
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ class ReferencePath(NamedTuple):
 
 # ------------------------------------------------------------------- RRT* (OMPL)
 _OMPL_SEEDED = False
+BOX_TOL = 1e-9  # a tangent point on a face of the box counts as inside
 
 
 def rrt_star(
@@ -129,7 +130,7 @@ def exact_shortest_2d(scenario: Scenario, start: np.ndarray) -> ReferencePath | 
     goal, gr = scenario.goal_center, scenario.goal.radius
     if len(radii) and np.any(np.linalg.norm(centers - goal, axis=1) < radii + gr):
         return None
-    g = _TangentGraph(np.asarray(start, float), goal, centers, radii)
+    g = _TangentGraph(np.asarray(start, float), goal, centers, radii, np.asarray(scenario.bounds))
     dist, prev = _dijkstra(g.edges, 0, 1)
     if 1 not in dist:
         return None
@@ -147,11 +148,15 @@ def exact_shortest_2d(scenario: Scenario, start: np.ndarray) -> ReferencePath | 
 
 class _TangentGraph:
     """Visibility graph of a disc map: start (node 0), goal centre (1), the free tangent points
-    between them and the discs and between discs, and free arcs along each circle."""
+    between them and the discs and between discs, and free arcs along each circle, all inside
+    the box ``bounds`` (d, 2). The box is convex, so a segment between two points inside it
+    stays inside, and a shortest path bends only around discs: the graph holds it even where
+    discs reach out of the box (a wall across the map)."""
 
     def __init__(self, start: np.ndarray, goal: np.ndarray, centers: np.ndarray,
-                 radii: np.ndarray) -> None:  # fmt: skip
+                 radii: np.ndarray, bounds: np.ndarray) -> None:  # fmt: skip
         self.centers, self.radii = centers, radii
+        self.low, self.high = bounds[:, 0] - BOX_TOL, bounds[:, 1] + BOX_TOL
         self.nodes: list[np.ndarray] = [start, goal]
         self.on_circle: list[int] = [-1, -1]
         self.edges: dict[int, list[tuple[int, float]]] = {0: [], 1: []}
@@ -160,14 +165,17 @@ class _TangentGraph:
         for k, (c, r) in enumerate(zip(centers, radii, strict=True)):
             for end in (0, 1):
                 for t in _point_tangents(self.nodes[end], c, r):
-                    if not _blocked(self.nodes[end], t, centers, radii):
+                    if self._inside(t) and not _blocked(self.nodes[end], t, centers, radii):
                         self._link(end, self._add(t, k), float(np.linalg.norm(t - self.nodes[end])))
             for m in range(k + 1, len(radii)):
                 for a, b in _circle_tangents(c, r, centers[m], radii[m]):
-                    if not _blocked(a, b, centers, radii):
+                    if self._inside(a) and self._inside(b) and not _blocked(a, b, centers, radii):
                         self._link(self._add(a, k), self._add(b, m), float(np.linalg.norm(b - a)))
         for k in range(len(radii)):
             self._arcs(k)
+
+    def _inside(self, p: np.ndarray) -> bool:
+        return bool(np.all(p >= self.low) and np.all(p <= self.high))
 
     def _add(self, p: np.ndarray, circle: int) -> int:
         self.nodes.append(p)
@@ -196,6 +204,8 @@ class _TangentGraph:
             if len(others) and np.any(
                 np.linalg.norm(mids[:, None] - centers[others][None], axis=2) < radii[others][None]
             ):
+                continue
+            if not all(self._inside(m) for m in mids):  # the arc leaves the box
                 continue
             self._link(i1, i2, r * da)
 

@@ -40,6 +40,27 @@ def test_the_grid_check_is_conservative_in_narrow_gaps(gap: float, open_: bool) 
     assert GoalReach(sc)(sc.start_points).tolist() == [open_]
 
 
+@pytest.mark.parametrize(("dim", "seed"), [(2, 1), (2, 2), (3, 1)])
+def test_a_wall_is_closed_but_for_its_gap_away_from_the_faces(dim: int, seed: int) -> None:
+    """On each wall's plane the free points (outside every ball, touching one counts as free)
+    lie in one opening that touches none of the box's faces: no path slips along a face past
+    a wall (the walls once ended tangent to one face and 0.06 short of the other,
+    and the exact shortest paths ran along the face under them)."""
+    sc = generate(MapSpec(kind="walls", dim=dim, seed=seed, obstacles=2, n_starts=5))
+    centers, radii = sc.obstacle_centers, sc.obstacle_radii
+    size = sc.bounds[1][1]
+    axis = np.linspace(0, size, 401 if dim == 2 else 101)
+    plane = np.stack(np.meshgrid(*[axis] * (dim - 1), indexing="ij"), -1).reshape(-1, dim - 1)
+    for x in np.unique(centers[:, 0]):
+        pts = np.c_[np.full(len(plane), x), plane]
+        dist = np.linalg.norm(pts[:, None] - centers[None], axis=-1)
+        free = plane[(dist >= radii[None] - 1e-9).all(1)]
+        assert len(free), f"wall at x = {x}: no gap"
+        assert free.min() > 0 and free.max() < size, (x, free.min(), free.max())
+        r = radii.max()  # one opening around the gap, no other: within 0.6 + 2.2 r of its middle
+        assert np.linalg.norm(free - free.mean(0), axis=1).max() < 0.6 + 2.2 * r, (x, free)
+
+
 def test_the_suite_holds_the_required_kinds() -> None:
     held = SUITE["held-out"]
     assert len(held) >= 6

@@ -84,9 +84,11 @@ def _discs(spec: MapSpec, rng: np.random.Generator) -> tuple[list, tuple]:
 
 def _walls(spec: MapSpec, rng: np.random.Generator) -> tuple[list, tuple]:
     d, size = spec.dim, spec.size
-    r = 0.35 if d == 2 else 0.8  # in 3-D fewer, larger balls: ~100 a wall
+    r = 0.35 if d == 2 else 0.8  # in 3-D fewer, larger balls: ~140 a wall
     xs = np.linspace(0, size, spec.obstacles + 2)[1:-1]
-    grid = np.arange(r, size, 1.2 * r)  # overlapping balls: no straight line through a wall
+    # overlapping balls at most 1.2 r apart, centred on the box's faces at both ends: no
+    # straight line through a wall, and no opening (a tangent point, a slit) along a face
+    grid = np.linspace(0, size, int(np.ceil(size / (1.2 * r))) + 1)
     obstacles = []
     for x in xs:
         lattice = np.stack(np.meshgrid(*([grid] * (d - 1)), indexing="ij"), -1).reshape(-1, d - 1)
