@@ -1,8 +1,9 @@
 """Checkpoints: a torch file of plain tensors (loads with ``weights_only=True``) + a manifest.
 
 A checkpoint is one atomic unit: ``state-<seq>.pt`` is written (temporary file, fsync,
-``os.replace``) first, then the manifest ``checkpoint.json`` that names it with its SHA-256 and
-holds the JSON metadata. The manifest before it is kept as ``checkpoint.prev.json`` with its
+``os.replace``) first, its SHA-256 taken as it is written (torch's own CRC-32 of each record
+is off: the hash covers the file), then the manifest ``checkpoint.json`` that names it with its
+SHA-256 and holds the JSON metadata. The manifest before it is kept as ``checkpoint.prev.json`` with its
 state file. A process killed anywhere leaves a manifest naming a complete state file; at load
 a torn or corrupt newest checkpoint (missing file, other hash, unreadable) is reported with a
 log line and the previous good one is used. The last checkpoint of a finished stage drops that
@@ -66,9 +67,43 @@ def _atomic_write(path: Path, write: Callable[[Path], None]) -> None:
     os.replace(tmp, path)
 
 
-def _write_state(path: Path, state: dict[str, Any]) -> None:
+class _HashingFile:
+    """A binary file that hashes (SHA-256) what is written to it: no second read of a
+    gigabyte file for the manifest's hash. torch's zip writer writes sequentially."""
+
+    def __init__(self, f: Any) -> None:
+        self.f, self.sha256 = f, hashlib.sha256()
+
+    def write(self, data: bytes) -> int:
+        self.sha256.update(data)
+        return self.f.write(data)
+
+    def flush(self) -> None:
+        self.f.flush()
+
+
+def _save_tensors(state: dict[str, Any], f: _HashingFile) -> None:
+    """``torch.save`` without its CRC-32 of every record (a full pass over the data, which the
+    manifest's SHA-256 already covers); the process's CRC option is restored after."""
+    crc = torch.serialization.get_crc32_options()
+    torch.serialization.set_crc32_options(False)
     try:
-        _atomic_write(path, lambda p: torch.save(_to_torch(state), p))
+        torch.save(_to_torch(state), f)
+    finally:
+        torch.serialization.set_crc32_options(crc)
+
+
+def _write_state(path: Path, state: dict[str, Any]) -> str:
+    """Write the state file atomically; its SHA-256."""
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        with tmp.open("wb") as f:
+            hashing = _HashingFile(f)
+            _save_tensors(state, hashing)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+        return hashing.sha256.hexdigest()
     except (OSError, RuntimeError) as err:  # torch reports a failed write as a RuntimeError
         path.with_name(path.name + ".tmp").unlink(missing_ok=True)
         free = shutil.disk_usage(path.parent).free
@@ -108,9 +143,8 @@ def save_checkpoint(folder: Path, state: dict[str, Any], meta: dict[str, Any]) -
     old = old if old is not None and old.get("format") == FORMAT else None
     seq = old["seq"] + 1 if old else 1
     name = f"state-{seq:06d}.pt"
-    _write_state(folder / name, state)
-    manifest = {"format": FORMAT, "seq": seq, "state_file": name,
-                "sha256": _sha256(folder / name), "meta": meta}  # fmt: skip
+    digest = _write_state(folder / name, state)
+    manifest = {"format": FORMAT, "seq": seq, "state_file": name, "sha256": digest, "meta": meta}
     _fault("kill-between-writes")
     if old:
         _atomic_write(folder / PREVIOUS, lambda p: p.write_text(json.dumps(old, indent=1)))

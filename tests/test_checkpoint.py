@@ -50,6 +50,29 @@ def test_a_corrupt_newest_checkpoint_falls_back_to_the_previous(tmp_path: Path, 
         load_checkpoint(tmp_path)
 
 
+@pytest.mark.parametrize("crc", [True, False])
+def test_the_manifest_holds_the_written_files_hash_and_torch_is_left_as_it_was(
+    tmp_path: Path, crc: bool
+) -> None:
+    """The SHA-256 is taken while the file is written (not read back); the file is written
+    without torch's CRC-32 and loads; the process's own CRC option is what it was."""
+    import hashlib
+
+    before = torch.serialization.get_crc32_options()
+    torch.serialization.set_crc32_options(crc)
+    try:
+        x = torch.arange(100_000, dtype=torch.float32)
+        save_checkpoint(tmp_path, {"x": x, "nested": {"y": torch.ones(3)}}, {"i": 1})
+        assert torch.serialization.get_crc32_options() is crc
+    finally:
+        torch.serialization.set_crc32_options(before)
+    m = json.loads((tmp_path / MANIFEST).read_text())
+    assert m["sha256"] == hashlib.sha256((tmp_path / m["state_file"]).read_bytes()).hexdigest()
+    state, meta = load_checkpoint(tmp_path)
+    assert torch.equal(state["x"], x) and state["nested"]["y"].tolist() == [1.0] * 3
+    assert meta == {"i": 1}
+
+
 def test_an_unreadable_manifest_falls_back_to_the_previous(tmp_path: Path) -> None:
     _save(tmp_path, 1)
     _save(tmp_path, 2)
