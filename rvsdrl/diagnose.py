@@ -28,6 +28,7 @@ from rvsdrl.train import load_run_config, load_swarm_agent
 from uav_node.graph_lookahead import GraphLookahead
 
 GRAPH_PATHS_FILE = "graph_paths.json"  # the graph's own path from every start (reaches, length)
+DIAGNOSIS_FILES = ("diagnosis.json", "diagnosis.md", "diagnosis.png", GRAPH_PATHS_FILE)
 HOVER_FACTOR = 3.0  # a UAV "hovers" when its mean step is below this many Δs_min
 AGREE_DEG = 30.0  # the actor's direction agrees with the graph's within this angle
 
@@ -220,7 +221,7 @@ def write_diagnosis(run: Path, out: Path) -> list[Path]:
     (out / "diagnosis.json").write_text(json.dumps([asdict(f) for f in failures], indent=1))
     (out / "diagnosis.md").write_text(f"# Failures of {run.name}\n\n" + cause_table(failures))
     (out / GRAPH_PATHS_FILE).write_text(json.dumps(graph_paths(run, sc, restored)))
-    paths = [out / "diagnosis.json", out / "diagnosis.md", out / GRAPH_PATHS_FILE]
+    paths = [out / name for name in DIAGNOSIS_FILES if name != "diagnosis.png"]
     if sc.dim <= 3:
         paths.append(draw(sc, failures, flown, graph, out / "diagnosis.png"))
     return paths

@@ -34,7 +34,7 @@ from common.sim.default_scenarios import load_scenario
 from common.sim.eval_file import read_eval_file
 from common.sim.scenario import save_scenario
 from common.variants import VARIANTS
-from rvsdrl.diagnose import GRAPH_PATHS_FILE, write_diagnosis
+from rvsdrl.diagnose import DIAGNOSIS_FILES, GRAPH_PATHS_FILE, write_diagnosis
 from rvsdrl.report import mean_std, read_jsonl
 
 # Table II of the paper (mean ± std over its runs), for the column beside ours
@@ -248,6 +248,10 @@ def keep_results(spec: ExperimentSpec) -> list[Path]:
         if not finished(src):
             continue
         dst.mkdir(parents=True, exist_ok=True)
+        kept_eval = dst / "eval.json"
+        if kept_eval.exists() and kept_eval.read_bytes() != (src / "eval.json").read_bytes():
+            for name in DIAGNOSIS_FILES:  # a run done again: its old diagnosis is not of it
+                (dst / name).unlink(missing_ok=True)
         for name in ("config.json", "scenario.json", "eval.json"):
             shutil.copyfile(src / name, dst / name)
         for log, keys in (

@@ -94,6 +94,35 @@ def test_a_grid_runs_once_keeps_its_results_and_regenerates_its_tables(tmp_path:
     assert "| rvsddpg (as_written) | tiny | 1 |" in doc and "0.939 ± 0.073" not in doc
 
 
+def test_a_run_done_again_drops_its_old_diagnosis(tmp_path: Path) -> None:
+    """The kept diagnosis (graph paths, failures) is of the kept evaluation: a run whose new
+    evaluation differs (run again on a changed map, say) loses the old one; an unchanged run
+    keeps it. Here the run has no checkpoints, so nothing new is drawn in its place."""
+    import json
+
+    from common.variants import variant_config
+    from rvsdrl.diagnose import DIAGNOSIS_FILES
+    from rvsdrl.experiment import keep_results
+
+    spec = load_spec(write_spec(tmp_path))
+    run = grid(spec)[0]  # rvsddpg guided; the others never ran: not kept
+    src, dst = spec.out / run.name, spec.results / run.name
+    src.mkdir(parents=True)
+    (src / "scenario.json").write_text(TINY_SCENARIO)
+    (src / "config.json").write_text(variant_config("rvsddpg", overrides=TINY).model_dump_json())
+    (src / "eval.json").write_text(json.dumps({"run": 1}))
+    dst.mkdir(parents=True)
+    (dst / "eval.json").write_text(json.dumps({"run": 1}))
+    for name in DIAGNOSIS_FILES:
+        (dst / name).write_text("of run 1")
+    keep_results(spec)  # the same evaluation: the diagnosis stays
+    assert all((dst / name).read_text() == "of run 1" for name in DIAGNOSIS_FILES)
+    (src / "eval.json").write_text(json.dumps({"run": 2}))
+    keep_results(spec)
+    assert not any((dst / name).exists() for name in DIAGNOSIS_FILES)
+    assert json.loads((dst / "eval.json").read_text()) == {"run": 2}
+
+
 def test_a_bad_experiment_file_names_the_field(tmp_path: Path) -> None:
     spec_file = write_spec(tmp_path)
     spec_file.write_text(spec_file.read_text().replace('"ddpg-vs"', '"ddpg-xyz"'))
