@@ -3,12 +3,16 @@
 A swarm replay of K agents over a common buffer of N transitions holds each agent's priority,
 rank order and stale flag of every common row (9 bytes per row and agent): at K = 100 and
 N = 1.55 M (``default-2d`` after 20,000 RRG iterations) that is 1.4 GB a checkpoint. The parts:
-the replay's ``state_dict`` (contiguous copies of the filled columns), with NumPy's madvise of
-huge pages on (NumPy's default) and off (``common/__init__.py``), then ``save_checkpoint``
+the replay's ``state_dict`` (contiguous copies of the filled columns), then ``save_checkpoint``
 against the way it was written before (CRC-32 of every record, the SHA-256 from a second read
-of the file), in the same process, interleaved.
+of the file), in the same process, interleaved in alternating order, best of the rounds.
 
-    cd bench && ../.venv/bin/python checkpoint.py [--agents 100] [--rows 1550000] [--rounds 2]
+On these VMs the first touch of memory the process has not used before is slow (about
+70 MB/s; fresh processes see the same with NumPy's huge pages on or off), so the first round
+pays it and the best of several rounds is the cost on warm memory: a long run's checkpoint
+sees the slow kind (20 s of copies, 25 s of writing at 1.7 GB).
+
+    cd bench && ../.venv/bin/python checkpoint.py [--agents 100] [--rows 1550000] [--rounds 4]
 """
 
 from __future__ import annotations
@@ -22,7 +26,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from numpy._core.multiarray import _set_madvise_hugepage
 
 from common import checkpoint
 from common.learning.replay import SwarmReplay
@@ -68,7 +71,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--agents", type=int, default=100)
     ap.add_argument("--rows", type=int, default=1_550_000)
-    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--rounds", type=int, default=4)
     args = ap.parse_args()
     rep = filled(args.rows, args.agents, np.random.default_rng(0))
     with tempfile.TemporaryDirectory(dir=Path.cwd()) as tmp:
@@ -76,20 +79,17 @@ def main() -> None:
         state = rep.state_dict(include_common=False)
         gb = sum(v.nbytes for v in state.values()) / 1e9
         print(f"K = {args.agents}, N = {args.rows:,}: a checkpoint of {gb:.2f} GB")
-        on, off = [], []
-        for _ in range(args.rounds):
-            _set_madvise_hugepage(True)
-            on.append(timed(lambda: rep.state_dict(include_common=False)))
-            _set_madvise_hugepage(False)
-            off.append(timed(lambda: rep.state_dict(include_common=False)))
-        print(f"  replay.state_dict, huge pages on    {min(on):6.2f} s")
-        print(
-            f"  replay.state_dict, huge pages off   {min(off):6.2f} s   {min(on) / min(off):5.1f}x faster"
+        t_copy = min(
+            timed(lambda: rep.state_dict(include_common=False)) for _ in range(args.rounds)
         )
+        print(f"  replay.state_dict (copies)          {t_copy:6.2f} s")
         old, new = [], []
-        for _ in range(args.rounds):  # interleaved: the machine's noise hits both alike
-            old.append(timed(lambda: old_save(folder, state, {})))
-            new.append(timed(lambda: checkpoint.save_checkpoint(folder / "new", state, {})))
+        for i in range(args.rounds):  # interleaved, alternating which goes first
+            for which in ("old", "new") if i % 2 == 0 else ("new", "old"):
+                if which == "old":
+                    old.append(timed(lambda: old_save(folder, state, {})))
+                else:
+                    new.append(timed(lambda: checkpoint.save_checkpoint(folder / "new", state, {})))
         o, n = min(old), min(new)
         print(f"  save as before (CRC-32, re-read)    {o:6.2f} s   {gb / o:5.2f} GB/s")
         print(f"  save_checkpoint now                 {n:6.2f} s   {gb / n:5.2f} GB/s")

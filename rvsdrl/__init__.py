@@ -2,5 +2,3 @@
 
 This package may import both ``ground_server`` and ``uav_node``; nothing else does (DESIGN.md §7).
 """
-
-import common  # noqa: F401  (first: its process-wide settings, before numpy loads)
