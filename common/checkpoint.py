@@ -2,9 +2,9 @@
 
 A checkpoint is one atomic unit: ``state-<seq>.pt`` is written (temporary file, fsync,
 ``os.replace``) first, its SHA-256 taken as it is written (torch's own CRC-32 of each record
-is off: the hash covers the file), then the manifest ``checkpoint.json`` that names it with its
-SHA-256 and holds the JSON metadata. The manifest before it is kept as ``checkpoint.prev.json`` with its
-state file. A process killed anywhere leaves a manifest naming a complete state file; at load
+is off: the hash covers the file), then the manifest ``checkpoint.json`` that names it with
+its SHA-256 and holds the JSON metadata. The manifest before it is kept as
+``checkpoint.prev.json`` with its state file. A process killed anywhere leaves a manifest naming a complete state file; at load
 a torn or corrupt newest checkpoint (missing file, other hash, unreadable) is reported with a
 log line and the previous good one is used. The last checkpoint of a finished stage drops that
 fallback (``drop_previous``): a run's decentralized state is gigabytes at the default budget.
@@ -105,7 +105,7 @@ def _write_state(path: Path, state: dict[str, Any]) -> str:
         os.replace(tmp, path)
         return hashing.sha256.hexdigest()
     except (OSError, RuntimeError) as err:  # torch reports a failed write as a RuntimeError
-        path.with_name(path.name + ".tmp").unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         free = shutil.disk_usage(path.parent).free
         raise CheckpointError(
             f"{path}: the checkpoint could not be written ({free / 2**20:.0f} MiB free on its "
