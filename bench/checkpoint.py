@@ -5,7 +5,8 @@ rank order and stale flag of every common row (9 bytes per row and agent): at K 
 N = 1.55 M (``default-2d`` after 20,000 RRG iterations) that is 1.4 GB a checkpoint. The parts:
 the replay's ``state_dict`` (contiguous copies of the filled columns), then ``save_checkpoint``
 against the way it was written before (CRC-32 of every record, the SHA-256 from a second read
-of the file), in the same process, interleaved in alternating order, best of the rounds.
+of the file), in the same process, interleaved in alternating order (each after one
+warm-up call), best of the rounds.
 
 On these VMs the first touch of memory the process has not used before is slow (about
 70 MB/s; fresh processes see the same with NumPy's huge pages on or off), so the first round
@@ -21,11 +22,11 @@ import argparse
 import hashlib
 import os
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 import torch
+from timing import timed  # bench/timing.py (scripts run from bench/)
 
 from common import checkpoint
 from common.learning.replay import SwarmReplay
@@ -61,12 +62,6 @@ def old_save(folder: Path, state: dict, meta: dict) -> None:
         torch.serialization.set_crc32_options(prev)
 
 
-def timed(fn) -> float:
-    t0 = time.perf_counter()
-    fn()
-    return time.perf_counter() - t0
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--agents", type=int, default=100)
@@ -79,18 +74,15 @@ def main() -> None:
         state = rep.state_dict(include_common=False)
         gb = sum(v.nbytes for v in state.values()) / 1e9
         print(f"K = {args.agents}, N = {args.rows:,}: a checkpoint of {gb:.2f} GB")
-        t_copy = min(
-            timed(lambda: rep.state_dict(include_common=False)) for _ in range(args.rounds)
-        )
+        t_copy = timed(lambda: rep.state_dict(include_common=False), args.rounds)
         print(f"  replay.state_dict (copies)          {t_copy:6.2f} s")
-        old, new = [], []
+        saves = {"old": lambda: old_save(folder, state, {}),
+                 "new": lambda: checkpoint.save_checkpoint(folder / "new", state, {})}  # fmt: skip
+        times: dict[str, list[float]] = {k: [] for k in saves}
         for i in range(args.rounds):  # interleaved, alternating which goes first
-            for which in ("old", "new") if i % 2 == 0 else ("new", "old"):
-                if which == "old":
-                    old.append(timed(lambda: old_save(folder, state, {})))
-                else:
-                    new.append(timed(lambda: checkpoint.save_checkpoint(folder / "new", state, {})))
-        o, n = min(old), min(new)
+            for k in ("old", "new") if i % 2 == 0 else ("new", "old"):
+                times[k].append(timed(saves[k], 1))
+        o, n = min(times["old"]), min(times["new"])
         print(f"  save as before (CRC-32, re-read)    {o:6.2f} s   {gb / o:5.2f} GB/s")
         print(f"  save_checkpoint now                 {n:6.2f} s   {gb / n:5.2f} GB/s")
         print(f"  now / before                        {n / o:6.2f}x the time")

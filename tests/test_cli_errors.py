@@ -71,9 +71,7 @@ def scenario_file(ctx: Ctx, name: str, **change) -> str:
         "obstacles": [{"center": [5, 5], "radius": 1}, {"center": [2, 8], "radius": 1}],
         "goal": {"center": [9, 9], "radius": 0.5}, "starts": [[1, 1]],
     } | change  # fmt: skip
-    path = ctx.dir / name
-    path.write_text(json.dumps(data))  # json.dumps writes float("nan") as NaN
-    return str(path)
+    return text_file(ctx, name, json.dumps(data))  # json.dumps writes float("nan") as NaN
 
 
 NAN = float("nan")
