@@ -260,6 +260,11 @@ class DecentralizedConfig(StrictModel):
         description="Share of each batch drawn from the UAV's own transitions, the rest from the"
         " common buffer (eq. 10 within each part); None = one buffer B_j = B ∪ own (line 33).",
     )  # fmt: skip
+    own_until_goal: bool = Field(
+        False,
+        description="With own_fraction: a UAV whose kept policy reaches the goal (keep_best's"
+        " evaluation) draws its whole batch from the common buffer from then on.",
+    )  # fmt: skip
     length_bonus: float | None = Field(
         0.3, ge=0,
         description="agent.length_bonus of the UAVs' agents in this stage (None = the common"

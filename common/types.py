@@ -59,11 +59,13 @@ class Batch(NamedTuple):
     index: np.ndarray  # (K, B) int64 per-agent buffer indices, for the priority update
     split: int | None = None  # MixedReplay: columns [:split] come from the common part
     agents: np.ndarray | None = None  # the agent of each row; None: all K, in order
+    common_tail: np.ndarray | None = None  # MixedReplay: rows whose [split:] are common too
 
     def of_agents(self, idx: np.ndarray) -> Batch:
         """The rows of the agents ``idx`` (positions in this batch's K rows)."""
+        tail = None if self.common_tail is None else self.common_tail[idx]
         return self._replace(data=Transitions(*(x[idx] for x in self.data)),
-                             weight=self.weight[idx], index=self.index[idx])  # fmt: skip
+                             weight=self.weight[idx], index=self.index[idx], common_tail=tail)  # fmt: skip
 
 
 class Guidance(NamedTuple):

@@ -181,6 +181,39 @@ def test_mixed_replay_takes_the_own_share_from_own_transitions(rng) -> None:
     assert np.isfinite(mixed.own.prio[0, :1]).all()
 
 
+def test_an_agent_marked_common_only_draws_its_whole_batch_from_the_common_part(rng) -> None:
+    """``common_only`` (decentralized.own_until_goal): agent 1's last columns are common rows
+    (their store rows, no own positions), the others keep their own share, and the priority
+    update goes to the part each column came from, in a batch of all agents and of some."""
+    from common.learning.replay import MixedReplay
+
+    store = TransitionStore(2, 3)
+    store.append(fake(100, rng))
+    mixed = MixedReplay(SwarmReplay(2, 3, 3, common=store), SwarmReplay(2, 3, 3), own_fraction=0.25)
+    mixed.add(np.array([0, 1, 2, 2]), fake(4, rng))
+    mixed.common_only[1] = True
+    common_obs, own_obs = store.view().obs, mixed.own.store.view().obs
+    for td_value, agents in ((5.0, None), (6.0, np.array([2, 1]))):
+        b = mixed.sample(16, rng, agents)  # agent 1 in row 1 of both; row 0: agent 0, or 2
+        mine = 0 if agents is None else 2
+        assert b.split == 12 and b.common_tail.tolist() == [False, True, False][: len(b.index)]
+        rows, pos = mixed.common_rows(b), mixed.own_rows(b)
+        assert (rows[1] >= 0).all() and (pos[1] == -1).all()
+        np.testing.assert_array_equal(common_obs[rows[1]], b.data.obs[1])
+        assert (rows[0, 12:] == -1).all() and (pos[0, 12:] >= 0).all()
+        np.testing.assert_array_equal(own_obs[pos[0, 12:]], b.data.obs[0, 12:])
+        assert set(pos[0, 12:].tolist()) <= ({0} if mine == 0 else {2, 3})
+        before = mixed.common.prio.copy(), mixed.own.prio.copy()
+        mixed.update_priorities(b, np.full((3, 16), td_value))
+        common_prio, own_prio = mixed.common.prio, mixed.own.prio
+        assert np.array_equal(own_prio[1], before[1][1])  # agent 1 replayed no own row
+        assert (common_prio[1, b.index[1]] == td_value).all()
+        assert not np.array_equal(own_prio[mine], before[1][mine])
+    mixed.common_only[:] = True  # everyone common-only: one common draw, no tail
+    b = mixed.sample(16, rng)
+    assert b.split == 16 and b.common_tail is None and (mixed.own_rows(b) == -1).all()
+
+
 def test_an_agent_holds_9_bytes_per_common_transition_and_starts_from_store_order(rng) -> None:
     """Over a shared common part each agent keeps a priority, a rank and a stale flag per row
     (no copy of the rows, no list of new ones): 9 bytes. Before any update the common rows rank

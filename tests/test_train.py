@@ -71,6 +71,26 @@ def test_each_variant_runs_and_its_flags_reach_the_code(
     assert prioritized == cfg.replay.prioritized
 
 
+def test_a_uav_whose_kept_policy_reached_the_goal_replays_no_own_transition(
+    tmp_path: Path,
+) -> None:
+    """decentralized.own_until_goal: from the episode after its kept policy reached the goal a
+    UAV's batches are common rows only; the others still replay (and re-prioritize) their own."""
+    cfg = variant_config("rvsddpg", overrides=[*TINY, "decentralized.own_until_goal=true"])
+    stage, _ = run_training(small_map(), cfg, tmp_path)
+    rep = stage.replay
+    stage.best_completeness[:] = [1.0, 0.0, 0.0]
+    stage.stopped_at[:] = -1  # all three learning
+    n = rep.own.size.copy()
+    own, common = rep.own.prio.copy(), rep.common.prio.copy()
+    stage.episode()
+    assert rep.common_only.tolist() == [True, False, False]
+    assert np.array_equal(rep.own.prio[0, : n[0]], own[0, : n[0]])
+    assert not np.array_equal(rep.common.prio[0], common[0])
+    for k in (1, 2):
+        assert not np.array_equal(rep.own.prio[k, : n[k]], own[k, : n[k]])
+
+
 def test_unknown_variant_is_refused() -> None:
     with pytest.raises(ConfigError, match="variant = 'ddpg-xyz': use one of rvsddpg"):
         variant_config("ddpg-xyz")

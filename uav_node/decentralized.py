@@ -135,6 +135,8 @@ class DecentralizedStage:
         # each UAV's agent learns once its own buffer holds the warm-up size, until it stops:
         # its updates do not depend on which UAVs share this process
         active = (self.replay.size >= dc.warmup_transitions) & ~self.stopped
+        if dc.own_until_goal and isinstance(self.replay, MixedReplay):
+            self.replay.common_only = self.best_completeness >= 1.0
         if active.any():
             some = None if active.all() else np.flatnonzero(active)  # sampled for these only
             for _ in range(dc.updates_per_episode):

@@ -23,6 +23,8 @@ Agent ``k``'s buffer index ``i`` is the common transition ``i`` for ``i < n_comm
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from common.config import ReplayConfig
@@ -344,11 +346,14 @@ class MixedReplay:
     ``own_fraction`` of every batch comes from the agents' own transitions and the rest from
     the shared common part; within each part sampling follows eq. 10 and the IS weights are
     those of the part. A batch records its split (``Batch.split``: its first columns are the
-    common part). (The paper's reading is one buffer ``B_j = B ∪ own``: ``SwarmReplay``.)
+    common part). The agents marked in ``common_only`` draw all of their batch from the common
+    part: their last columns are a second common draw (``Batch.common_tail``). (The paper's
+    reading is one buffer ``B_j = B ∪ own``: ``SwarmReplay``.)
     """
 
     def __init__(self, common: SwarmReplay, own: SwarmReplay, own_fraction: float) -> None:
         self.common, self.own, self.own_fraction = common, own, own_fraction
+        self.common_only = np.zeros(len(common.size), bool)
 
     @property
     def size(self) -> np.ndarray:
@@ -368,36 +373,66 @@ class MixedReplay:
         self, batch_size: int, rng: np.random.Generator, agents: np.ndarray | None = None
     ) -> Batch:
         ids = slice(None) if agents is None else agents
-        n_own = round(self.own_fraction * batch_size) if self.own.size[ids].min() > 0 else 0
+        only = self.common_only[ids]
+        has_own = self.own.size[ids].min() > 0 and not only.all()
+        n_own = round(self.own_fraction * batch_size) if has_own else 0
         split = batch_size - n_own
         if n_own == 0:
             return self.common.sample(batch_size, rng, agents)._replace(split=split)
-        if split == 0:
-            return self.own.sample(batch_size, rng, agents)._replace(split=0)
-        a, b = self.common.sample(split, rng, agents), self.own.sample(n_own, rng, agents)
+        parts = [self.common.sample(split, rng, agents)] if split else []
+        tail = self.own.sample(n_own, rng, agents)
+        if only.any():  # their tail: a common draw of its own (eq. 10 within the common part)
+            more = self.common.sample(n_own, rng, agents)
+            tail = tail._replace(**{f: _rows_where(only, getattr(more, f), getattr(tail, f))
+                                    for f in ("data", "weight", "index")})  # fmt: skip
+        parts.append(tail)
         data = Transitions(
-            *(np.concatenate([x, y], axis=1) for x, y in zip(a.data, b.data, strict=True))
+            *(np.concatenate(x, 1) for x in zip(*(p.data for p in parts), strict=True))
         )
-        weight = np.concatenate([a.weight, b.weight], 1)
-        return Batch(data, weight, np.concatenate([a.index, b.index], 1), split, agents)
+        weight = np.concatenate([p.weight for p in parts], 1)
+        index = np.concatenate([p.index for p in parts], 1)
+        return Batch(data, weight, index, split, agents, only.copy() if only.any() else None)
 
     def common_rows(self, batch: Batch) -> np.ndarray:
         """Store row of each sampled index that is a common transition, else −1."""
-        s, index = batch.split, batch.index
-        return np.concatenate(
-            [self.common.common_rows(index[:, :s]), np.full_like(index[:, s:], -1)], axis=1
-        )
+        s, index, common = batch.split, batch.index, _common_tail(batch)
+        tail = np.where(common, self.common.common_rows(index[:, s:]), -1)
+        return np.concatenate([self.common.common_rows(index[:, :s]), tail], axis=1)
 
     def own_rows(self, batch: Batch) -> np.ndarray:
         """Position of each sampled own transition in ``add`` order, else −1."""
-        s, index = batch.split, batch.index
-        own = self.own.own_rows(batch._replace(index=index[:, s:]))
-        return np.concatenate([np.full_like(index[:, :s], -1), own], axis=1)
+        s, index, common = batch.split, batch.index, _common_tail(batch)
+        own = self.own.own_rows(batch._replace(index=np.where(common, 0, index[:, s:])))
+        return np.concatenate([np.full_like(index[:, :s], -1), np.where(common, -1, own)], axis=1)
 
     def update_priorities(
         self, batch: Batch, td_error: np.ndarray, active: np.ndarray | None = None
     ) -> None:
-        s, index = batch.split, _full_index(batch, len(self.size))
+        k = len(self.size)
+        s, index, common = batch.split, _full_index(batch, k), _common_tail(batch, k)
         self.common.update_priorities(index[:, :s], td_error[:, :s], active)
         if index.shape[1] > s:
-            self.own.update_priorities(index[:, s:], td_error[:, s:], active)
+            tail, td = index[:, s:], td_error[:, s:]
+            if common.any():
+                self.common.update_priorities(np.where(common, tail, -1), td, active)
+            self.own.update_priorities(np.where(common, -1, tail), td, active)
+
+
+def _common_tail(batch: Batch, k: int | None = None) -> np.ndarray:
+    """(rows, 1) bools: the rows whose last columns are common (``Batch.common_tail``), of the
+    batch's rows, or of all ``k`` agents."""
+    rows = len(batch.index) if k is None else k
+    if batch.common_tail is None:
+        return np.zeros((rows, 1), bool)
+    if k is None or batch.agents is None:
+        return batch.common_tail[:, None]
+    full = np.zeros(k, bool)
+    full[batch.agents] = batch.common_tail
+    return full[:, None]
+
+
+def _rows_where(rows: np.ndarray, a: Any, b: Any) -> Any:
+    """Row k of ``a`` where ``rows[k]``, else of ``b`` (arrays, or tuples of arrays, (K, …))."""
+    if isinstance(a, tuple):
+        return type(a)(*(_rows_where(rows, x, y) for x, y in zip(a, b, strict=True)))
+    return np.where(rows.reshape(-1, *[1] * (a.ndim - 1)), a, b)
