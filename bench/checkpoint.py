@@ -1,17 +1,18 @@
-"""What a decentralized-stage checkpoint costs, part by part, at the default budget's size.
+"""What a decentralized-stage checkpoint costs, before and now, at the default budget's size.
 
 A swarm replay of K agents over a common buffer of N transitions holds each agent's priority,
 rank order and stale flag of every common row (9 bytes per row and agent): at K = 100 and
-N = 1.55 M (``default-2d`` after 20,000 RRG iterations) that is 1.4 GB a checkpoint. The parts:
-the replay's ``state_dict`` (contiguous copies of the filled columns), then ``save_checkpoint``
-against the way it was written before (CRC-32 of every record, the SHA-256 from a second read
-of the file), in the same process, interleaved in alternating order (each after one
-warm-up call), best of the rounds.
+N = 1.55 M (``default-2d`` after 20,000 RRG iterations) that is 1.4 GB a checkpoint.
 
-On these VMs the first touch of memory the process has not used before is slow (about
-70 MB/s; fresh processes see the same with NumPy's huge pages on or off), so the first round
-pays it and the best of several rounds is the cost on warm memory: a long run's checkpoint
-sees the slow kind (20 s of copies, 25 s of writing at 1.7 GB).
+Before: the replay's ``state_dict`` made contiguous copies of the filled columns and the file
+went through the page cache with torch's CRC-32 of every record, then fsync and a second read
+for the SHA-256. Now: the state holds views (written row by row), the file goes out in aligned
+chunks with O_DIRECT and is hashed as it is written (``common/checkpoint.py``). On these VMs
+memory the process has not touched lately, the page cache's fresh pages included, fills at
+about 60–120 MB/s, so a run's checkpoint paid for 1.4 GB of copies and 1.7 GB of page cache
+(40–55 s at episodes 25/50/75). Both ways run in the same process, alternating which goes
+first; every round is printed (the first is the kind a run sees, later ones may reuse pages
+the round before freed), then the first and the best.
 
     cd bench && ../.venv/bin/python checkpoint.py [--agents 100] [--rows 1550000] [--rounds 4]
 """
@@ -22,11 +23,11 @@ import argparse
 import hashlib
 import os
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
 import torch
-from timing import timed  # bench/timing.py (scripts run from bench/)
 
 from common import checkpoint
 from common.learning.replay import SwarmReplay
@@ -46,8 +47,9 @@ def filled(n: int, k: int, rng: np.random.Generator) -> SwarmReplay:
     return rep
 
 
-def old_save(folder: Path, state: dict, meta: dict) -> None:
-    """``save_checkpoint`` as it was: torch's CRC-32 on, the SHA-256 from reading the file back."""
+def old_save(rep: SwarmReplay, folder: Path) -> None:
+    """The checkpoint as it was written before: copies, CRC-32, page cache, a second read."""
+    state = {k: v.copy() for k, v in rep.state_dict(include_common=False).items()}
     prev = torch.serialization.get_crc32_options()
     torch.serialization.set_crc32_options(True)
     try:
@@ -62,6 +64,11 @@ def old_save(folder: Path, state: dict, meta: dict) -> None:
         torch.serialization.set_crc32_options(prev)
 
 
+def new_save(rep: SwarmReplay, folder: Path) -> None:
+    """``save_checkpoint`` of the replay's state as a stage writes it now."""
+    checkpoint.save_checkpoint(folder, rep.state_dict(include_common=False), {})
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--agents", type=int, default=100)
@@ -71,21 +78,25 @@ def main() -> None:
     rep = filled(args.rows, args.agents, np.random.default_rng(0))
     with tempfile.TemporaryDirectory(dir=Path.cwd()) as tmp:
         folder = Path(tmp)
-        state = rep.state_dict(include_common=False)
-        gb = sum(v.nbytes for v in state.values()) / 1e9
+        gb = sum(v.nbytes for v in rep.state_dict(include_common=False).values()) / 1e9
         print(f"K = {args.agents}, N = {args.rows:,}: a checkpoint of {gb:.2f} GB")
-        t_copy = timed(lambda: rep.state_dict(include_common=False), args.rounds)
-        print(f"  replay.state_dict (copies)          {t_copy:6.2f} s")
-        saves = {"old": lambda: old_save(folder, state, {}),
-                 "new": lambda: checkpoint.save_checkpoint(folder / "new", state, {})}  # fmt: skip
+        saves = {
+            "before": lambda: old_save(rep, folder),
+            "now": lambda: new_save(rep, folder / "new"),
+        }
         times: dict[str, list[float]] = {k: [] for k in saves}
-        for i in range(args.rounds):  # interleaved, alternating which goes first
-            for k in ("old", "new") if i % 2 == 0 else ("new", "old"):
-                times[k].append(timed(saves[k], 1))
-        o, n = min(times["old"]), min(times["new"])
-        print(f"  save as before (CRC-32, re-read)    {o:6.2f} s   {gb / o:5.2f} GB/s")
-        print(f"  save_checkpoint now                 {n:6.2f} s   {gb / n:5.2f} GB/s")
-        print(f"  now / before                        {n / o:6.2f}x the time")
+        for i in range(args.rounds):  # alternating which goes first
+            for k in ("before", "now") if i % 2 == 0 else ("now", "before"):
+                t0 = time.perf_counter()
+                saves[k]()
+                times[k].append(time.perf_counter() - t0)
+            print(
+                f"  round {i + 1}: before {times['before'][-1]:6.2f} s   now {times['now'][-1]:6.2f} s"
+            )
+        for label, pick in (("first round", lambda x: x[0]), ("best round", min)):
+            b, n = pick(times["before"]), pick(times["now"])
+            print(f"  {label:11s}: before {b:6.2f} s ({gb / b:4.2f} GB/s)   now {n:6.2f} s"
+                  f" ({gb / n:4.2f} GB/s)   now / before {n / b:5.2f}x the time")  # fmt: skip
 
 
 if __name__ == "__main__":

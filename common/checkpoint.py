@@ -17,6 +17,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import mmap
 import os
 import shutil
 import signal
@@ -34,6 +35,7 @@ FORMAT = 2
 # Test hook: "kill-between-writes:N" SIGKILLs this process at its N-th save, after the state
 # file and before the manifest (tests/test_checkpoint.py).
 FAULT_ENV = "RVSDRL_CHECKPOINT_FAULT"
+ROWS = "__rows__"  # a 2-D array written as its rows (``_to_torch``)
 
 log = logging.getLogger("rvsdrl.checkpoint")
 _saves = 0
@@ -52,10 +54,24 @@ class CheckpointCorrupt(CheckpointError):
 
 
 def _to_torch(obj: Any) -> Any:
+    """Tensors sharing the arrays' memory; a 2-D view of some columns of a wider array (a
+    replay's per-agent arrays) as its rows (``ROWS``), each contiguous: no copy to write."""
     if isinstance(obj, np.ndarray):
+        rows = obj.ndim == 2 and len(obj) > 1 and obj.strides[1] == obj.itemsize
+        if rows and not obj.flags.c_contiguous:
+            return {ROWS: [torch.from_numpy(r) for r in obj]}
         return torch.from_numpy(np.ascontiguousarray(obj))
     if isinstance(obj, dict):
         return {k: _to_torch(v) for k, v in obj.items()}
+    return obj
+
+
+def _from_rows(obj: Any) -> Any:
+    """``_to_torch``'s rows back as one tensor."""
+    if isinstance(obj, dict):
+        if set(obj) == {ROWS}:
+            return torch.stack(obj[ROWS])
+        return {k: _from_rows(v) for k, v in obj.items()}
     return obj
 
 
@@ -67,22 +83,65 @@ def _atomic_write(path: Path, write: Callable[[Path], None]) -> None:
     os.replace(tmp, path)
 
 
-class _HashingFile:
-    """A binary file that hashes (SHA-256) what is written to it: no second read of a
-    gigabyte file for the manifest's hash. torch's zip writer writes sequentially."""
+class _DirectFile:
+    """A new file written in whole aligned chunks with ``O_DIRECT`` where its file system
+    allows it (else buffered), hashing (SHA-256) what is written: no second read of a gigabyte
+    file for the manifest's hash. The page cache is bypassed because on these VMs its fresh
+    pages fill at ~60–120 MB/s, against ~1.3 GB/s for the disk itself
+    (``bench/checkpoint.py``). torch's zip writer writes sequentially."""
 
-    def __init__(self, f: Any) -> None:
-        self.f, self.sha256 = f, hashlib.sha256()
+    CHUNK = 8 << 20  # a multiple of every logical block size (O_DIRECT's alignment)
 
-    def write(self, data: bytes) -> int:
+    def __init__(self, path: Path) -> None:
+        flags, direct = os.O_WRONLY | os.O_CREAT | os.O_TRUNC, getattr(os, "O_DIRECT", 0)
+        try:
+            self.fd, self.direct = os.open(path, flags | direct, 0o644), bool(direct)
+        except OSError:  # tmpfs and others refuse O_DIRECT
+            self.fd, self.direct = os.open(path, flags, 0o644), False
+        self.sha256 = hashlib.sha256()
+        self.buf = mmap.mmap(-1, self.CHUNK)  # page-aligned, as O_DIRECT needs
+        self.fill = self.size = 0
+
+    def write(self, data: Any) -> int:
+        data = memoryview(data).cast("B")
         self.sha256.update(data)
-        return self.f.write(data)
+        pos = 0
+        while pos < len(data):
+            take = min(len(data) - pos, self.CHUNK - self.fill)
+            self.buf[self.fill : self.fill + take] = data[pos : pos + take]
+            self.fill, pos = self.fill + take, pos + take
+            if self.fill == self.CHUNK:
+                self._write_chunk(self.CHUNK)
+        return len(data)
 
     def flush(self) -> None:
-        self.f.flush()
+        pass  # chunks go out whole; the last one in close()
+
+    def _write_chunk(self, n: int) -> None:
+        done = 0
+        with memoryview(self.buf) as whole, whole[:n] as view:
+            while done < n:
+                done += os.write(self.fd, view[done:])
+        self.size += self.fill
+        self.fill = 0
+
+    def close(self) -> None:
+        """Write the last partial chunk (padded to whole blocks, then cut), fsync, close."""
+        try:
+            if self.fill:
+                size = self.size + self.fill
+                n = -(-self.fill // 4096) * 4096 if self.direct else self.fill
+                self.buf[self.fill : n] = bytes(n - self.fill)
+                self._write_chunk(n)
+                self.size = size
+                os.ftruncate(self.fd, size)
+            os.fsync(self.fd)
+        finally:
+            os.close(self.fd)
+            self.buf.close()
 
 
-def _save_tensors(state: dict[str, Any], f: _HashingFile) -> None:
+def _save_tensors(state: dict[str, Any], f: _DirectFile) -> None:
     """``torch.save`` without its CRC-32 of every record (a full pass over the data, which the
     manifest's SHA-256 already covers); the process's CRC option is restored after."""
     crc = torch.serialization.get_crc32_options()
@@ -97,13 +156,13 @@ def _write_state(path: Path, state: dict[str, Any]) -> str:
     """Write the state file atomically; its SHA-256."""
     tmp = path.with_name(path.name + ".tmp")
     try:
-        with tmp.open("wb") as f:
-            hashing = _HashingFile(f)
-            _save_tensors(state, hashing)
-            f.flush()
-            os.fsync(f.fileno())
+        f = _DirectFile(tmp)
+        try:
+            _save_tensors(state, f)
+        finally:
+            f.close()
         os.replace(tmp, path)
-        return hashing.sha256.hexdigest()
+        return f.sha256.hexdigest()
     except (OSError, RuntimeError) as err:  # torch reports a failed write as a RuntimeError
         tmp.unlink(missing_ok=True)
         free = shutil.disk_usage(path.parent).free
@@ -190,7 +249,7 @@ def _load_one(folder: Path, manifest_name: str) -> tuple[dict[str, Any], dict[st
         if _sha256(path) != m.get("sha256"):
             return f"{path.name} does not match its SHA-256 (torn or corrupt)"
     try:
-        state = torch.load(path, weights_only=True, map_location="cpu")
+        state = _from_rows(torch.load(path, weights_only=True, map_location="cpu"))
     except Exception as err:  # torch raises several types on a damaged file
         return f"{path.name} cannot be read ({type(err).__name__})"
     return state, meta

@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -56,8 +60,6 @@ def test_the_manifest_holds_the_written_files_hash_and_torch_is_left_as_it_was(
 ) -> None:
     """The SHA-256 is taken while the file is written (not read back); the file is written
     without torch's CRC-32 and loads; the process's own CRC option is what it was."""
-    import hashlib
-
     before = torch.serialization.get_crc32_options()
     torch.serialization.set_crc32_options(crc)
     try:
@@ -71,6 +73,37 @@ def test_the_manifest_holds_the_written_files_hash_and_torch_is_left_as_it_was(
     state, meta = load_checkpoint(tmp_path)
     assert torch.equal(state["x"], x) and state["nested"]["y"].tolist() == [1.0] * 3
     assert meta == {"i": 1}
+
+
+SHM = Path("/dev/shm")
+
+
+@pytest.mark.parametrize("where", ["disk", "tmpfs"])
+def test_views_of_wider_arrays_and_odd_sizes_load_back_equal(tmp_path: Path, where: str) -> None:
+    """The state file goes out in aligned chunks (O_DIRECT on a disk file system, buffered on
+    tmpfs, which refuses it): a file of several chunks and a partial last one, a 2-D view of
+    some columns of a wider array (written row by row, no copy) and a 1-D array load back
+    equal, and the manifest's hash is the file's."""
+    if where == "tmpfs":
+        if not SHM.is_dir():
+            pytest.skip("no /dev/shm on this machine")
+        folder = Path(tempfile.mkdtemp(dir=SHM))
+    else:
+        folder = tmp_path
+    try:
+        rng = np.random.default_rng(0)
+        wide = rng.normal(size=(5, 3_000_001)).astype(np.float32)  # 60 MB: several chunks
+        state = {"prio": wide[:, :2_999_999], "order": np.arange(1_234_567), "one": wide[:1, :7]}
+        save_checkpoint(folder, state, {})
+        m = json.loads((folder / MANIFEST).read_text())
+        data = (folder / m["state_file"]).read_bytes()
+        assert len(data) % 4096 and m["sha256"] == hashlib.sha256(data).hexdigest()
+        back, _ = load_checkpoint(folder)
+        for k, v in state.items():
+            np.testing.assert_array_equal(back[k].numpy(), v)
+    finally:
+        if where == "tmpfs":
+            shutil.rmtree(folder)
 
 
 def test_an_unreadable_manifest_falls_back_to_the_previous(tmp_path: Path) -> None:

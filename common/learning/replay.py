@@ -281,24 +281,26 @@ class SwarmReplay:
     def state_dict(self, include_common: bool = True) -> dict[str, np.ndarray]:
         """Everything needed to continue bit-identically (arrays only).
 
-        With ``include_common=False`` the shared common transitions are left out (the loader
-        already holds them): only the rows appended after them are saved.
+        The per-agent arrays are views of the live ones, trimmed to the used columns (a
+        checkpoint writes them at once: at the default budget a copy is 1.4 GB of fresh
+        memory). With ``include_common=False`` the shared common transitions are left out (the
+        loader already holds them): only the rows appended after them are saved.
         """
         n = int(self.size.max())
         width = {"own": n - self.n_common, "prio": n, "stale": n,
                  "order": int(self.n_sorted.max()), "fresh": int(self.n_fresh.max())}  # fmt: skip
         state = {
-            f"replay.{k}": (
-                getattr(self, k)[:, : width[k]] if k in width else getattr(self, k)
-            ).copy()
+            f"replay.{k}": getattr(self, k)[:, : width[k]]
+            if k in width
+            else getattr(self, k).copy()
             for k in self._STATE
         }
         state["replay.meta"] = np.array([self.n_common, self.samples_drawn], np.int64)
-        rows = self.store.state_dict()
         if include_common:
-            state |= {f"store.{k}": v for k, v in rows.items()}
+            state |= {f"store.{k}": v for k, v in self.store.state_dict().items()}
         else:
-            state |= {f"own_store.{k}": v[self.n_common :] for k, v in rows.items()}
+            own = self.store.state_dict(start=self.n_common)
+            state |= {f"own_store.{k}": v for k, v in own.items()}
         return state
 
     def load_state_dict(self, state: dict[str, np.ndarray]) -> None:

@@ -59,8 +59,9 @@ class TransitionStore:
         """All stored transitions (views, no copy)."""
         return Transitions(*(self._arrays[k][: self.size] for k in _FIELDS))
 
-    def state_dict(self) -> dict[str, np.ndarray]:
-        return {k: v[: self.size].copy() for k, v in self._arrays.items()}
+    def state_dict(self, start: int = 0) -> dict[str, np.ndarray]:
+        """Copies of the rows from ``start`` on."""
+        return {k: v[start : self.size].copy() for k, v in self._arrays.items()}
 
     @classmethod
     def from_state_dict(cls, state: dict[str, np.ndarray]) -> TransitionStore:
