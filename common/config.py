@@ -261,9 +261,10 @@ class DecentralizedConfig(StrictModel):
         " common buffer (eq. 10 within each part); None = one buffer B_j = B ∪ own (line 33).",
     )  # fmt: skip
     own_until_goal: bool = Field(
-        False,
+        True,
         description="With own_fraction: a UAV whose kept policy reaches the goal (keep_best's"
-        " evaluation) draws its whole batch from the common buffer from then on.",
+        " evaluation) draws its whole batch from the common buffer from then on; False: the"
+        " own share for all its episodes.",
     )  # fmt: skip
     length_bonus: float | None = Field(
         0.3, ge=0,
