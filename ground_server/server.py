@@ -17,7 +17,6 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -61,6 +60,7 @@ from common.wire.transport import (
     ZenohOptions,
     open_session,
     query,
+    serve,
 )
 from ground_server.common_stage import common_agent, common_iterations, run_common_stage
 from ground_server.eval_check import check_uav
@@ -125,18 +125,6 @@ class GroundServer:
             n_uavs=self.n_uavs, evaluated=sorted(self.evals), dropped=self.inbox.counters(),
         )  # fmt: skip
 
-    def _on_query(self, handler: Callable[[zenoh.Query], bytes | None]):
-        def on_query(q: zenoh.Query) -> None:
-            try:
-                payload = handler(q)
-            except Exception:  # a bad selector must not kill the queryable
-                log.exception("query %s failed", q.selector)
-                return
-            if payload is not None:
-                q.reply(q.key_expr, payload)
-
-        return on_query
-
     def _answer_chunk(self, q: zenoh.Query) -> bytes | None:
         try:
             i = self.keys.chunk_index(q.parameters)
@@ -174,11 +162,11 @@ class GroundServer:
 
         return [
             session.liveliness().declare_token(k.alive_server(self.zid)),
-            session.declare_queryable(k.map, self._on_query(lambda q: map_msg)),
-            session.declare_queryable(k.stage, self._on_query(lambda q: self.stage_msg())),
-            session.declare_queryable(k.weights, self._on_query(lambda q: self._weights)),
-            session.declare_queryable(k.buffer_info, self._on_query(self._answer_buffer_info)),
-            session.declare_queryable(k.buffer_chunk, self._on_query(self._answer_chunk)),
+            serve(session, k.map, lambda q: map_msg),
+            serve(session, k.stage, lambda q: self.stage_msg()),
+            serve(session, k.weights, lambda q: self._weights),
+            serve(session, k.buffer_info, self._answer_buffer_info),
+            serve(session, k.buffer_chunk, self._answer_chunk),
             ib.subscribe(session, k.metrics(), MetricsMsg),
             ib.subscribe(session, k.status(), StatusMsg),
             ib.subscribe(session, k.evaluation(), EvalMsg),

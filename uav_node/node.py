@@ -64,6 +64,7 @@ from common.wire.transport import (
     open_session,
     query,
     query_until,
+    serve,
 )
 from uav_node.decentralized import DecentralizedStage, evaluate, run_decentralized_stage
 
@@ -147,14 +148,6 @@ class UavNode:
             episode=st.episodes if st else 0, episodes=self.episodes_total, epoch=self.epoch,
             dropped=self.inbox.counters(),
         )  # fmt: skip
-
-    def _reply(self, attr: str):
-        def on_query(q: zenoh.Query) -> None:
-            payload = getattr(self, attr)
-            if payload is not None:
-                q.reply(q.key_expr, payload)
-
-        return on_query
 
     def poll(self, stop: StopFlag) -> None:
         """Apply waiting liveliness changes of the server; publish status now and then."""
@@ -355,8 +348,8 @@ class UavNode:
             session.liveliness().declare_token(k.alive_node(node)),
             self.inbox.watch_liveliness(session, k.alive_server()),
             self.inbox.subscribe(session, k.control, ControlMsg, self.on_control(stop)),
-            session.declare_queryable(k.evaluation(node), self._reply("_eval_msg")),
-            session.declare_queryable(k.final_weights(node), self._reply("_weights_msg")),
+            serve(session, k.evaluation(node), lambda q: self._eval_msg),
+            serve(session, k.final_weights(node), lambda q: self._weights_msg),
         ]
         shared_rss = 0
         try:

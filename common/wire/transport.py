@@ -307,6 +307,25 @@ class Reply:
     replier: str
 
 
+def serve(
+    session: zenoh.Session, key: str, payload: Callable[[zenoh.Query], bytes | None]
+) -> zenoh.Queryable:
+    """A queryable on ``key`` that replies ``payload(query)`` (nothing if None) on ``key``
+    itself: a query on a wildcard (``node/*/eval``) learns from each reply's key who answered.
+    A handler that raises is logged; the queryable lives on."""
+
+    def on_query(q: zenoh.Query) -> None:
+        try:
+            data = payload(q)
+        except Exception:  # a bad selector must not kill the queryable
+            log.exception("query %s failed", q.selector)
+            return
+        if data is not None:
+            q.reply(key, data)
+
+    return session.declare_queryable(key, on_query)
+
+
 def query(
     session: zenoh.Session, selector: str, model: type[Message], run: str,
     timeout: float = 5.0, inbox: Inbox | None = None,
