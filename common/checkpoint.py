@@ -14,6 +14,7 @@ they were and raises ``CheckpointError`` saying how much space was free.
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import logging
@@ -93,14 +94,16 @@ class _DirectFile:
     CHUNK = 8 << 20  # a multiple of every logical block size (O_DIRECT's alignment)
 
     def __init__(self, path: Path) -> None:
-        flags, direct = os.O_WRONLY | os.O_CREAT | os.O_TRUNC, getattr(os, "O_DIRECT", 0)
+        self.path, self.sha256 = path, hashlib.sha256()
         try:
-            self.fd, self.direct = os.open(path, flags | direct, 0o644), bool(direct)
+            self.fd, self.direct = self._open(getattr(os, "O_DIRECT", 0)), hasattr(os, "O_DIRECT")
         except OSError:  # tmpfs and others refuse O_DIRECT
-            self.fd, self.direct = os.open(path, flags, 0o644), False
-        self.sha256 = hashlib.sha256()
+            self.fd, self.direct = self._open(0), False
         self.buf = mmap.mmap(-1, self.CHUNK)  # page-aligned, as O_DIRECT needs
         self.fill = self.size = 0
+
+    def _open(self, extra: int) -> int:
+        return os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | extra, 0o644)
 
     def write(self, data: Any) -> int:
         data = memoryview(data).cast("B")
@@ -111,30 +114,40 @@ class _DirectFile:
             self.buf[self.fill : self.fill + take] = data[pos : pos + take]
             self.fill, pos = self.fill + take, pos + take
             if self.fill == self.CHUNK:
-                self._write_chunk(self.CHUNK)
+                self._write_out(self.CHUNK)
+                self.size, self.fill = self.size + self.CHUNK, 0
         return len(data)
 
     def flush(self) -> None:
         pass  # chunks go out whole; the last one in close()
 
-    def _write_chunk(self, n: int) -> None:
+    def _write_out(self, n: int) -> None:
+        """Write the chunk buffer's first ``n`` bytes; a file system that opened with
+        ``O_DIRECT`` but refuses its writes (EINVAL) gets the file again, buffered."""
+        try:
+            self._write_all(n)
+        except OSError as err:
+            if not (self.direct and self.size == 0 and err.errno == errno.EINVAL):
+                raise
+            os.close(self.fd)
+            self.fd, self.direct = self._open(0), False
+            self._write_all(n)
+
+    def _write_all(self, n: int) -> None:
         done = 0
         with memoryview(self.buf) as whole, whole[:n] as view:
             while done < n:
                 done += os.write(self.fd, view[done:])
-        self.size += self.fill
-        self.fill = 0
 
     def close(self) -> None:
         """Write the last partial chunk (padded to whole blocks, then cut), fsync, close."""
         try:
             if self.fill:
-                size = self.size + self.fill
                 n = -(-self.fill // 4096) * 4096 if self.direct else self.fill
                 self.buf[self.fill : n] = bytes(n - self.fill)
-                self._write_chunk(n)
-                self.size = size
-                os.ftruncate(self.fd, size)
+                self._write_out(n)
+                self.size, self.fill = self.size + self.fill, 0
+                os.ftruncate(self.fd, self.size)
             os.fsync(self.fd)
         finally:
             os.close(self.fd)
