@@ -28,8 +28,8 @@ from timing import timed  # bench/timing.py (scripts run from bench/)
 from torch import nn
 
 from common.config import AgentConfig
-from common.learning.agent import EnsembleDDPG, synthetic_batch
-from common.learning.precision import bf16_native
+from common.learning.agent import EnsembleDDPG
+from common.learning.precision import bf16_native, synthetic_batch
 from common.types import Batch
 
 

@@ -44,7 +44,8 @@ def worker(k: int, h: int, precision: str, keep: bool, repeats: int) -> dict:
     import torch
 
     from common.config import AgentConfig
-    from common.learning.agent import EnsembleDDPG, synthetic_batch
+    from common.learning.agent import EnsembleDDPG
+    from common.learning.precision import synthetic_batch
 
     cfg = AgentConfig(hidden=[h, h], precision=precision)
     agent = EnsembleDDPG(k, 2, 3, cfg)
@@ -67,16 +68,16 @@ def episodes(keep: bool, n: int) -> dict:
     import tempfile
     from pathlib import Path
 
+    from common.algorithm.algorithm1 import build_swarm, decentralized_episode
+    from common.config_files import variant_config
     from common.sim.default_scenarios import default_2d
-    from common.variants import variant_config
-    from rvsdrl.train import build_swarm
 
     cfg = variant_config("rvsddpg", overrides=["common.iterations=2000"])
     with tempfile.TemporaryDirectory(prefix="rvsdrl-bench-heap-") as tmp:
         stage = build_swarm(default_2d(), cfg, Path(tmp), fresh=True)
-        stage.episode()
+        decentralized_episode(stage)
         r0, t0 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
-        parts = [stage.episode() for _ in range(n)]
+        parts = [decentralized_episode(stage) for _ in range(n)]
         t = (time.perf_counter() - t0) / n
         r1 = resource.getrusage(resource.RUSAGE_SELF)
     return {"ms": t * 1e3, "update_ms": sum(m["update_s"] for m in parts) * 1e3 / n,

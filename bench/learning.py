@@ -20,15 +20,15 @@ from pathlib import Path
 
 import numpy as np
 
+from common.algorithm.algorithm1 import decentralized_episode, run_common_stage
+from common.algorithm.decentralized import DecentralizedStage
+from common.algorithm.graph_values import graph_backup
 from common.config import RunConfig
 from common.config_files import build_config
 from common.learning.agent import EnsembleDDPG
 from common.sim.default_scenarios import default_2d
 from common.sim.env import normalize_states
 from common.sim.evaluation import fly
-from ground_server.common_stage import run_common_stage
-from ground_server.graph_values import graph_backup
-from uav_node.decentralized import DecentralizedStage
 
 
 def graph_values(stage) -> np.ndarray:
@@ -70,7 +70,7 @@ def online(sc, cfg: RunConfig, agent, common, minutes: float, seed: int, guidanc
     )
     t0, best, history = time.perf_counter(), 0.0, []
     while time.perf_counter() - t0 < 60 * minutes:
-        stage.episode()
+        decentralized_episode(stage)
         if stage.episodes % 20 == 0:
             c, _ = evaluate(stage.agent, sc, cfg)
             best = max(best, c)
@@ -82,7 +82,9 @@ def online(sc, cfg: RunConfig, agent, common, minutes: float, seed: int, guidanc
 
 def scratch_run(sc, cfg: RunConfig, minutes: float, report: dict) -> None:
     """The same online training from random weights, with no RRG stage."""
-    scratch = EnsembleDDPG(1, sc.dim, sc.dim + 1, cfg.swarm_agent(), seed=cfg.seed + 7)
+    scratch = EnsembleDDPG(
+        1, sc.dim, sc.dim + 1, cfg.agent, seed=cfg.seed + 7, terms=cfg.swarm_terms()
+    )
     report["online_from_scratch"] = online(sc, cfg, scratch, None, minutes, 2)
     print(json.dumps({"online_from_scratch": report["online_from_scratch"]}, indent=1), flush=True)
 
@@ -129,12 +131,14 @@ def main() -> None:
         },
     }
     print(json.dumps(report, indent=1), flush=True)
-    guidance = stage.guidance() if cfg.guidance.swarm else None
-    uav = stage.agent.replicate(1, seed=cfg.seed, config=cfg.swarm_agent())  # Agent_j ← Agent_com
+    guidance = stage.guide.rows() if cfg.guidance.swarm else None
+    uav = stage.agent.replicate(1, seed=cfg.seed, terms=cfg.swarm_terms())  # Agent_j ← Agent_com
     report["online_after_rrg"] = online(sc, cfg, uav, stage.replay.store, args.minutes, 1, guidance)
     print(json.dumps({"online_after_rrg": report["online_after_rrg"]}, indent=1), flush=True)
     if not args.skip_scratch:
-        scratch = EnsembleDDPG(1, sc.dim, sc.dim + 1, cfg.swarm_agent(), seed=cfg.seed + 7)
+        scratch = EnsembleDDPG(
+            1, sc.dim, sc.dim + 1, cfg.agent, seed=cfg.seed + 7, terms=cfg.swarm_terms()
+        )
         report["online_from_scratch"] = online(sc, cfg, scratch, None, args.minutes, 2)
         print(
             json.dumps({"online_from_scratch": report["online_from_scratch"]}, indent=1), flush=True

@@ -15,11 +15,11 @@ import time
 
 import numpy as np
 
+from common.algorithm.graph_transitions import edge_transitions
+from common.algorithm.rrg import RRG, kf_zeta
 from common.config import EnvConfig
 from common.sim.default_scenarios import default_2d
 from common.sim.env import Dynamics
-from ground_server.graph_transitions import edge_transitions
-from ground_server.rrg import RRG, kf_zeta
 
 
 def main() -> None:

@@ -19,13 +19,13 @@ from pathlib import Path
 
 import numpy as np
 
+from common.algorithm.algorithm1 import decentralized_episode, run_common_stage
+from common.algorithm.decentralized import DecentralizedStage
 from common.config import RunConfig
 from common.config_files import build_config
 from common.sim.default_scenarios import load_scenario
 from common.sim.env import normalize_states
 from common.sim.evaluation import fly
-from ground_server.common_stage import run_common_stage
-from uav_node.decentralized import DecentralizedStage
 
 
 def main() -> None:
@@ -41,8 +41,8 @@ def main() -> None:
     common_cfg = RunConfig.model_validate(base)  # the common stage exactly as it was run
     common = run_common_stage(scenario, common_cfg, args.run / "common")
     ids = np.arange(0, len(scenario.starts), args.every)
-    guidance = common.guidance() if config.guidance.swarm else None
-    swarm = common.agent.replicate(len(ids), seed=config.seed, config=config.swarm_agent())
+    guidance = common.guide.rows() if config.guidance.swarm else None
+    swarm = common.agent.replicate(len(ids), seed=config.seed, terms=config.swarm_terms())
     starts = scenario.start_points[ids, None, :]
     stage = DecentralizedStage(scenario, config, swarm, starts, common=common.replay.store,
                                seed=config.seed + 1, guidance=guidance)  # fmt: skip
@@ -58,7 +58,7 @@ def main() -> None:
 
     report()
     while stage.episodes < config.decentralized.episodes:
-        m = stage.episode()
+        m = decentralized_episode(stage)
         if stage.episodes % args.eval_every == 0:
             print(f"   exploring completeness {m['swarm_completeness']:.2f}", end="")
             report()

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
+from common.algorithm.algorithm1 import build_swarm, decentralized_episode
+from common.config_files import variant_config
 from common.sim.default_scenarios import default_2d
-from common.variants import variant_config
-from rvsdrl.train import build_swarm
 
 
 def main() -> None:
@@ -34,7 +34,7 @@ def main() -> None:
     rows = []
     for _ in range(args.episodes):
         t = time.perf_counter()
-        m = stage.episode()
+        m = decentralized_episode(stage)
         rows.append((time.perf_counter() - t, m["rollout_s"], m["update_s"], m["env_steps"]))
     rows = np.array(rows)
     steps = np.diff(np.r_[0, rows[:, 3]])

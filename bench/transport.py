@@ -56,7 +56,7 @@ def weights_receiver(endpoint: str, ident: int, k: int, per_uav: bool) -> None:
 
         def on_weights(sample: zenoh.Sample) -> None:
             msg = decode(sample.payload.to_bytes(), WeightsMsg, RUN)
-            state = msg.torch_state()
+            state = msg.state_arrays()
             if per_uav:  # baseline: this message is for one UAV
                 agent = EnsembleDDPG(1, 2, 3, AgentConfig())
                 agent.load_state_dict(state)

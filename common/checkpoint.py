@@ -14,6 +14,8 @@ they were and raises ``CheckpointError`` saying how much space was free.
 
 from __future__ import annotations
 
+import contextlib
+import copy
 import errno
 import hashlib
 import json
@@ -28,6 +30,8 @@ from typing import Any
 
 import numpy as np
 import torch
+
+from common.config import RunConfig
 
 MANIFEST = "checkpoint.json"
 PREVIOUS = "checkpoint.prev.json"
@@ -287,11 +291,26 @@ def load_checkpoint(folder: Path) -> tuple[dict[str, Any], dict[str, Any]] | Non
     return None
 
 
+def config_identity(data: dict[str, Any], drop: tuple[str, ...] = ()) -> dict[str, Any]:
+    """A run config (as JSON data) as a checkpoint records it: fields it lacks (added to the
+    code after it was written) take their defaults, fields that moved their new names, and
+    the dotted fields in ``drop`` (those a resumed run may change) are left out."""
+    with contextlib.suppress(ValueError):  # not a valid config of this version: kept as it is
+        data = RunConfig.model_validate(data).model_dump(mode="json")
+    data = copy.deepcopy(data)
+    for path in drop:
+        *parents, last = path.split(".")
+        node = data
+        for p in parents:
+            node = node.get(p, {}) if isinstance(node, dict) else {}
+        if isinstance(node, dict):
+            node.pop(last, None)
+    return data
+
+
 def run_identity(config: Any, scenario: Any, drop: tuple[str, ...]) -> dict[str, Any]:
     """What a stage's checkpoint must share with the run resuming it: the config (less the
     dotted fields in ``drop``, which a resume may change) and the scenario."""
-    from common.config import config_identity
-
     return {
         "config": config_identity(config.model_dump(mode="json"), drop),
         "scenario": scenario.model_dump(mode="json"),
@@ -303,8 +322,6 @@ def load_checked(
 ) -> tuple[dict[str, Any], dict[str, Any]] | None:
     """``load_checkpoint``, refused (``CheckpointMismatch``) if the checkpoint's identity is
     not ``identity`` (``run_identity`` of the resuming run)."""
-    from common.config import config_identity
-
     found = load_checkpoint(folder)
     if found is not None:
         normalise = {"config": lambda c: config_identity(c, drop)}

@@ -7,13 +7,16 @@ choices of this project.
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import re
 from enum import StrEnum
 from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from common.config_migrations import migrate_config, swarm_of_common
+from common.presets import READINGS, VARIANTS, preset
+from common.types import ActorTerms
 
 
 class ConfigError(ValueError):
@@ -157,15 +160,6 @@ class AgentConfig(StrictModel):
     bc_weight: float = Field(
         0.0, ge=0, description="TD3+BC behaviour term weight in the actor loss (0 = plain DDPG)."
     )
-    length_bonus: float = Field(
-        0.1, ge=0,
-        description="Beyond the paper: actor-only bonus per unit of the step-length output. In the"
-        " SCMDP a step of length → 0 is ε-optimal in every direction (Q(s, ℓ→0, d) → V(s)), so the"
-        " return cannot prefer fewer steps; this breaks the tie without touching reward or return.",
-    )  # fmt: skip
-    action_reg: float = Field(
-        0.0, ge=0, description="Actor loss penalty on its pre-tanh outputs squared (0 = off)."
-    )
     noise_std_length: float | None = Field(
         None, ge=0, description="Exploration noise of the step-length output; None = noise_std."
     )
@@ -267,17 +261,6 @@ class DecentralizedConfig(StrictModel):
         " evaluation) draws its whole batch from the common buffer from then on; False: the"
         " own share for all its episodes.",
     )  # fmt: skip
-    length_bonus: float | None = Field(
-        0.3, ge=0,
-        description="agent.length_bonus of the UAVs' agents in this stage (None = the common"
-        " agent's): actor-only bonus per unit of the step-length output.",
-    )  # fmt: skip
-    action_reg: float | None = Field(
-        0.02, ge=0,
-        description="agent.action_reg of the UAVs' agents in this stage (None = the common"
-        " agent's): keeps the step-length output out of tanh saturation at Δs_min, where no"
-        " gradient moves it again.",
-    )  # fmt: skip
     actor_warmup_episodes: int = Field(
         0, ge=0,
         description="Episodes whose updates train the critics only (the copied actor waits for"
@@ -319,8 +302,9 @@ class DecentralizedConfig(StrictModel):
 
 
 class GuidanceConfig(StrictModel):
-    """Beyond the paper: what the agents learn from the RRG besides its transitions (DESIGN.md
-    §10). All off (``reading = 'as_written'``) is Algorithm 1 as written."""
+    """Beyond the paper: what the agents learn from the RRG besides its transitions, and the
+    actor terms beyond DDPG's (DESIGN.md §10). All off (``reading = 'as_written'``) is
+    Algorithm 1 as written."""
 
     graph_targets: bool = Field(
         True,
@@ -338,7 +322,7 @@ class GuidanceConfig(StrictModel):
         0, ge=0,
         description="> 0: the graph's best action at a vertex is the longest straight step along"
         " its greedy graph path (up to this many edges, ≤ Δs_max, collision-free, no value lost:"
-        " ground_server/graph_values.shortcut_actions); 0: the single best edge.",
+        " common/algorithm/graph_values.shortcut_actions); 0: the single best edge.",
     )  # fmt: skip
     swarm: bool = Field(
         True,
@@ -349,7 +333,7 @@ class GuidanceConfig(StrictModel):
         OwnTargets.GRAPH,
         description="Critic targets of a UAV's own transitions: 'bootstrap' = r + γ·Q'(s', μ'(s'));"
         " 'graph' (needs swarm) = r + γ·V_G(s'), V_G = one straight step from s' into the RRG,"
-        " then the graph's best path (uav_node/graph_lookahead.py).",
+        " then the graph's best path (common/algorithm/graph_lookahead.py).",
     )
     own_behaviour: bool = Field(
         False,
@@ -359,62 +343,25 @@ class GuidanceConfig(StrictModel):
     lookahead_neighbours: int = Field(
         16, ge=1, description="Graph vertices nearest to s' tried by own_targets = 'graph'."
     )
-
-
-# Fields that moved into ``guidance`` (old section, old name) → new name: old config files,
-# --set pairs and checkpoints keep loading.
-MOVED_TO_GUIDANCE = {
-    ("common", "graph_targets"): "graph_targets",
-    ("common", "graph_backup_every"): "backup_every",
-    ("common", "graph_bc"): "behaviour_weight",
-    ("common", "shortcut_hops"): "shortcut_hops",
-    ("decentralized", "graph_guidance"): "swarm",
-    ("decentralized", "own_targets"): "own_targets",
-    ("decentralized", "own_bc"): "own_behaviour",
-    ("decentralized", "lookahead_neighbours"): "lookahead_neighbours",
-}
-
-
-def saved_run_config(data: dict[str, Any]) -> dict[str, Any]:
-    """A run's saved ``config.json`` data as it ran: a field it lacks was added later, with a
-    default that may differ from what the run used (``agent.fourier_octaves``: 0 before;
-    ``decentralized.keep_best`` and ``stop_patience``: off before)."""
-    data = copy.deepcopy(data)
-    agent = data.get("agent") if isinstance(data, dict) else None
-    if isinstance(agent, dict) and "fourier_octaves" not in agent:
-        agent["fourier_octaves"] = 0
-    dec = data.get("decentralized") if isinstance(data, dict) else None
-    if isinstance(dec, dict) and "keep_best" not in dec:
-        dec |= {"keep_best": False, "stop_patience": 0}
-    return data
-
-
-def migrate_config(data: dict[str, Any]) -> dict[str, Any]:
-    """A run config's data with the fields of ``MOVED_TO_GUIDANCE`` under their new names (an
-    old name wins over a new one given in the same data)."""
-    if not isinstance(data, dict) or not any(
-        isinstance(data.get(sec), dict) and old in data[sec] for sec, old in MOVED_TO_GUIDANCE
-    ):
-        return data
-    data = copy.deepcopy(data)
-    guidance = data.setdefault("guidance", {})
-    for (section, old), new in MOVED_TO_GUIDANCE.items():
-        part = data.get(section)
-        if isinstance(part, dict) and old in part and isinstance(guidance, dict):
-            guidance[new] = part.pop(old)
-    return data
-
-
-# What ``reading = 'as_written'`` sets, under the fields a run gives explicitly: no graph
-# guidance, the plain DDPG actor loss, networks of the raw position, one buffer B_j = B ∪ own
-# (Algorithm 1 line 33).
-AS_WRITTEN: dict[str, dict[str, Any]] = {
-    "guidance": {"graph_targets": False, "behaviour_weight": 0.0, "shortcut_hops": 0,
-                 "swarm": False, "own_targets": "bootstrap", "own_behaviour": False},
-    "agent": {"length_bonus": 0.0, "action_reg": 0.0, "bc_weight": 0.0, "fourier_octaves": 0},
-    "decentralized": {"own_fraction": None, "length_bonus": 0.0, "action_reg": 0.0,
-                      "actor_warmup_episodes": 0, "keep_best": False, "stop_patience": 0},
-}  # fmt: skip
+    length_bonus: float = Field(
+        0.1, ge=0,
+        description="Actor-only bonus per unit of the step-length output, common agent. In the"
+        " SCMDP a step of length → 0 is ε-optimal in every direction (Q(s, ℓ→0, d) → V(s)), so the"
+        " return cannot prefer fewer steps; this breaks the tie without touching reward or return.",
+    )  # fmt: skip
+    action_reg: float = Field(
+        0.0,
+        ge=0,
+        description="Actor loss penalty on its pre-tanh outputs squared, common agent (0 = off).",
+    )
+    swarm_length_bonus: float = Field(
+        0.3, ge=0, description="length_bonus of the UAVs' agents (decentralized stage)."
+    )
+    swarm_action_reg: float = Field(
+        0.02, ge=0,
+        description="action_reg of the UAVs' agents: keeps the step-length output out of tanh"
+        " saturation at Δs_min, where no gradient moves it again.",
+    )  # fmt: skip
 
 
 class RunConfig(StrictModel):
@@ -424,7 +371,7 @@ class RunConfig(StrictModel):
     reading: Reading = Field(
         Reading.GUIDED,
         description="'as_written': Algorithm 1 literally (bootstrapped targets, the plain DDPG"
-        " actor loss, one buffer B ∪ own: the fields of config.AS_WRITTEN); 'guided': with the"
+        " actor loss, one buffer B ∪ own: the fields of presets.READINGS); 'guided': with the"
         " project's graph guidance and actor terms (the defaults of those fields).",
     )  # fmt: skip
     seed: int = Field(0, description="Seed of every random generator of the run.")
@@ -441,18 +388,39 @@ class RunConfig(StrictModel):
         default_factory=GuidanceConfig, description="Graph guidance beyond the paper (off: none)."
     )
 
+    @field_validator("variant")
+    @classmethod
+    def _variant(cls, v: str) -> str:
+        if v not in VARIANTS:
+            raise ValueError(f"use one of {', '.join(VARIANTS)}")
+        return v
+
     @model_validator(mode="before")
     @classmethod
-    def _moved_fields(cls, data: Any) -> Any:
+    def _presets(cls, data: Any) -> Any:
+        """Old field names migrated, then the presets of the variant and the reading fill the
+        fields the data does not set (``common.presets``)."""
         data = migrate_config(data)
-        if isinstance(data, dict) and data.get("reading") == Reading.AS_WRITTEN.value:
-            data = _fill(copy.deepcopy(data), AS_WRITTEN)
-        return data
+        if not isinstance(data, dict):
+            return data
+        variant = data.get("variant", "rvsddpg")
+        reading = data.get("reading", Reading.GUIDED.value)
+        reading = reading.value if isinstance(reading, Reading) else reading
+        if variant not in VARIANTS or reading not in READINGS:
+            return data  # the field validators name the bad value
+        data = copy.deepcopy(data)
+        for section, fields in preset(variant, reading).items():
+            part = data.setdefault(section, {})
+            if isinstance(part, dict):
+                for name, value in fields.items():
+                    part.setdefault(name, value)
+        defaults = {k: f.default for k, f in GuidanceConfig.model_fields.items()}
+        return swarm_of_common(data, defaults)
 
     @model_validator(mode="after")
     def _check(self) -> RunConfig:
         if self.reading is Reading.AS_WRITTEN:
-            for section, fields in AS_WRITTEN.items():
+            for section, fields in READINGS[Reading.AS_WRITTEN.value].items():
                 for name, value in fields.items():
                     got = getattr(getattr(self, section), name)
                     if got != value and not (value is None and got is None):
@@ -470,36 +438,10 @@ class RunConfig(StrictModel):
             )
         return self
 
-    def swarm_agent(self) -> AgentConfig:
-        """The agent config of the UAVs' copies (Agent_j ← Agent_com, with this stage's
-        length bonus and action regulariser)."""
-        dec = self.decentralized
-        update = {"length_bonus": dec.length_bonus, "action_reg": dec.action_reg}
-        return self.agent.model_copy(update={k: v for k, v in update.items() if v is not None})
+    def common_terms(self) -> ActorTerms:
+        """The common agent's actor terms beyond DDPG's."""
+        return ActorTerms(self.guidance.length_bonus, self.guidance.action_reg)
 
-
-def _fill(data: dict[str, Any], under: dict[str, dict[str, Any]]) -> dict[str, Any]:
-    """``data`` with the fields of ``under`` that it does not set itself."""
-    for section, fields in under.items():
-        part = data.setdefault(section, {})
-        if isinstance(part, dict):
-            for name, value in fields.items():
-                part.setdefault(name, value)
-    return data
-
-
-def config_identity(data: dict[str, Any], drop: tuple[str, ...] = ()) -> dict[str, Any]:
-    """A run config (as JSON data) as a checkpoint records it: fields it lacks (added to the
-    code after it was written) take their defaults, and the dotted fields in ``drop`` (those
-    a resumed run may change) are left out."""
-    with contextlib.suppress(ValueError):  # not a valid config of this version: kept as it is
-        data = RunConfig.model_validate(data).model_dump(mode="json")
-    data = copy.deepcopy(data)
-    for path in drop:
-        *parents, last = path.split(".")
-        node = data
-        for p in parents:
-            node = node.get(p, {}) if isinstance(node, dict) else {}
-        if isinstance(node, dict):
-            node.pop(last, None)
-    return data
+    def swarm_terms(self) -> ActorTerms:
+        """The UAVs' agents' actor terms beyond DDPG's (Agent_j ← Agent_com, line 29)."""
+        return ActorTerms(self.guidance.swarm_length_bonus, self.guidance.swarm_action_reg)

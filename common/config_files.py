@@ -1,5 +1,6 @@
 """Run configs from files and ``--set section.key=value`` pairs: layered (base, file, pairs),
-each layer migrated (``config.migrate_config``), validated once, errors naming field and value."""
+each layer migrated (``config_migrations.migrate_config``), validated once, errors naming field
+and value."""
 
 from __future__ import annotations
 
@@ -10,7 +11,9 @@ from typing import Any, TypeVar
 
 from pydantic import BaseModel, ValidationError
 
-from common.config import ConfigError, migrate_config
+from common.config import ConfigError, RunConfig
+from common.config_migrations import migrate_config
+from common.presets import VARIANTS
 
 M = TypeVar("M", bound=BaseModel)
 
@@ -110,3 +113,13 @@ def build_config(
         return model.model_validate(data)
     except ValidationError as err:
         raise ConfigError(format_error(model, err, source)) from None
+
+
+def variant_config(
+    variant: str, path: str | Path | None = None, overrides: list[str] | None = None
+) -> RunConfig:
+    """RunConfig of ``variant``: its preset (``common.presets``), then the config file, then
+    ``key=value`` overrides."""
+    if variant not in VARIANTS:
+        raise ConfigError(f"variant = {variant!r}: use one of {', '.join(VARIANTS)}")
+    return build_config(RunConfig, path, overrides, base={"variant": variant})

@@ -78,6 +78,11 @@ class Guidance(NamedTuple):
     target: np.ndarray  # (N,) float32
     action: np.ndarray  # (N, d+1) float32
 
+    @classmethod
+    def empty(cls, n: int, action_dim: int) -> Guidance:
+        """No target and no best action for any of ``n`` rows."""
+        return cls(np.full(n, np.nan, np.float32), np.full((n, action_dim), np.nan, np.float32))
+
     def at(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(targets, actions) for store rows (K, B); rows < 0 (own transitions) get NaN."""
         ok = (rows >= 0) & (rows < len(self.target))
@@ -85,3 +90,24 @@ class Guidance(NamedTuple):
         target = np.where(ok, self.target[safe], np.nan).astype(np.float32)
         action = np.where(ok[..., None], self.action[safe], np.nan).astype(np.float32)
         return target, action
+
+
+class GuideOutput(NamedTuple):
+    """What a guide adds to one update of K agents (``EnsembleDDPG.update``)."""
+
+    target: np.ndarray | None  # (K, B) critic targets where finite; bootstrapped elsewhere
+    action: np.ndarray | None  # (K, B, d+1) behaviour actions where finite
+    weight: float = 0.0  # weight of the behaviour term (0: none)
+
+
+NO_GUIDANCE = GuideOutput(None, None, 0.0)  # Algorithm 1's update: bootstrapped, plain actor
+
+
+class ActorTerms(NamedTuple):
+    """Terms of an actor loss beyond DDPG's ``−Q(s, μ(s))`` (DESIGN.md §10; 0: off)."""
+
+    length_bonus: float = 0.0  # minus this times the mean step-length output
+    action_reg: float = 0.0  # plus this times the mean squared pre-tanh output
+
+
+NO_TERMS = ActorTerms()  # the plain DDPG actor loss

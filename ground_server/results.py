@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from common.checkpoint import load_checkpoint, save_checkpoint
-from common.learning.agent import EnsembleDDPG
+from common.learning.agent_state import stack_networks
 from common.sim.eval_file import EvalFile
 
 METRICS_LOG = "metrics.jsonl"
@@ -80,6 +80,6 @@ def assemble_swarm(out: Path, n_uavs: int) -> Path | None:
                 members[uid] = (state["agent"], j)
     if sorted(members) != list(range(n_uavs)):
         return None
-    agent = EnsembleDDPG.stack([members[uid] for uid in range(n_uavs)])
+    agent = stack_networks([members[uid] for uid in range(n_uavs)])
     save_checkpoint(out / "swarm", {"agent": agent}, {"stage": "swarm", "agents": n_uavs})
     return out / "swarm"

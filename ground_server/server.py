@@ -24,6 +24,8 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from common.algorithm.algorithm1 import common_iterations, run_common_stage
+from common.algorithm.common_stage import common_agent
 from common.checkpoint import save_checkpoint
 from common.config import RunConfig
 from common.learning.agent import EnsembleDDPG
@@ -62,7 +64,6 @@ from common.wire.transport import (
     query,
     serve,
 )
-from ground_server.common_stage import common_agent, common_iterations, run_common_stage
 from ground_server.eval_check import check_uav
 from ground_server.results import METRICS_LOG, assemble_swarm, summary_table, write_swarm_curve
 
@@ -113,6 +114,8 @@ class GroundServer:
         self.evals: dict[int, EvalUAV] = {}
         self.metrics_seen = 0
         self.session: zenoh.Session | None = None
+        self._stage_pub: zenoh.Publisher | None = None  # declared once the session is open
+        self._weights_pub: zenoh.Publisher | None = None
 
     # ---------------------------------------------------------------- messages
     def _msg(self, cls, **fields) -> bytes:
@@ -176,16 +179,15 @@ class GroundServer:
 
     # ------------------------------------------------------------------ stages
     def publish_stage(self) -> None:
-        if self.session is not None:
-            self.session.put(self.keys.stage, self.stage_msg(), congestion_control=BLOCK)
+        if self._stage_pub is not None:
+            self._stage_pub.put(self.stage_msg())
 
     def common_stage(self, stop: StopFlag) -> tuple[EnsembleDDPG, TransitionStore, Guidance]:
         """Run (or resume) the common stage; a random common agent if it is disabled."""
         cfg, sc = self.config, self.scenario
         d = sc.dim
         if not cfg.common.enabled:
-            none = Guidance(np.zeros(0, np.float32), np.zeros((0, d + 1), np.float32))
-            return common_agent(sc, cfg), TransitionStore(d, d + 1), none
+            return common_agent(sc, cfg), TransitionStore(d, d + 1), Guidance.empty(0, d + 1)
         self.stage = "common"
         last = [0.0]
 
@@ -203,7 +205,7 @@ class GroundServer:
             log.info("stopped at iteration %d: checkpoint in %s", stage.iteration,
                      self.opt.out / "common")  # fmt: skip
             raise Stopped
-        return stage.agent, stage.replay.store, stage.guidance()
+        return stage.agent, stage.replay.store, stage.guide.rows()
 
     def serve(self, agent: EnsembleDDPG, store: TransitionStore, guidance: Guidance) -> None:
         state = tree_to_wire(agent.state_dict())
@@ -216,7 +218,7 @@ class GroundServer:
                 WeightsMsg, version=self.weights_version, epoch=self.epoch, state=state
             )
             self.stage, self.progress = "serving", 1.0
-        self.session.put(self.keys.weights, self._weights, congestion_control=BLOCK)
+        self._weights_pub.put(self._weights)
         self.publish_stage()
         log.info("serving weights v%d (epoch %s) and %d transitions", self.weights_version,
                  self.epoch, store.size)  # fmt: skip
@@ -245,7 +247,7 @@ class GroundServer:
         elif isinstance(msg, EvalMsg):
             self._take_eval(item.key, msg)
         elif isinstance(msg, FinalWeightsMsg):
-            save_checkpoint(self.opt.out / "final" / msg.node, {"agent": msg.torch_state()},
+            save_checkpoint(self.opt.out / "final" / msg.node, {"agent": msg.state_arrays()},
                             {"node": msg.node, "uav_ids": msg.uav_ids, "epoch": msg.epoch})  # fmt: skip
 
     def _trusted(self, key: str, msg: Message) -> bool:
@@ -344,47 +346,62 @@ class GroundServer:
             self.session, self._metrics_file = session, mf
             self.zid = str(session.zid())
             handles = self.declare(session)
+            self._stage_pub = session.declare_publisher(self.keys.stage, congestion_control=BLOCK)
+            self._weights_pub = session.declare_publisher(self.keys.weights,
+                                                          congestion_control=BLOCK)  # fmt: skip
+            handles += [self._stage_pub, self._weights_pub]
             try:
                 self.serve(*self.common_stage(stop))
-                last_status = last_pull = 0.0
-                done_at = None
-                while not stop:
-                    item = self.inbox.get(timeout=0.2)
-                    if item is not None:
-                        self.handle(item)
-                    self.pump()
-                    now = time.monotonic()
-                    if now - last_pull > 2.0 and len(self.evals) < self.n_uavs:
-                        last_pull = now
-                        self.pull_missing_evals()
-                    if now - last_status > self.opt.status_every_s:
-                        last_status = now
-                        mf.flush()
-                        self.publish_stage()
-                    if len(self.evals) == self.n_uavs:
-                        if done_at is None:
-                            self.write_results()
-                            self.stage = "done"
-                            self.publish_stage()
-                            done_at = now
-                        elif now - done_at > self.opt.linger_s:
-                            break
+                self._serve_swarm(stop, mf)
             except Stopped:
                 pass
             finally:
                 if stop:
-                    self.stage = "stopped"
-                    self.publish_stage()
-                    if self.opt.stop_nodes_on_exit:
-                        session.put(self.keys.control, self._msg(
-                            ControlMsg, command="stop", reason=stop.reason or "server stopped"
-                        ), congestion_control=BLOCK)  # fmt: skip
-                        stop_time = time.monotonic() + self.opt.stop_grace_s
-                        while time.monotonic() < stop_time:  # nodes confirm by querying the stage
-                            if (item := self.inbox.get(timeout=0.05)) is not None:
-                                self.handle(item)
+                    self._stopping(session, stop)
                 self.pump()
                 mf.flush()
+                self._stage_pub = None
                 for h in handles:
                     h.undeclare()
             return self.write_results()
+
+    def _serve_swarm(self, stop: StopFlag, mf: Any) -> None:
+        """Take in the swarm's messages until every evaluation is in (then linger), or a stop."""
+        last_status = last_pull = 0.0
+        done_at = None
+        while not stop:
+            item = self.inbox.get(timeout=0.2)
+            if item is not None:
+                self.handle(item)
+            self.pump()
+            now = time.monotonic()
+            if now - last_pull > 2.0 and len(self.evals) < self.n_uavs:
+                last_pull = now
+                self.pull_missing_evals()
+            if now - last_status > self.opt.status_every_s:
+                last_status = now
+                mf.flush()
+                self.publish_stage()
+            if len(self.evals) == self.n_uavs:
+                if done_at is None:
+                    self.write_results()
+                    self.stage = "done"
+                    self.publish_stage()
+                    done_at = now
+                elif now - done_at > self.opt.linger_s:
+                    return
+
+    def _stopping(self, session: zenoh.Session, stop: StopFlag) -> None:
+        """Say the server stopped; with ``stop_nodes_on_exit``, tell the nodes and wait for
+        their confirmations (they query the stage) for ``stop_grace_s``."""
+        self.stage = "stopped"
+        self.publish_stage()
+        if not self.opt.stop_nodes_on_exit:
+            return
+        session.put(self.keys.control, self._msg(
+            ControlMsg, command="stop", reason=stop.reason or "server stopped"
+        ), congestion_control=BLOCK)  # fmt: skip
+        stop_time = time.monotonic() + self.opt.stop_grace_s
+        while time.monotonic() < stop_time:
+            if (item := self.inbox.get(timeout=0.05)) is not None:
+                self.handle(item)

@@ -17,15 +17,16 @@ from pathlib import Path
 
 import numpy as np
 
+from common.algorithm.common_stage import CommonStage
+from common.algorithm.graph_guide import GraphGuide
+from common.algorithm.graph_lookahead import GraphLookahead
 from common.config import CommonKind, RunConfig
+from common.run_folder import load_run_config, load_swarm_agent
 from common.sim.default_scenarios import load_scenario
 from common.sim.env import Dynamics, normalize_states
 from common.sim.eval_file import read_eval_file
 from common.sim.scenario import Scenario
 from common.types import Outcome
-from ground_server.common_stage import CommonStage
-from rvsdrl.train import load_run_config, load_swarm_agent
-from uav_node.graph_lookahead import GraphLookahead
 
 GRAPH_PATHS_FILE = "graph_paths.json"  # the graph's own path from every start (reaches, length)
 DIAGNOSIS_FILES = ("diagnosis.json", "diagnosis.md", "diagnosis.png", GRAPH_PATHS_FILE)
@@ -57,15 +58,9 @@ class GraphPaths:
     each vertex's best out-edge (``graph_values.greedy_edges``) until an edge ends the path."""
 
     def __init__(self, stage: CommonStage, look: GraphLookahead) -> None:
-        from ground_server.graph_values import greedy_edges
-
         self.stage, self.look, self.dyn = stage, look, stage.dynamics
-        t, g = stage.replay.store.view(), stage.guide
-        n = len(g.edge_src)
-        self.t = t
-        self.best = greedy_edges(g.vertex_values, g.edge_src, g.edge_dst, t.reward[:n],
-                                 t.discount[:n], t.terminal[:n], stage.rrg.n)  # fmt: skip
-        self.dst = g.edge_dst
+        self.t = stage.replay.store.view()
+        self.best, self.dst = stage.guide.greedy_edges()
 
     def __call__(self, start: np.ndarray, max_steps: int) -> tuple[np.ndarray, bool]:
         from common.sim.env import world_states
@@ -111,10 +106,10 @@ def _graph_of(run: Path, sc: Scenario, config: RunConfig) -> tuple[CommonStage, 
     stage = CommonStage(sc, config)
     if not stage.restore(run / "common"):
         raise FileNotFoundError(f"{run}: no common-stage checkpoint")
-    if stage.guide is None:
+    if not isinstance(stage.guide, GraphGuide):
         raise ValueError(f"{run}: its common stage kept no graph values (guidance.graph_targets"
                          " and guidance.swarm off): nothing to compare the swarm with")  # fmt: skip
-    look = GraphLookahead(sc, config.env, stage.replay.store.view(), stage.guidance(),
+    look = GraphLookahead(sc, config.env, stage.replay.store.view(), stage.guide.rows(),
                           config.guidance.lookahead_neighbours)  # fmt: skip
     return stage, look
 

@@ -129,7 +129,7 @@ def value_map(run: Path, out: Path, grid: int = 50, label: str | None = None) ->
     Written to ``out/value_map_<label>.png`` (``label`` defaults to the run's folder name)."""
     import matplotlib.pyplot as plt
 
-    from rvsdrl.train import load_swarm_agent
+    from common.run_folder import load_swarm_agent
 
     sc = load_scenario(run / "scenario.json")
     ev = read_eval_file(run / "eval.json")

@@ -12,9 +12,9 @@ import tempfile
 import time
 from pathlib import Path
 
+from common.algorithm.algorithm1 import run_training
+from common.config_files import variant_config
 from common.sim.scenario import Scenario
-from common.variants import variant_config
-from rvsdrl.train import run_training
 
 TINY_BUDGET = [
     "common.iterations=150", "common.warmup_transitions=100", "common.checkpoint_every=50",

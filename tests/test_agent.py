@@ -7,7 +7,8 @@ import pytest
 import torch
 
 from common.config import AgentConfig
-from common.learning.agent import EnsembleDDPG, map_stacked
+from common.learning.agent import EnsembleDDPG
+from common.learning.agent_state import map_stacked
 from common.types import Batch, Transitions
 
 

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 import torch
 
+from common.algorithm.algorithm1 import run_common_stage
 from common.checkpoint import CheckpointMismatch
 from common.config import RunConfig
 from common.config_files import build_config
 from common.sim.default_scenarios import default_2d
-from ground_server.common_stage import run_common_stage
 
 SMALL = [
     "common.iterations=120", "common.warmup_transitions=200", "common.checkpoint_every=40",
@@ -87,7 +87,7 @@ def test_stage_trains_on_collision_and_goal_transitions(tmp_path: Path) -> None:
 
 
 def test_graph_backup_targets_are_the_graph_values(tmp_path: Path) -> None:
-    from ground_server.graph_values import graph_backup
+    from common.algorithm.graph_values import graph_backup
 
     cfg = small_config("guidance.graph_targets=true", "guidance.backup_every=30")
     stage = run_common_stage(default_2d(10), cfg, tmp_path)
@@ -126,8 +126,8 @@ def test_checkpoint_from_before_a_new_config_field_still_resumes(tmp_path: Path)
 def test_the_online_common_stage_learns_from_the_swarm_alone_and_resumes(tmp_path: Path) -> None:
     """kind = 'online' (the baselines' common stage): no RRG; the swarm's own exploring
     episodes fill B; as many updates as the RRG stage would make; resumable bit for bit."""
-    from ground_server.common_stage import common_iterations
-    from ground_server.online_stage import OnlineCommonStage
+    from common.algorithm.algorithm1 import common_iterations
+    from common.algorithm.online_stage import OnlineCommonStage
 
     sc = default_2d(6)
     cfg = small_config("common.kind=online", "common.online_updates_per_episode=8",

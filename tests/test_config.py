@@ -62,7 +62,8 @@ def test_assignment_is_validated() -> None:
 def test_guidance_fields_keep_their_old_names(tmp_path: Path) -> None:
     """Fields that moved into ``guidance`` load under their old names from files, ``--set``
     pairs and recorded configs; a later layer wins whichever name it uses."""
-    from common.config import MOVED_TO_GUIDANCE, OwnTargets, RunConfig
+    from common.config import OwnTargets, RunConfig
+    from common.config_migrations import MOVED_TO_GUIDANCE
 
     old = tmp_path / "old.toml"
     old.write_text("[common]\ngraph_bc = 0.5\ngraph_backup_every = 7\n"
@@ -85,15 +86,17 @@ def test_guidance_fields_keep_their_old_names(tmp_path: Path) -> None:
     assert len({new for new in MOVED_TO_GUIDANCE.values()}) == len(MOVED_TO_GUIDANCE)
 
 
-def test_reading_as_written_is_algorithm_1_literally_and_refuses_contradictions() -> None:
-    from common.config import AS_WRITTEN, Reading, RunConfig
+def test_reading_as_written_sets_the_preset_fields_and_refuses_contradictions() -> None:
+    from common.config import Reading, RunConfig
+    from common.presets import READINGS
+    from common.types import NO_TERMS
 
     cfg = build_config(RunConfig, overrides=["reading=as_written"])
     assert cfg.reading is Reading.AS_WRITTEN
-    for section, fields in AS_WRITTEN.items():
+    for section, fields in READINGS["as_written"].items():
         for name, value in fields.items():
             assert getattr(getattr(cfg, section), name) == value, (section, name)
-    assert cfg.swarm_agent().length_bonus == 0 and cfg.swarm_agent().action_reg == 0
+    assert cfg.swarm_terms() == cfg.common_terms() == NO_TERMS
     guided = RunConfig()
     assert guided.reading is Reading.GUIDED and guided.guidance.graph_targets
     # a saved config (every field explicit) loads back unchanged
@@ -107,10 +110,53 @@ def test_reading_as_written_is_algorithm_1_literally_and_refuses_contradictions(
         build_config(RunConfig, overrides=["reading=literally"])
 
 
+def test_one_preset_table_sets_each_field_once_and_follows_the_variant() -> None:
+    """Variants and readings set disjoint fields, every one a real field; a config validated
+    from its variant's name alone has its preset's fields (file, pairs or Python alike)."""
+    from common.config import RunConfig
+    from common.config_files import variant_config
+    from common.presets import READINGS, VARIANTS
+
+    for table in (VARIANTS, READINGS):
+        for name, sections in table.items():
+            for section, fields in sections.items():
+                model = type(getattr(RunConfig(), section))
+                assert set(fields) <= set(model.model_fields), (name, section)
+    set_by_variants = {(s, f) for p in VARIANTS.values() for s, fs in p.items() for f in fs}
+    set_by_readings = {(s, f) for p in READINGS.values() for s, fs in p.items() for f in fs}
+    assert not set_by_variants & set_by_readings
+    vs = RunConfig.model_validate({"variant": "ddpg-fs-0.6"})
+    assert (vs.env.step_mode.value, vs.env.fixed_step, vs.common.kind.value) == (
+        "fixed",
+        0.6,
+        "online",
+    )
+    assert vs == variant_config("ddpg-fs-0.6")
+    assert variant_config("ddpg-fs-0.6", overrides=["env.fixed_step=2"]).env.fixed_step == 2
+    with pytest.raises(ValueError, match="variant"):
+        RunConfig.model_validate({"variant": "ddpg-xyz"})
+
+
+def test_no_setting_is_in_two_sections() -> None:
+    """A name in two sections is a duplicated setting, except the two each stage has of its
+    own (how long it warms up, how often it checkpoints)."""
+    from common.config import RunConfig
+
+    per_stage = {"warmup_transitions", "checkpoint_every"}
+    seen: dict[str, str] = {}
+    for section, field in RunConfig.model_fields.items():
+        model = field.annotation
+        if isinstance(model, type) and hasattr(model, "model_fields"):
+            for name in set(model.model_fields) - per_stage:
+                assert name not in seen, f"{section}.{name} and {seen[name]}.{name}"
+                seen[name] = section
+
+
 def test_a_run_saved_before_the_positional_encoding_loads_as_it_ran() -> None:
     """agent.fourier_octaves came later with a default of 5: a saved config.json without it ran
     with the raw position (0), and a config given today keeps the default."""
-    from common.config import RunConfig, saved_run_config
+    from common.config import RunConfig
+    from common.config_migrations import saved_run_config
 
     old = RunConfig().model_dump(mode="json")
     del old["agent"]["fourier_octaves"]

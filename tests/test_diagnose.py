@@ -9,10 +9,10 @@ from pathlib import Path
 
 import numpy as np
 
+from common.algorithm.algorithm1 import run_training
 from common.config import RunConfig
 from common.config_files import build_config
 from common.sim.eval_file import read_eval_file
-from rvsdrl.train import run_training
 from tests.swarm import TINY
 from tests.test_train import small_map
 

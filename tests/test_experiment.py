@@ -12,7 +12,8 @@ import pytest
 
 from common.config import ConfigError
 from common.sim.eval_file import read_eval_file
-from rvsdrl.experiment import _walls, grid, load_spec
+from rvsdrl.experiment import grid, load_spec
+from rvsdrl.experiment_tables import _walls
 from tests.swarm import TINY, TINY_SCENARIO
 
 pytestmark = pytest.mark.timeout(400)
@@ -100,7 +101,7 @@ def test_a_run_done_again_drops_its_old_diagnosis(tmp_path: Path) -> None:
     keeps it. Here the run has no checkpoints, so nothing new is drawn in its place."""
     import json
 
-    from common.variants import variant_config
+    from common.config_files import variant_config
     from rvsdrl.diagnose import DIAGNOSIS_FILES
     from rvsdrl.experiment import keep_results
 
@@ -156,7 +157,7 @@ def test_a_grid_runs_seed_by_seed(tmp_path: Path) -> None:
 
 
 def test_wall_time_adds_up_the_segments_of_a_resumed_run() -> None:
-    from rvsdrl.experiment import wall_times
+    from rvsdrl.experiment_tables import wall_times
 
     log = [{"wall_s": w} for w in (1.0, 2.0, 5.0, 0.5, 3.0)]  # resumed after the third line
     assert wall_times(log) == [1.0, 2.0, 5.0, 5.5, 8.0]

@@ -1,4 +1,4 @@
-"""V_G: one straight step into the graph, then the graph's best path (uav_node/graph_lookahead.py)."""
+"""V_G: one straight step into the graph, then the graph's best path (common/algorithm/graph_lookahead.py)."""
 
 from __future__ import annotations
 
@@ -7,18 +7,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from common.algorithm.algorithm1 import decentralized_episode, run_common_stage
+from common.algorithm.decentralized import DecentralizedStage
+from common.algorithm.graph_lookahead import GraphLookahead
+from common.algorithm.graph_transitions import edge_transitions
+from common.algorithm.graph_values import edge_targets, graph_backup
 from common.config import EnvConfig
 from common.sim.default_scenarios import default_2d
 from common.sim.env import Dynamics, world_states
 from common.sim.path_score import path_return
 from common.sim.scenario import Scenario
 from common.types import Guidance
-from ground_server.common_stage import run_common_stage
-from ground_server.graph_transitions import edge_transitions
-from ground_server.graph_values import edge_targets, graph_backup
 from tests.test_common_stage import small_config
-from uav_node.decentralized import DecentralizedStage
-from uav_node.graph_lookahead import GraphLookahead
 
 
 def corridor(dim: int, obstacles: list[dict] | None = None) -> tuple[Scenario, np.ndarray]:
@@ -103,11 +103,11 @@ def test_own_rows_get_graph_targets_and_actions(tmp_path: Path) -> None:
     cfg = small_config("decentralized.warmup_transitions=1", "decentralized.updates_per_episode=2",
                        "guidance.own_behaviour=true")  # fmt: skip
     common = run_common_stage(sc, cfg, tmp_path)
-    store, guidance = common.replay.store, common.guidance()
+    store, guidance = common.replay.store, common.guide.rows()
     dec = DecentralizedStage(sc, cfg, common.agent.replicate(2), sc.start_points[:, None, :],
                              store, seed=1, guidance=guidance)  # fmt: skip
     for _ in range(3):
-        dec.episode()
+        decentralized_episode(dec)
     batch = dec.replay.sample(64, dec.rng)
     target, action, _ = dec.guide.targets(batch)
     own = dec.replay.own_rows(batch) >= 0
@@ -124,7 +124,7 @@ def test_own_rows_get_graph_targets_and_actions(tmp_path: Path) -> None:
     boot = DecentralizedStage(sc, plain, common.agent.replicate(2), sc.start_points[:, None, :],
                               store, seed=1, guidance=guidance)  # fmt: skip
     assert boot.guide.lookahead is None
-    boot.episode()
+    decentralized_episode(boot)
     b = boot.replay.sample(64, boot.rng)
     t_boot, _, _ = boot.guide.targets(b)
     assert np.isnan(t_boot[boot.replay.own_rows(b) >= 0]).all()

@@ -7,13 +7,14 @@ import json
 
 import numpy as np
 
+from common.algorithm.algorithm1 import decentralized_episode
+from common.algorithm.decentralized import DecentralizedStage, evaluate
 from common.config import RunConfig
 from common.config_files import build_config
 from common.learning.agent import EnsembleDDPG
 from common.sim.scenario import Scenario
 from common.wire.messages import MetricsMsg
 from ground_server.results import METRICS_LOG, write_swarm_curve
-from uav_node.decentralized import DecentralizedStage, evaluate
 
 
 def test_greedy_metrics_every_eval_every_episodes_and_after_the_last() -> None:
@@ -28,7 +29,7 @@ def test_greedy_metrics_every_eval_every_episodes_and_after_the_last() -> None:
     stage = DecentralizedStage(sc, cfg, EnsembleDDPG(3, 1, 2, cfg.agent), sc.start_points[:, None])
     logged = []
     for _ in range(7):
-        m = stage.episode()
+        m = decentralized_episode(stage)
         if "greedy_completeness" in m:
             logged.append(m["episode"])  # episodes done, this one included
             ev = evaluate(stage)  # the same greedy flight, as the final evaluation flies it

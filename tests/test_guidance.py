@@ -7,17 +7,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from common.algorithm.algorithm1 import decentralized_episode, run_common_stage
+from common.algorithm.decentralized import DecentralizedStage
+from common.algorithm.guide import NullGuide
 from common.config import AgentConfig
 from common.learning.agent import EnsembleDDPG
-from common.learning.guide import GuideOutput
 from common.learning.replay import MixedReplay, SwarmReplay
 from common.learning.transition_store import TransitionStore
 from common.sim.default_scenarios import default_2d
-from common.types import Guidance, Transitions
-from ground_server.common_stage import run_common_stage
+from common.types import Guidance, GuideOutput, Transitions
 from tests.test_agent import random_batch
 from tests.test_common_stage import small_config
-from uav_node.decentralized import DecentralizedStage
 
 
 def test_behaviour_term_pulls_the_actor_to_the_given_actions(rng) -> None:
@@ -59,7 +59,7 @@ def test_graph_bc_reaches_the_common_stage_actor(tmp_path: Path) -> None:
     cfg = small_config("guidance.graph_targets=true", "guidance.backup_every=20",
                        "guidance.behaviour_weight=50", "common.iterations=200")  # fmt: skip
     stage = run_common_stage(default_2d(10), cfg, tmp_path)
-    g = stage.guidance()
+    g = stage.guide.rows()
     ok = np.isfinite(g.action[:, 0])
     obs = stage.replay.store.view().obs[ok][None]
     err = np.abs(stage.agent.act(obs)[0] - g.action[ok]).mean()
@@ -83,7 +83,7 @@ def test_decentralized_graph_guidance_fixes_common_targets(tmp_path: Path) -> No
         sc, cfg, agent, sc.start_points[:, None, :], store, seed=1, guidance=const
     )
     for _ in range(15):
-        dec.episode()
+        decentralized_episode(dec)
     obs = torch.as_tensor(np.broadcast_to(store.view().obs[:500], (2, 500, 2)).copy())
     act = torch.as_tensor(np.broadcast_to(store.view().action[:500], (2, 500, 3)).copy())
     with torch.no_grad():
@@ -92,7 +92,7 @@ def test_decentralized_graph_guidance_fixes_common_targets(tmp_path: Path) -> No
     off = small_config("guidance.swarm=false")
     plain = DecentralizedStage(sc, off, stage.agent.replicate(2), sc.start_points[:, None, :], store,
                                guidance=const)  # fmt: skip
-    assert plain.guide is None  # guidance.swarm=false switches it off
+    assert isinstance(plain.guide, NullGuide)  # guidance.swarm=false switches it off
 
 
 def test_actor_warmup_trains_the_critic_only(tmp_path: Path) -> None:
@@ -104,52 +104,48 @@ def test_actor_warmup_trains_the_critic_only(tmp_path: Path) -> None:
     common = run_common_stage(sc, cfg, tmp_path)
     agent = common.agent.replicate(2)
     dec = DecentralizedStage(sc, cfg, agent, sc.start_points[:, None, :], common.replay.store,
-                             seed=1, guidance=common.guidance())  # fmt: skip
+                             seed=1, guidance=common.guide.rows())  # fmt: skip
     actor0 = [p.detach().clone() for p in agent.actor.parameters()]
     critic0 = [p.detach().clone() for p in agent.critics.parameters()]
     for _ in range(2):
-        dec.episode()
+        decentralized_episode(dec)
     assert all(torch.equal(a, b) for a, b in zip(actor0, agent.actor.parameters(), strict=True))
     assert not all(
         torch.equal(a, b) for a, b in zip(critic0, agent.critics.parameters(), strict=True)
     )
-    dec.episode()
+    decentralized_episode(dec)
     assert not all(torch.equal(a, b) for a, b in zip(actor0, agent.actor.parameters(), strict=True))
 
 
-def test_decentralized_length_bonus_and_action_reg_reach_the_swarm_only(tmp_path: Path) -> None:
-    from rvsdrl.train import build_swarm
+def test_swarm_length_bonus_and_action_reg_reach_the_swarm_only(tmp_path: Path) -> None:
+    from common.algorithm.algorithm1 import build_swarm
+    from common.types import ActorTerms
 
     sc = default_2d(2)
     cfg = small_config(
-        "agent.length_bonus=0.1", "decentralized.length_bonus=0.7",
-        "agent.action_reg=0", "decentralized.action_reg=0.05",
+        "guidance.length_bonus=0.1", "guidance.swarm_length_bonus=0.7",
+        "guidance.action_reg=0", "guidance.swarm_action_reg=0.05",
     )  # fmt: skip
     stage = build_swarm(sc, cfg, tmp_path)
-    assert stage.agent.config.length_bonus == 0.7
-    assert stage.agent.config.action_reg == 0.05
+    assert stage.agent.terms == ActorTerms(0.7, 0.05)
     common = run_common_stage(sc, cfg, tmp_path / "common")
-    assert common.agent.config.length_bonus == 0.1
-    assert common.agent.config.action_reg == 0
+    assert common.agent.terms == ActorTerms(0.1, 0.0)
+    # the old names: agent.* the common agent's, decentralized.* the swarm's (None: the same)
     same = small_config(
         "agent.length_bonus=0.2", "decentralized.length_bonus=none",
         "agent.action_reg=0.3", "decentralized.action_reg=none",
     )  # fmt: skip
-    assert same.swarm_agent().length_bonus == 0.2
-    assert same.swarm_agent().action_reg == 0.3
+    assert same.swarm_terms() == same.common_terms() == ActorTerms(0.2, 0.3)
 
 
 def test_action_reg_pulls_the_actor_out_of_saturation(rng) -> None:
-    """agent.action_reg penalises the actor's pre-tanh outputs: from a saturated actor, the
+    """guidance.action_reg penalises the actor's pre-tanh outputs: from a saturated actor, the
     same updates shrink them with the term and leave them saturated without it."""
-    from common.config import AgentConfig
-    from common.learning.agent import EnsembleDDPG
-    from tests.test_agent import random_batch
+    from common.types import ActorTerms
 
     def pre_after(reg: float) -> float:
-        agent = EnsembleDDPG(
-            1, 2, 3, AgentConfig(hidden=[16, 16], action_reg=reg, actor_lr=0.02), seed=1
-        )
+        cfg = AgentConfig(hidden=[16, 16], actor_lr=0.02)
+        agent = EnsembleDDPG(1, 2, 3, cfg, seed=1, terms=ActorTerms(action_reg=reg))
         with torch.no_grad():
             agent.actor.biases[-1] += 6.0  # every output saturated near +1
         gen = np.random.default_rng(0)
@@ -160,3 +156,41 @@ def test_action_reg_pulls_the_actor_out_of_saturation(rng) -> None:
             return agent.actor.preactivation(agent.features(obs)).abs().mean().item()
 
     assert pre_after(1.0) < 0.5 * pre_after(0.0)
+
+
+def test_an_as_written_run_has_no_guidance_one_buffer_and_the_plain_actor_loss(
+    tmp_path: Path,
+) -> None:
+    """reading = as_written is Algorithm 1: both stages hold the null guide, each UAV samples
+    one buffer B ∪ own (line 33), and an update is plain DDPG's: the stage's update of a batch
+    equals a bare agent's update of it from the same state (no graph targets, no behaviour
+    term, no actor terms), and the actor loss is −Q(s, μ(s)) of the raw position."""
+    from common.algorithm.algorithm1 import build_swarm
+    from common.types import NO_GUIDANCE, NO_TERMS
+
+    sc = default_2d(3)
+    cfg = small_config("reading=as_written", "decentralized.warmup_transitions=1")
+    swarm = build_swarm(sc, cfg, tmp_path)
+    common = run_common_stage(sc, cfg, tmp_path / "common")  # the finished stage, restored
+    assert isinstance(common.guide, NullGuide) and isinstance(swarm.guide, NullGuide)
+    assert type(swarm.replay) is SwarmReplay  # B_j = B ∪ own, not a mixed replay
+    assert common.agent.terms == swarm.agent.terms == NO_TERMS
+    assert cfg.agent.bc_weight == 0 and cfg.agent.fourier_octaves == 0
+    decentralized_episode(swarm)  # own transitions beside the common ones
+    batch = swarm.replay.sample(cfg.agent.batch_size, np.random.default_rng(5))
+    assert swarm.guide.targets(batch) is NO_GUIDANCE
+    bare = EnsembleDDPG.from_state(swarm.agent.state_dict(), AgentConfig(**{
+        k: getattr(cfg.agent, k) for k in ("hidden", "batch_size", "fourier_octaves")}))  # fmt: skip
+    swarm.agent.update(batch, swarm.guide.targets(batch))
+    bare.update(batch)
+    for a, b in zip(swarm.agent.actor.parameters(), bare.actor.parameters(), strict=True):
+        assert torch.equal(a, b)
+    for a, b in zip(swarm.agent.critics.parameters(), bare.critics.parameters(), strict=True):
+        assert torch.equal(a, b)
+    obs = torch.as_tensor(batch.data.obs)
+    agent = swarm.agent
+    assert torch.equal(agent.features(obs), obs)  # the raw position
+    with torch.no_grad():
+        plain = -agent.critics[0](agent.critic_input(obs, agent.actor(obs))).squeeze(-1).mean(1)
+        loss = agent._actor_loss(obs, torch.as_tensor(batch.data.action), None, 0.0)
+    torch.testing.assert_close(loss, plain)

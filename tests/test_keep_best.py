@@ -10,11 +10,12 @@ import numpy as np
 import pytest
 import torch
 
+from common.algorithm.algorithm1 import decentralized_episode, run_decentralized_stage
+from common.algorithm.decentralized import DecentralizedStage
 from common.config import ConfigError, RunConfig
 from common.config_files import build_config
 from common.learning.agent import EnsembleDDPG
 from common.sim.scenario import Scenario
-from uav_node.decentralized import DecentralizedStage, run_decentralized_stage
 
 LINE = Scenario(dim=1, bounds=[(0, 10)], goal={"center": [9.0], "radius": 0.5},
                 starts=[[6.0], [7.0], [7.5]])  # fmt: skip
@@ -50,7 +51,7 @@ def test_each_uav_ends_with_the_networks_of_its_best_greedy_evaluation() -> None
     stage = stage_of("decentralized.stop_patience=0")
     evals = []
     while not stage.complete:
-        m = stage.episode()
+        m = decentralized_episode(stage)
         if "greedy_completeness" in m:
             evals.append((np.array(m["greedy_completeness"]), np.array(m["greedy_return"])))
     assert len(evals) == 8
@@ -65,7 +66,7 @@ def test_each_uav_ends_with_the_networks_of_its_best_greedy_evaluation() -> None
 def test_the_last_policy_without_keep_best() -> None:
     stage = stage_of("decentralized.stop_patience=0", "decentralized.keep_best=false")
     while not stage.complete:
-        m = stage.episode()
+        m = decentralized_episode(stage)
     assert stage.greedy_metrics()["greedy_return"] == m["greedy_return"]
 
 
@@ -75,7 +76,7 @@ def test_a_uav_stops_learning_after_patience_evaluations_and_the_stage_ends_earl
     stage = stage_of("decentralized.stop_patience=1", "decentralized.stop_tol=100", episodes=400)
     updates = []
     while not stage.complete:
-        stage.episode()
+        decentralized_episode(stage)
         updates.append(stage.agent.agent_updates.copy())
     assert stage.done and stage.episodes < 400, "every UAV reached the goal and stopped"
     assert stage.best_completeness.tolist() == [1.0, 1.0, 1.0]

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from common.config import ConfigError, RunConfig
-from common.variants import variant_config
+from common.config_files import variant_config
 from rvsdrl.launch import PRESETS, launch_overrides
 
 

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from common.algorithm.algorithm1 import decentralized_episode
+from common.algorithm.decentralized import DecentralizedStage
 from common.config import RunConfig
 from common.config_files import build_config
 from common.learning.agent import EnsembleDDPG
 from common.sim.evaluation import fly
 from common.sim.scenario import Scenario
 from common.types import Outcome
-from uav_node.decentralized import DecentralizedStage
 
 
 def test_ddpg_learns_to_reach_the_goal_in_1d() -> None:
@@ -20,12 +21,12 @@ def test_ddpg_learns_to_reach_the_goal_in_1d() -> None:
         "agent.hidden=[32, 32]", "agent.batch_size=64", "decentralized.updates_per_episode=30",
         "decentralized.warmup_transitions=64", "env.max_steps=30", "seed=0",
     ])  # fmt: skip
-    agent = EnsembleDDPG(1, 1, 2, cfg.agent, seed=0)
+    agent = EnsembleDDPG(1, 1, 2, cfg.agent, seed=0, terms=cfg.common_terms())
     before = fly(sc, cfg.env, agent, sc.start_points[None])
     assert not np.any(before.outcome == Outcome.GOAL)  # the untrained actor does not get there
     stage = DecentralizedStage(sc, cfg, agent, sc.start_points[None], seed=0)
     for _ in range(50):
-        stage.episode()
+        decentralized_episode(stage)
     after = fly(sc, cfg.env, agent, sc.start_points[None])
     assert np.all(after.outcome == Outcome.GOAL), after.outcome
     assert after.returns.mean() > before.returns.mean() + 10

@@ -9,6 +9,7 @@ import torch
 
 from common.config import AgentConfig
 from common.learning.agent import EnsembleDDPG
+from common.learning.agent_state import torch_tree
 from common.wire.keys import Keys
 from common.wire.messages import (
     CHUNK_FIELDS,
@@ -64,7 +65,7 @@ def test_agent_state_round_trips_exactly_through_a_weights_message() -> None:
     raw = encode(WeightsMsg(run=RUN, version=4, epoch=state_digest(state), state=state))
     msg = decode(raw, WeightsMsg, RUN)
     other = EnsembleDDPG(2, 2, 3, AgentConfig(hidden=[8, 8]), seed=99)
-    other.load_state_dict(msg.torch_state())
+    other.load_state_dict(torch_tree(msg.state_arrays()))
     for p, q in zip(agent.actor.parameters(), other.actor.parameters(), strict=True):
         assert torch.equal(p, q)
     assert other.updates == agent.updates

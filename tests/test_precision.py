@@ -54,8 +54,8 @@ def test_bf16_products_are_fp32_sums_of_bf16_operands_where_native(sizes: list[i
     assert torch.backends.mkldnn.matmul.fp32_precision == before
     torch.testing.assert_close(trained.detach(), acted, rtol=0, atol=0)
     if not precision.bf16_native(torch.device("cpu")):
-        torch.testing.assert_close(acted, fp32, rtol=0, atol=0)
-        return
+        torch.testing.assert_close(acted, fp32, rtol=0, atol=0)  # elsewhere: fp32 exactly
+        pytest.skip("this CPU has no native bf16: the bf16-rounding half did not run")
     with torch.no_grad():
         ref = rounded_reference(net, x)
     torch.testing.assert_close(acted, ref, rtol=1e-5, atol=1e-5)
@@ -154,7 +154,7 @@ def test_an_auto_agent_runs_in_what_its_probe_chose_and_says_so(tmp_path) -> Non
     assert json.loads((tmp_path / precision.RUNTIME_FILE).read_text()) == info
     if not precision.bf16_native(cpu):
         assert agent.precision is Precision.FP32 and info["probe"] is None
-        return
+        pytest.skip("this CPU has no native bf16: no probe ran, the probed half did not run")
     probe = agent.precision_probe
     assert probe is not None and probe["fp32_ms"] > 0 and probe["bf16_ms"] > 0
     faster = probe["fp32_ms"] >= precision.PROBE_MARGIN * probe["bf16_ms"]

@@ -155,10 +155,10 @@ def test_hostile_messages_are_dropped_and_change_nothing(swarm: Swarm, tmp_path:
     """A node hosting all 3 UAVs, flooded with garbage, ends as the single-process run does."""
     import torch
 
+    from common.algorithm.algorithm1 import run_training
     from common.config import RunConfig
     from common.config_files import build_config
     from common.sim.default_scenarios import load_scenario
-    from rvsdrl.train import run_training
 
     cfg = [*TINY, "guidance.graph_targets=true", "guidance.behaviour_weight=1", "guidance.swarm=true",
            "decentralized.episodes=30"]  # fmt: skip

@@ -5,10 +5,10 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+from common.algorithm.algorithm1 import run_training
+from common.config_files import variant_config
 from common.sim.scenario import Scenario
-from common.variants import variant_config
 from rvsdrl.report import make_report, run_labels
-from rvsdrl.train import run_training
 
 TINY = [  # a swarm trained just enough to have a checkpoint, an RRG and an eval.json
     "common.iterations=60", "common.warmup_transitions=40", "common.checkpoint_every=30",

@@ -7,10 +7,10 @@ from collections import deque
 import numpy as np
 import pytest
 
+from common.algorithm.graph_transitions import edge_transitions
+from common.algorithm.rrg import RRG, kf_zeta, near_radius
 from common.config import EnvConfig
 from common.sim.env import Dynamics
-from ground_server.graph_transitions import edge_transitions
-from ground_server.rrg import RRG, kf_zeta, near_radius
 from tests.conftest import random_scenario
 
 

@@ -6,13 +6,13 @@ from pathlib import Path
 
 import numpy as np
 
+from common.algorithm.algorithm1 import run_common_stage
+from common.algorithm.graph_transitions import edge_transitions
+from common.algorithm.graph_values import graph_backup, greedy_edges, shortcut_actions
 from common.config import EnvConfig
 from common.sim.default_scenarios import default_2d
 from common.sim.env import Dynamics
 from common.types import Outcome
-from ground_server.common_stage import run_common_stage
-from ground_server.graph_transitions import edge_transitions
-from ground_server.graph_values import graph_backup, greedy_edges, shortcut_actions
 from tests.test_common_stage import small_config
 from tests.test_graph_lookahead import corridor
 
@@ -43,7 +43,7 @@ def test_cuts_stay_free_and_lose_no_value(tmp_path: Path) -> None:
     one-step value r + γ·V(end) is at least the vertex's graph value."""
     sc = default_2d(5)
     stage = run_common_stage(sc, small_config("common.iterations=300"), tmp_path)
-    stage.guide.refresh(stage.replay.store, stage.rrg)
+    stage.guide.refresh()
     acts = stage.guide.best_actions
     ok = np.isfinite(acts[:, 0])
     assert ok.sum() > 100

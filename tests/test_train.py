@@ -8,13 +8,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from common.algorithm.algorithm1 import decentralized_episode, run_training
 from common.checkpoint import CheckpointMismatch
 from common.config import ConfigError
+from common.config_files import variant_config
 from common.learning.replay import MixedReplay
+from common.presets import VARIANTS
+from common.run_folder import evaluate_run
 from common.sim.eval_file import read_eval_file
 from common.sim.scenario import Scenario
-from common.variants import VARIANTS, variant_config
-from rvsdrl.train import evaluate_run, run_training
 
 TINY = [
     "common.iterations=300", "common.warmup_transitions=200", "common.checkpoint_every=100",
@@ -83,7 +85,7 @@ def test_a_uav_whose_kept_policy_reached_the_goal_replays_no_own_transition(
     stage.stopped_at[:] = -1  # all three learning
     n = rep.own.size.copy()
     own, common = rep.own.prio.copy(), rep.common.prio.copy()
-    stage.episode()
+    decentralized_episode(stage)
     assert rep.common_only.tolist() == [True, False, False]
     assert np.array_equal(rep.own.prio[0, : n[0]], own[0, : n[0]])
     assert not np.array_equal(rep.common.prio[0], common[0])
@@ -134,8 +136,8 @@ def test_resume_with_another_config_is_refused_but_more_episodes_continue(tmp_pa
 
 
 def test_timeout_terminal_option_marks_truncated_steps_terminal() -> None:
+    from common.algorithm.decentralized import DecentralizedStage
     from common.learning.agent import EnsembleDDPG
-    from uav_node.decentralized import DecentralizedStage
 
     open_map = Scenario(dim=2, bounds=[(0, 20), (0, 20)], goal={"center": [19, 19], "radius": 0.5},
                         starts=[[10, 10], [9, 9], [11, 8]])  # fmt: skip
@@ -144,7 +146,7 @@ def test_timeout_terminal_option_marks_truncated_steps_terminal() -> None:
                                                        "decentralized.updates_per_episode=0"])  # fmt: skip
         agent = EnsembleDDPG(3, 2, 3, cfg.agent)
         stage = DecentralizedStage(open_map, cfg, agent, open_map.start_points[:, None, :])
-        stage.episode()  # every UAV makes two free 0.6 steps, the second one truncates
+        decentralized_episode(stage)  # every UAV makes two free 0.6 steps, the second one truncates
         t = stage.replay.store.view()
         assert len(t.terminal) == 6
         assert int(t.terminal.sum()) == (3 if flag else 0)

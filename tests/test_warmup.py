@@ -7,14 +7,16 @@ import numpy as np
 import pytest
 import torch
 
+from common.algorithm.algorithm1 import decentralized_episode
+from common.algorithm.decentralized import DecentralizedStage
+from common.algorithm.guide import GuideOutput
 from common.config import AgentConfig, RunConfig
 from common.config_files import build_config
-from common.learning.agent import EnsembleDDPG, map_stacked
-from common.learning.guide import GuideOutput
+from common.learning.agent import EnsembleDDPG
+from common.learning.agent_state import map_stacked
 from common.learning.stacked_adam import StackedAdam
 from common.sim.scenario import Scenario
 from tests.test_agent import random_batch, take
-from uav_node.decentralized import DecentralizedStage
 
 
 def test_stacked_adam_follows_a_lone_torch_adam_per_agent() -> None:
@@ -129,7 +131,7 @@ def test_each_uav_starts_learning_when_its_own_buffer_is_warm() -> None:
     expected = np.zeros(3, np.int64)
     sizes = []
     for _ in range(12):
-        stage.episode()
+        decentralized_episode(stage)
         size = stage.replay.size.copy()
         sizes.append(size)
         expected += 3 * (size >= 25)

@@ -26,9 +26,12 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from common.algorithm.algorithm1 import copy_common, run_decentralized_stage
+from common.algorithm.decentralized import DecentralizedStage, evaluate
 from common.checkpoint import checkpoint_bytes, drop_previous, load_checkpoint, save_checkpoint
 from common.config import RunConfig
 from common.config_files import build_config
+from common.learning.agent_state import torch_tree
 from common.learning.transition_store import TransitionStore
 from common.memory import rss_bytes, write_memory
 from common.sim.eval_file import write_eval_file
@@ -65,8 +68,8 @@ from common.wire.transport import (
     query,
     query_until,
     serve,
+    with_backoff,
 )
-from uav_node.decentralized import DecentralizedStage, evaluate, run_decentralized_stage
 
 log = logging.getLogger("rvsdrl.node")
 BLOCK = zenoh.CongestionControl.BLOCK
@@ -190,23 +193,26 @@ class UavNode:
     # ----------------------------------------------------------------- fetch
     def join(self, stop: StopFlag) -> Reply:
         """The stage reply of the one live server that serves a common agent."""
-        delay, warned = 0.05, False
-        while not stop:
+        warned = False
+
+        def attempt() -> Reply | None:
+            nonlocal warned
             self.poll(stop)
             # before a server's token has arrived every reply would be refused (and counted)
             replies = query(self.session, self.keys.stage, StageMsg, self.run_id, timeout=2.0,
                             inbox=self.inbox, repliers=self._is_server) if self.servers else []  # fmt: skip
             serving = {r.replier: r for r in replies
                        if r.msg.server == r.replier and r.msg.weights_version >= 1 and r.msg.epoch}  # fmt: skip
-            if len(serving) == 1:
-                return next(iter(serving.values()))
             if len(serving) > 1 and not warned:
                 warned = True
                 log.warning("%d servers serve run %s (%s): waiting for one", len(serving),
                             self.run_id, ", ".join(sorted(serving)))  # fmt: skip
-            stop.wait(delay)
-            delay = min(delay * 2, 1.0)
-        raise NodeStopped
+            return next(iter(serving.values())) if len(serving) == 1 else None
+
+        reply = with_backoff(stop, attempt)
+        if reply is None:
+            raise NodeStopped
+        return reply
 
     def load_cache(self) -> Fetched | None:
         """What an earlier life of this node fetched for this run, or None."""
@@ -249,7 +255,7 @@ class UavNode:
         if state_digest(w.state) != epoch:
             raise RuntimeError(f"the server's weights do not match their epoch {epoch}")
         info = get(self.keys.buffer_info, BufferInfoMsg, lambda x: x.version == version)
-        f = self._fetched(m.scenario, m.config, w.torch_state())
+        f = self._fetched(m.scenario, m.config, torch_tree(w.state_arrays()))
         d = f.scenario.dim
         f.store = TransitionStore(d, d + 1, max(info.size, 1))
         targets, actions = [np.zeros(0, np.float32)], [np.zeros((0, d + 1), np.float32)]
@@ -281,7 +287,7 @@ class UavNode:
 
     # ------------------------------------------------------------------ train
     def build_stage(self, f: Fetched) -> DecentralizedStage:
-        return DecentralizedStage.from_common(f.scenario, f.config, f.agent_state,
+        return copy_common(f.scenario, f.config, f.agent_state,
                                               self.opt.uav_ids, f.store, f.guidance)  # fmt: skip
 
     def train(self, stop: StopFlag) -> None:

@@ -232,7 +232,7 @@ VariantOpt = Annotated[
 
 def get_variant_config(variant: str, path: Path | None, overrides: list[str] | None) -> RunConfig:
     """The variant's preset, then the file, then ``--set`` overrides (a clear error if invalid)."""
-    from common.variants import variant_config
+    from common.config_files import variant_config
 
     try:
         return variant_config(variant, path, overrides)

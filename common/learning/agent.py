@@ -15,9 +15,6 @@ the TD errors for the caller to update priorities.
 from __future__ import annotations
 
 import copy
-import functools
-import time
-from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -26,10 +23,10 @@ from torch import nn
 
 from common.config import AgentConfig, CriticInput, Precision
 from common.learning import precision
-from common.learning.guide import GuideOutput
+from common.learning.agent_state import tile_state
 from common.learning.stacked_adam import StackedAdam, per_agent
 from common.learning.stacked_mlp import StackedMLP
-from common.types import Batch, Transitions
+from common.types import NO_GUIDANCE, NO_TERMS, ActorTerms, Batch, GuideOutput
 
 
 class UpdateStats(NamedTuple):
@@ -49,8 +46,12 @@ def feature_width(obs_dim: int, config: AgentConfig) -> int:
 class EnsembleDDPG:
     """K DDPG agents (optionally TD3-style) trained as one batched ensemble."""
 
-    def __init__(self, k: int, obs_dim: int, act_dim: int, config: AgentConfig, seed: int = 0):
+    def __init__(
+        self, k: int, obs_dim: int, act_dim: int, config: AgentConfig, seed: int = 0,
+        terms: ActorTerms = NO_TERMS,
+    ) -> None:  # fmt: skip
         self.k, self.obs_dim, self.act_dim, self.config = k, obs_dim, act_dim, config
+        self.terms = terms
         self.device = torch.device(config.device)
         gen = torch.Generator().manual_seed(seed)
         h = list(config.hidden)
@@ -65,8 +66,9 @@ class EnsembleDDPG:
         self.actor_target = copy.deepcopy(self.actor)
         self.critic_targets = copy.deepcopy(self.critics)
         chosen, self.precision_probe = precision.resolve(
-            config.precision, self.device, h, lambda: probe_precisions(k, obs_dim, act_dim, config)
-        )
+            config.precision, self.device, h,
+            lambda: precision.probe(type(self), k, obs_dim, act_dim, config),
+        )  # fmt: skip
         self.set_precision(chosen)
         # parameter lists built once (module.parameters() costs ~5 µs a tensor, per call)
         self._pairs = [
@@ -136,13 +138,14 @@ class EnsembleDDPG:
         return torch.as_tensor(a, device=self.device)
 
     def update(
-        self, batch: Batch, guide: GuideOutput | None = None, train_actor: bool = True,
+        self, batch: Batch, guide: GuideOutput = NO_GUIDANCE, train_actor: bool = True,
         active: np.ndarray | None = None,
     ) -> UpdateStats:  # fmt: skip
         """One critic update (and actor + target update every ``actor_delay``) of all K agents.
 
-        ``guide`` (``common.learning.guide``), optional: critic targets replacing the bootstrapped ones
-        where finite, and actions the actor is pulled towards (its ``weight``) where finite.
+        ``guide`` (``common.algorithm.guide``): critic targets replacing the bootstrapped ones
+        where finite, and actions the actor is pulled towards (its ``weight``) where finite;
+        ``NO_GUIDANCE``: Algorithm 1's update.
         ``train_actor=False``: critic only (actor and target networks left as they are).
         ``active`` (K bools, default all): the agents updated; the others do not change at all
         (networks, targets, optimiser state, update count), as if they had not been called.
@@ -161,7 +164,7 @@ class EnsembleDDPG:
         d = batch.data
         on_t = None if on.all() else torch.as_tensor(on)
         obs, act = self.features(self._tensor(d.obs)), self._tensor(d.action)
-        targets, bc_actions, bc_weight = guide if guide is not None else (None, None, 0.0)
+        targets, bc_actions, bc_weight = guide
         y = self._critic_target(batch, targets)
         critic_loss, q, td = self._critic_step(obs, act, y, self._tensor(batch.weight), on_t)
         actor_loss = torch.full((self.k,), float("nan"))
@@ -190,7 +193,7 @@ class EnsembleDDPG:
         return [*a, *c, *at, *ct, *(t for o in opts for t in (*o.exp_avg, *o.exp_avg_sq))]
 
     def _update_part(
-        self, idx: np.ndarray, batch: Batch, guide: GuideOutput | None, train_actor: bool
+        self, idx: np.ndarray, batch: Batch, guide: GuideOutput, train_actor: bool
     ) -> UpdateStats:
         """``update`` of the agents ``idx`` alone, from ``batch`` and ``guide`` of those agents
         (row q: agent ``idx[q]``): their slices are copied into an ensemble of ``len(idx)``
@@ -201,7 +204,7 @@ class EnsembleDDPG:
         n = len(idx)
         if self._part is None or self._part.k != n:
             cfg = self.config.model_copy(update={"precision": self.precision})
-            self._part = EnsembleDDPG(n, self.obs_dim, self.act_dim, cfg)
+            self._part = EnsembleDDPG(n, self.obs_dim, self.act_dim, cfg, terms=self.terms)
             self._part.noise_gen = self.noise_gen
         part, t = self._part, torch.as_tensor(idx, device=self.device)
         mine, theirs = self._state_tensors(), part._state_tensors()
@@ -271,8 +274,9 @@ class EnsembleDDPG:
         bc_weight: float,
     ) -> torch.Tensor:  # fmt: skip
         """Per-agent actor loss: ``−Q(s, μ(s))`` (the DDPG policy gradient), normalised by the
-        batch's mean |Q| when a behaviour term is on, plus the optional terms of AgentConfig."""
-        cfg = self.config
+        batch's mean |Q| when a behaviour term is on, plus the optional terms of AgentConfig
+        (TD3+BC) and ``terms``."""
+        cfg, terms = self.config, self.terms
         pre = self.actor.preactivation(obs)
         pi = torch.tanh(pre)
         q_pi = self.critics[0](self.critic_input(obs, pi)).squeeze(-1)
@@ -289,10 +293,10 @@ class EnsembleDDPG:
             ok = torch.isfinite(target_a[..., 0])
             diff = torch.where(ok[..., None], pi - torch.nan_to_num(target_a), torch.zeros_like(pi))
             loss_k = loss_k + bc_weight * (diff**2).sum(-1).sum(1) / ok.sum(1).clamp_min(1)
-        if cfg.length_bonus > 0:  # tie-break towards longer steps (the return is unchanged)
-            loss_k = loss_k - cfg.length_bonus * pi[..., 0].mean(1)
-        if cfg.action_reg > 0:  # keeps the actor out of tanh saturation, where it cannot learn
-            loss_k = loss_k + cfg.action_reg * (pre**2).mean((1, 2))
+        if terms.length_bonus > 0:  # tie-break towards longer steps (the return is unchanged)
+            loss_k = loss_k - terms.length_bonus * pi[..., 0].mean(1)
+        if terms.action_reg > 0:  # keeps the actor out of tanh saturation, where it cannot learn
+            loss_k = loss_k + terms.action_reg * (pre**2).mean((1, 2))
         return loss_k
 
     def _freeze_critics(self, frozen: bool) -> None:
@@ -380,8 +384,9 @@ class EnsembleDDPG:
 
     @classmethod
     def from_state(
-        cls, state: dict, config: AgentConfig, k: int | None = None, seed: int = 0
-    ) -> EnsembleDDPG:
+        cls, state: dict, config: AgentConfig, k: int | None = None, seed: int = 0,
+        terms: ActorTerms = NO_TERMS,
+    ) -> EnsembleDDPG:  # fmt: skip
         """The ensemble a state dict describes (its shape read from the actor's weights).
 
         ``k`` (default: the state's own number of agents) may be larger than the state's K
@@ -391,7 +396,7 @@ class EnsembleDDPG:
         first, last = state["actor"]["weights.0"], state["actor"][f"weights.{len(config.hidden)}"]
         k_state, act_dim = first.shape[0], last.shape[2]
         obs_dim = first.shape[1] // feature_width(1, config)
-        agent = cls(k_state, obs_dim, act_dim, config, seed)
+        agent = cls(k_state, obs_dim, act_dim, config, seed, terms)
         if "actor_opt" in state:
             agent.load_state_dict(state)
         else:
@@ -399,113 +404,28 @@ class EnsembleDDPG:
             agent.critics.load_state_dict(state["critics"])
         if k is None or k == k_state:
             return agent
-        return agent.replicate(k, seed, config)
+        return agent.replicate(k, seed, config, terms)
 
     def networks(self) -> dict[str, dict]:
         """The online networks alone (what a node sends back: actors and critics)."""
         return {"actor": self.actor.state_dict(), "critics": self.critics.state_dict()}
 
-    @staticmethod
-    def stack(members: list[tuple[dict, int]]) -> dict[str, dict]:
-        """The networks of a swarm from its members: ``(networks state, j)`` picks agent ``j``
-        of that state (e.g. of a node's final weights); the result has one agent per member."""
-
-        def pick(path: tuple[str, ...]) -> torch.Tensor:
-            parts = []
-            for tree, j in members:
-                for key in path:
-                    tree = tree[key]
-                parts.append(tree[j : j + 1])
-            return torch.cat(parts)
-
-        first = members[0][0]
-        return {
-            net: {name: pick((net, name)) for name in first[net]} for net in ("actor", "critics")
-        }
-
-    def replicate(self, k: int, seed: int = 0, config: AgentConfig | None = None) -> EnsembleDDPG:
+    def replicate(
+        self, k: int, seed: int = 0, config: AgentConfig | None = None,
+        terms: ActorTerms | None = None,
+    ) -> EnsembleDDPG:  # fmt: skip
         """A K-agent ensemble whose every member is a copy of agent 0 (Agent_j ← Agent_com).
 
-        ``config`` (default: this agent's) may change hyper-parameters, not the network shape.
+        ``config`` and ``terms`` (default: this agent's) may change hyper-parameters, not the
+        network shape.
         """
-        new = EnsembleDDPG(k, self.obs_dim, self.act_dim, config or self.config, seed)
-        new.load_state_dict(_tile_state(self.state_dict(), self.k, k))
+        new = EnsembleDDPG(k, self.obs_dim, self.act_dim, config or self.config, seed,
+                           self.terms if terms is None else terms)  # fmt: skip
+        new.load_state_dict(tile_state(self.state_dict(), self.k, k))
         return new
 
 
-def _take_guide(guide: GuideOutput | None, idx: np.ndarray) -> GuideOutput | None:
+def _take_guide(guide: GuideOutput, idx: np.ndarray) -> GuideOutput:
     """The agents ``idx`` of a guide's output for K agents."""
-    if guide is None:
-        return None
     pick = [None if x is None else x[idx] for x in guide[:2]]
     return guide._replace(target=pick[0], action=pick[1])
-
-
-def map_stacked(state, k: int, fn):
-    """Apply ``fn`` to every tensor of a state dict whose leading dimension is the K agents."""
-    if isinstance(state, dict):
-        return {key: map_stacked(v, k, fn) for key, v in state.items()}
-    if isinstance(state, list):
-        return [map_stacked(v, k, fn) for v in state]
-    if isinstance(state, torch.Tensor) and state.dim() >= 2 and state.shape[0] == k:
-        return fn(state)
-    return state
-
-
-def _tile_state(state, k_old: int, k_new: int):
-    """Repeat agent 0 of every stacked tensor (leading dim k_old) k_new times."""
-    return map_stacked(state, k_old, lambda t: t[:1].repeat(k_new, *([1] * (t.dim() - 1))).clone())
-
-
-SWARM_FOLDERS = ("decentralized", "swarm")  # a training run's checkpoint, a server's assembly
-
-
-def load_swarm(run: Path, config: AgentConfig) -> EnsembleDDPG:
-    """The trained swarm of a run folder: its decentralized-stage checkpoint, or the networks a
-    ground server assembled from its nodes (``swarm/``)."""
-    from common.checkpoint import load_checkpoint
-
-    for name in SWARM_FOLDERS:
-        found = load_checkpoint(run / name)
-        if found is not None:
-            return EnsembleDDPG.from_state(found[0]["agent"], config)
-    raise FileNotFoundError(f"{run}: no decentralized-stage checkpoint yet")
-
-
-PROBE_AGENTS = 100  # the probe's ensemble: at most this many agents (the ratio barely moves with K)
-
-
-def synthetic_batch(rng: np.random.Generator, k: int, b: int, obs_dim: int, act_dim: int) -> Batch:
-    """Random transitions of the right shapes for timing updates (the probe, the benchmarks)."""
-    f = np.float32
-    data = Transitions(rng.uniform(-1, 1, (k, b, obs_dim)).astype(f),
-                       rng.uniform(-1, 1, (k, b, act_dim)).astype(f), rng.normal(size=(k, b)).astype(f),
-                       rng.uniform(-1, 1, (k, b, obs_dim)).astype(f), np.full((k, b), 0.9, f),
-                       rng.random((k, b)) < 0.1)  # fmt: skip
-    return Batch(data, np.ones((k, b), f), np.zeros((k, b), np.int64))
-
-
-@functools.cache
-def _probe(k: int, obs_dim: int, act_dim: int, config_json: str, threads: int) -> dict[str, float]:
-    config = AgentConfig.model_validate_json(config_json)
-    batch = synthetic_batch(np.random.default_rng(0), k, config.batch_size, obs_dim, act_dim)
-    agents = {p: EnsembleDDPG(k, obs_dim, act_dim, config.model_copy(update={"precision": p}))
-              for p in (Precision.FP32, Precision.BF16)}  # fmt: skip
-    best = dict.fromkeys(agents, float("inf"))
-    cuda = torch.device(config.device).type == "cuda"
-    for rnd in range(4):  # interleaved; the first round warms up, the fastest of three counts
-        for p, agent in agents.items():
-            t0 = time.perf_counter()
-            agent.update(batch)
-            if cuda:  # the kernels run asynchronously: wait for them
-                torch.cuda.synchronize()
-            if rnd:
-                best[p] = min(best[p], time.perf_counter() - t0)
-    return {f"{p.value}_ms": round(t * 1e3, 2) for p, t in best.items()}
-
-
-def probe_precisions(k: int, obs_dim: int, act_dim: int, config: AgentConfig) -> dict[str, float]:
-    """Milliseconds of one update in fp32 and in bf16 for an ensemble of ``min(k, PROBE_AGENTS)``
-    agents with ``config``'s networks and batch (random data), once per process and shape."""
-    cfg = config.model_copy(update={"precision": Precision.FP32}).model_dump_json()
-    return _probe(min(k, PROBE_AGENTS), obs_dim, act_dim, cfg, torch.get_num_threads())

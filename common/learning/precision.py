@@ -13,15 +13,20 @@ started in."""
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
-from common.config import Precision
+from common.config import AgentConfig, Precision
+from common.learning.stacked_mlp import bf16_products
+from common.types import Batch, Transitions
 
 log = logging.getLogger("rvsdrl.precision")
 RUNTIME_FILE = "runtime.json"  # in a stage's folder: the precision it ran in, and why
@@ -29,8 +34,25 @@ RUNTIME_FILE = "runtime.json"  # in a stage's folder: the precision it ran in, a
 
 def bf16_native(device: torch.device) -> bool:
     """Whether ``device`` runs the bf16 products: a CPU that oneDNN finds multiplying bf16 in
-    hardware (AVX512-BF16/AMX)."""
-    return device.type == "cpu" and bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    hardware, and where its bf16 setting takes effect on a product (``_bf16_engages``)."""
+    return (
+        device.type == "cpu"
+        and bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+        and _bf16_engages()
+    )
+
+
+@functools.cache
+def _bf16_engages() -> bool:
+    """Whether a product under ``bf16_products`` comes out other than fp32's. On an AMD Zen 4
+    (AVX512-BF16, no AMX) torch reports bf16 support, yet its products stay fp32 bit for bit:
+    such a CPU has nothing to gain and is fp32 here."""
+    gen = torch.Generator().manual_seed(0)
+    a, b = torch.randn(1, 64, 64, generator=gen), torch.randn(1, 64, 64, generator=gen)
+    fp32 = torch.bmm(a, b)
+    with bf16_products():
+        out = torch.bmm(a, b)
+    return not torch.equal(out, fp32)
 
 
 PROBE_MIN_WIDTH = 128  # narrower hidden layers: auto keeps fp32 without timing anything
@@ -97,3 +119,47 @@ def resume(agent: Any, meta: dict) -> None:
     """A resumed stage keeps the precision ``auto`` chose when it started (not a new probe's)."""
     if agent.config.precision is Precision.AUTO and "precision" in meta:
         agent.set_precision(Precision(meta["precision"]))
+
+
+PROBE_AGENTS = 100  # the probe's ensemble: at most this many agents (the ratio barely moves with K)
+
+
+def synthetic_batch(rng: np.random.Generator, k: int, b: int, obs_dim: int, act_dim: int) -> Batch:
+    """Random transitions of the right shapes for timing updates (the probe, the benchmarks)."""
+    f = np.float32
+    data = Transitions(rng.uniform(-1, 1, (k, b, obs_dim)).astype(f),
+                       rng.uniform(-1, 1, (k, b, act_dim)).astype(f), rng.normal(size=(k, b)).astype(f),
+                       rng.uniform(-1, 1, (k, b, obs_dim)).astype(f), np.full((k, b), 0.9, f),
+                       rng.random((k, b)) < 0.1)  # fmt: skip
+    return Batch(data, np.ones((k, b), f), np.zeros((k, b), np.int64))
+
+
+@functools.cache
+def _probe(
+    make: Callable[..., Any], k: int, obs_dim: int, act_dim: int, config_json: str, threads: int
+) -> dict[str, float]:
+    config = AgentConfig.model_validate_json(config_json)
+    batch = synthetic_batch(np.random.default_rng(0), k, config.batch_size, obs_dim, act_dim)
+    agents = {p: make(k, obs_dim, act_dim, config.model_copy(update={"precision": p}))
+              for p in (Precision.FP32, Precision.BF16)}  # fmt: skip
+    best = dict.fromkeys(agents, float("inf"))
+    cuda = torch.device(config.device).type == "cuda"
+    for rnd in range(4):  # interleaved; the first round warms up, the fastest of three counts
+        for p, agent in agents.items():
+            t0 = time.perf_counter()
+            agent.update(batch)
+            if cuda:  # the kernels run asynchronously: wait for them
+                torch.cuda.synchronize()
+            if rnd:
+                best[p] = min(best[p], time.perf_counter() - t0)
+    return {f"{p.value}_ms": round(t * 1e3, 2) for p, t in best.items()}
+
+
+def probe(
+    make: Callable[..., Any], k: int, obs_dim: int, act_dim: int, config: AgentConfig
+) -> dict[str, float]:
+    """Milliseconds of one update in fp32 and in bf16 of an ensemble ``make(k, obs_dim,
+    act_dim, config)`` of ``min(k, PROBE_AGENTS)`` agents with ``config``'s networks and batch
+    (random data), once per process and shape."""
+    cfg = config.model_copy(update={"precision": Precision.FP32}).model_dump_json()
+    return _probe(make, min(k, PROBE_AGENTS), obs_dim, act_dim, cfg, torch.get_num_threads())

@@ -1,7 +1,7 @@
 """The one resumable loop both training stages run in: resume, log, checkpoint, stop.
 
-A stage counts its steps (``progress``: RRG iterations or episodes), takes one with ``step()``
-(its metrics, with ``key`` = the new count) and saves / restores itself in a folder. The loop
+A stage counts its steps (``progress``: RRG iterations or episodes) and saves / restores itself
+in a folder; ``step()`` takes one step of it and returns its metrics (``key`` = the new count). The loop
 restores it unless ``fresh``, trims the metrics log to the checkpoint (the steps after it are
 redone), appends one JSON line a step, checkpoints every ``every`` steps, at the end (also an
 early one, when ``done()`` says so) and when ``should_stop()`` says so.
@@ -22,8 +22,6 @@ class Resumable(Protocol):
     @property
     def progress(self) -> int: ...
 
-    def step(self) -> dict[str, Any]: ...
-
     def save(self, folder: Path) -> None: ...
 
     def restore(self, folder: Path) -> bool: ...
@@ -37,7 +35,8 @@ def trim_log(path: Path, key: str, upto: int) -> None:
 
 
 def run_resumable(
-    stage: Resumable, folder: Path, log: Path, key: str, total: int, every: int,
+    stage: Resumable, step: Callable[[], dict[str, Any]], folder: Path, log: Path, key: str,
+    total: int, every: int,
     fresh: bool = False, on_step: Callable[[dict[str, Any]], None] | None = None,
     should_stop: Callable[[], bool] | None = None, done: Callable[[], bool] | None = None,
     on_start: Callable[[], None] | None = None,
@@ -56,7 +55,7 @@ def run_resumable(
     t0 = time.perf_counter()
     with log.open("a") as f:
         while stage.progress < total and not (done is not None and done()):
-            m = stage.step()
+            m = step()
             m["wall_s"] = round(time.perf_counter() - t0, 4)
             f.write(json.dumps(m) + "\n")
             if on_step:

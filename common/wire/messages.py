@@ -15,7 +15,6 @@ from typing import Annotated, Any, ClassVar, Literal, TypeVar
 
 import msgpack
 import numpy as np
-import torch
 from pydantic import (
     AfterValidator,
     BaseModel,
@@ -99,10 +98,9 @@ class Array(BaseModel):
         return self
 
     @classmethod
-    def of(cls, a: np.ndarray | torch.Tensor) -> Array:
-        if isinstance(a, torch.Tensor):
-            a = a.detach().cpu().numpy()
-        a = np.ascontiguousarray(a)
+    def of(cls, a: Any) -> Array:
+        """An array, or anything numpy reads as one (a CPU tensor of a state dict)."""
+        a = np.ascontiguousarray(a.detach().cpu() if hasattr(a, "detach") else a)
         return cls(
             dtype=str(a.dtype),
             shape=list(a.shape),
@@ -122,8 +120,9 @@ class Array(BaseModel):
 
 # ------------------------------------------------------------------ state trees
 def tree_to_wire(tree: Any) -> Any:
-    """A nested state dict (tensors, arrays, numbers, lists) → msgpack-able with Array leaves."""
-    if isinstance(tree, torch.Tensor | np.ndarray):
+    """A nested state dict (arrays or tensors, numbers, lists) → msgpack-able with Array
+    leaves."""
+    if isinstance(tree, np.ndarray) or hasattr(tree, "__array__"):
         return {"__array__": Array.of(tree).model_dump()}
     if isinstance(tree, dict):
         return {k: tree_to_wire(v) for k, v in tree.items()}
@@ -133,7 +132,8 @@ def tree_to_wire(tree: Any) -> Any:
 
 
 def tree_from_wire(tree: Any, depth: int = 0) -> Any:
-    """Inverse of ``tree_to_wire``; leaves come back as torch tensors. Rejects non-finite floats."""
+    """Inverse of ``tree_to_wire``; leaves come back as numpy arrays. Rejects non-finite
+    floats."""
     if depth > 16:
         raise ValueError("state tree nested deeper than 16")
     if isinstance(tree, dict):
@@ -141,7 +141,7 @@ def tree_from_wire(tree: Any, depth: int = 0) -> Any:
             arr = Array.model_validate(tree["__array__"])
             if not arr.finite():
                 raise ValueError(f"array {arr.shape} holds NaN or inf")
-            return torch.from_numpy(arr.numpy().copy())
+            return arr.numpy().copy()
         return {k: tree_from_wire(v, depth + 1) for k, v in tree.items()}
     if isinstance(tree, list):
         return [tree_from_wire(v, depth + 1) for v in tree]
@@ -173,18 +173,18 @@ def state_digest(tree: Any) -> str:
 
 
 class _WeightsMessage(BaseModel):
-    """A message with a ``state`` tree, decoded into tensors once, while it is validated."""
+    """A message with a ``state`` tree, decoded into arrays once, while it is validated."""
 
-    _torch: dict[str, Any] | None = PrivateAttr(None)
+    _arrays: dict[str, Any] | None = PrivateAttr(None)
 
     @model_validator(mode="after")
     def _decode_state(self) -> _WeightsMessage:
-        self._torch = tree_from_wire(self.state)  # validates every array, rejects NaN weights
+        self._arrays = tree_from_wire(self.state)  # validates every array, rejects NaN weights
         return self
 
-    def torch_state(self) -> dict[str, Any]:
-        """The state as torch tensors (decoded by the validation)."""
-        return self._torch
+    def state_arrays(self) -> dict[str, Any]:
+        """The state as numpy arrays (decoded by the validation)."""
+        return self._arrays
 
 
 WireState = dict[str, Any]

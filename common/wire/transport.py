@@ -1,7 +1,8 @@
 """Zenoh sessions and receiving: config building, an inbox that never blocks the session.
 
 Zenoh traps this module exists for (``docs/DESIGN.md`` §11): a slow callback stalls the whole
-session, so callbacks only decode and enqueue (bounded, oldest dropped and counted); a process
+session, so callbacks only decode and enqueue (bounded; when full, the incoming message is
+dropped and counted); a process
 that exits with an open session holding callbacks hangs, so sessions are closed on every path
 (``open_session`` is a context manager and ``stop_on_signals`` turns SIGINT/SIGTERM into a flag).
 """
@@ -20,7 +21,7 @@ from collections import Counter
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 import zenoh
 
@@ -216,7 +217,14 @@ class Presence:
 
 
 class Inbox:
-    """Decoded messages of many subscriptions in one bounded queue; drops are counted by reason."""
+    """Decoded messages of many subscriptions in one bounded queue; drops are counted by reason.
+
+    Zenoh's own handlers do part of this: ``FifoChannel`` blocks the session's callback thread
+    when full (the stall this class exists to avoid) and ``RingChannel`` drops the oldest
+    without a count; neither merges several subscriptions and liveliness in arrival order, nor
+    validates a message before it takes a place. So the callback validates, and a full inbox
+    drops the incoming message and counts it (``Drop.INBOX_FULL``).
+    """
 
     def __init__(self, run: str, maxsize: int = 100_000) -> None:
         self.run = run
@@ -365,12 +373,29 @@ def query_until(
     repliers: Callable[[str], bool] | None = None,
 ) -> Reply | None:  # fmt: skip
     """Repeat a query until an accepted reply arrives (None on stop or past ``deadline``)."""
-    delay = 0.05
+
+    def attempt() -> Reply | None:
+        replies = query(session, selector, model, run, timeout=2.0, inbox=inbox,
+                        repliers=repliers)  # fmt: skip
+        return next((r for r in replies if accept(r)), None)
+
+    return with_backoff(stop, attempt, deadline)
+
+
+T = TypeVar("T")
+
+
+def with_backoff(
+    stop: StopFlag, attempt: Callable[[], T | None], deadline: float | None = None,
+    first_s: float = 0.05, most_s: float = 1.0,
+) -> T | None:  # fmt: skip
+    """``attempt()`` until it returns something, waiting between tries (from ``first_s``,
+    doubling up to ``most_s``); None on a stop or past ``deadline`` (monotonic seconds)."""
+    delay = first_s
     while not stop and (deadline is None or time.monotonic() < deadline):
-        for reply in query(session, selector, model, run, timeout=2.0, inbox=inbox,
-                           repliers=repliers):  # fmt: skip
-            if accept(reply):
-                return reply
+        got = attempt()
+        if got is not None:
+            return got
         stop.wait(delay)
-        delay = min(delay * 2, 1.0)
+        delay = min(delay * 2, most_s)
     return None

@@ -9,19 +9,18 @@ stored; with ``guidance.own_behaviour`` they also get the graph's best step from
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Mapping
 
 import numpy as np
-import torch
 
+from common.algorithm.graph_lookahead import GraphLookahead
+from common.algorithm.guide import NewRows
 from common.config import OwnTargets, RunConfig
-from common.learning.guide import GuideOutput
 from common.learning.replay import MixedReplay, SwarmReplay
 from common.learning.transition_store import TransitionStore
 from common.sim.env import world_states
 from common.sim.scenario import Scenario
-from common.types import Batch, Guidance, Transitions
-from uav_node.graph_lookahead import GraphLookahead
+from common.types import Batch, Guidance, GuideOutput
 
 
 class _Column:
@@ -44,6 +43,8 @@ class _Column:
 class SwarmGuide:
     """Graph targets and behaviour actions for the batches of K agents."""
 
+    columns = ("own_value", "own_action")
+
     def __init__(
         self, scenario: Scenario, config: RunConfig, common: TransitionStore,
         guidance: Guidance, replay: SwarmReplay | MixedReplay,
@@ -58,9 +59,10 @@ class SwarmGuide:
         self._own_value = _Column(())  # V_G(s') of each own transition, in add order
         self._own_action = _Column((scenario.dim + 1,))  # the graph's best action at s
 
-    def observe(self, t: Transitions, next_states: np.ndarray) -> None:
+    def observe(self, new: NewRows) -> None:
         """Own transitions just stored (``next_states``: their end points in world terms)."""
-        if self.lookahead is None:
+        t, next_states = new.transitions, new.next_states
+        if self.lookahead is None or not len(t.reward):
             return
         v = np.full(len(t.reward), np.nan, np.float32)
         go_on = ~t.terminal
@@ -90,12 +92,17 @@ class SwarmGuide:
                 action = np.where(mine[..., None], self._own_action.values[safe], action)
         return GuideOutput(target, action, g.behaviour_weight)
 
-    # ------------------------------------------------------------ persistence
-    def state_dict(self) -> dict[str, Any]:
-        return {"own_value": torch.from_numpy(self._own_value.values),
-                "own_action": torch.from_numpy(self._own_action.values)}  # fmt: skip
+    def rows(self) -> Guidance:
+        """The common rows' guidance, as the server sent it."""
+        return self.guidance
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
+    # ------------------------------------------------------------ persistence
+    def state_dict(self) -> dict[str, np.ndarray]:
+        return {"own_value": self._own_value.values, "own_action": self._own_action.values}
+
+    def load_state_dict(self, state: Mapping[str, np.ndarray]) -> None:
         if "own_value" in state:
-            self._own_value = _Column((), state["own_value"].numpy().copy())
-            self._own_action = _Column(self._own_action.width, state["own_action"].numpy().copy())
+            self._own_value = _Column((), np.array(state["own_value"], np.float32))
+            self._own_action = _Column(
+                self._own_action.width, np.array(state["own_action"], np.float32)
+            )

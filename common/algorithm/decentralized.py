@@ -1,4 +1,5 @@
-"""The decentralized stage (Algorithm 1, lines 30–39; DESIGN.md §4) for K agents in one process.
+"""The state of the decentralized stage (Algorithm 1, lines 30–39; DESIGN.md §4) for K agents
+in one process, and its checkpoint. What one episode does is ``algorithm1.decentralized_episode``.
 
 Agent ``k`` flies the UAVs ``starts[k]`` (one UAV in the paper's swarm; or all starts for a
 single agent), appends its rollouts to its own buffer (a view over the shared common buffer
@@ -7,26 +8,24 @@ plus its own transitions), samples by eq. 10 and trains. All K agents are one en
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
+from common.algorithm.guide import Guide, NewRows, NullGuide, guide_columns
+from common.algorithm.swarm_guide import SwarmGuide
 from common.checkpoint import load_checked, run_identity, save_checkpoint
 from common.config import RunConfig
 from common.learning import precision
 from common.learning.agent import EnsembleDDPG
 from common.learning.replay import MixedReplay, SwarmReplay
-from common.learning.run_loop import run_resumable
 from common.learning.transition_store import TransitionStore
 from common.sim.eval_file import EvalFile, eval_file_from_rollout
 from common.sim.evaluation import Rollout, fly, step_transitions
 from common.sim.scenario import Scenario
 from common.types import Guidance, Outcome
-from uav_node.swarm_guide import SwarmGuide
 
 # config fields a decentralized-stage checkpoint does not depend on (a resume may extend the
 # episodes or change how often it checkpoints, or the device)
@@ -36,26 +35,34 @@ DECENTRALIZED_DROP = (
     "agent.device", "agent.precision",
 )  # fmt: skip
 KEPT = ("best_completeness", "best_return", "kept_at", "calm", "stopped_at")  # per-UAV arrays
+TRAIN_LOG = "train.jsonl"
+
+
+def swarm_replay(
+    config: RunConfig, dim: int, k: int, common: TransitionStore | None
+) -> SwarmReplay | MixedReplay:
+    """Each agent's buffer ``B_j``: ``B ∪ own`` (line 33), or with ``own_fraction`` a fixed
+    share of each batch from its own transitions."""
+    rc, own_fraction = config.replay, config.decentralized.own_fraction
+    if own_fraction is None or common is None:
+        return SwarmReplay.from_config(rc, dim, k, common)
+    mine = SwarmReplay.from_config(rc, dim, k)
+    return MixedReplay(SwarmReplay.from_config(rc, dim, k, common), mine, own_fraction)
+
+
+def swarm_guide(
+    scenario: Scenario, config: RunConfig, common: TransitionStore | None,
+    guidance: Guidance | None, replay: SwarmReplay | MixedReplay,
+) -> Guide:  # fmt: skip
+    """The stage's guide: the graph's (``guidance.swarm``, with the server's guidance of the
+    common rows), else the null guide."""
+    if config.guidance.swarm and common is not None and guidance is not None:
+        return SwarmGuide(scenario, config, common, guidance, replay)
+    return NullGuide(lambda: 0 if common is None else common.size, scenario.dim + 1)
 
 
 class DecentralizedStage:
-    """K agents, their shared-common replay, and one episode + updates per ``episode()``."""
-
-    @classmethod
-    def from_common(
-        cls, scenario: Scenario, config: RunConfig, common: dict[str, Any],
-        uav_ids: list[int], store: TransitionStore | None = None,
-        guidance: Guidance | None = None,
-    ) -> DecentralizedStage:  # fmt: skip
-        """The stage of UAVs ``uav_ids``, each agent a copy of the common agent's state
-        ``common`` (Algorithm 1 line 29); the one seed rule of the swarm, wherever it runs.
-        ``store`` and ``guidance``: what the common stage left (ignored without one)."""
-        agent = EnsembleDDPG.from_state(common, config.agent, seed=config.seed)
-        swarm = agent.replicate(len(uav_ids), seed=config.seed, config=config.swarm_agent())
-        starts = scenario.start_points[uav_ids][:, None, :]
-        has_common = config.common.enabled and store is not None and store.size > 0
-        return cls(scenario, config, swarm, starts, store if has_common else None,
-                   seed=config.seed + 1 + uav_ids[0], guidance=guidance, uav_ids=uav_ids)  # fmt: skip
+    """K agents, their shared-common replay, their guide, the keep-best state and counters."""
 
     def __init__(
         self,
@@ -72,15 +79,9 @@ class DecentralizedStage:
         self.starts = np.asarray(starts, np.float64)  # (K, M, d)
         k, m, d = self.starts.shape
         self.uav_ids = list(range(k * m)) if uav_ids is None else list(uav_ids)
-        rc, own_fraction = config.replay, config.decentralized.own_fraction
-        if own_fraction is None or common is None:  # line 33: B_j = B ∪ own
-            self.replay: SwarmReplay | MixedReplay = SwarmReplay.from_config(rc, d, k, common)
-        else:
-            mine = SwarmReplay.from_config(rc, d, k)
-            self.replay = MixedReplay(SwarmReplay.from_config(rc, d, k, common), mine, own_fraction)
+        self.replay = swarm_replay(config, d, k, common)
         self.owner = np.repeat(np.arange(k), m)
-        guided = config.guidance.swarm and common is not None and guidance is not None
-        self.guide = SwarmGuide(scenario, config, common, guidance, self.replay) if guided else None
+        self.guide = swarm_guide(scenario, config, common, guidance, self.replay)
         self.rng = np.random.default_rng(seed)
         self.episodes = 0
         self.updates = 0
@@ -106,60 +107,22 @@ class DecentralizedStage:
     def complete(self) -> bool:
         return self.done or self.episodes >= self.config.decentralized.episodes
 
-    def _store(self, obs: np.ndarray, act: np.ndarray, step) -> None:
+    def store(self, obs: np.ndarray, act: np.ndarray, step) -> None:
+        """A step of the rollout: the UAVs that moved add their transitions to their buffers,
+        and the guide sees them."""
         moved = step_transitions(self.scenario, self.config.env, obs, act, step)
         if moved is None:
             return
         a, t = moved
         self.replay.add(self.owner[a], t)
-        if self.guide is not None:
-            self.guide.observe(t, step.result.next_state[a])
+        self.guide.observe(NewRows(t, self.episodes + 1, next_states=step.result.next_state[a]))
         self.env_steps += int(a.sum())
 
     @property
     def progress(self) -> int:
         return self.episodes
 
-    def step(self) -> dict[str, Any]:
-        """One episode (``episode``): the run loop's step."""
-        return self.episode()
-
-    def episode(self) -> dict[str, Any]:
-        """One pass of lines 32–38 for all K agents at once (one ensemble): roll out every UAV
-        with exploration noise into its own buffer (line 34), then train every agent."""
-        t0 = time.perf_counter()
-        roll = fly(self.scenario, self.config.env, self.agent, self.starts, self.rng, self._store)
-        t1 = time.perf_counter()
-        dc = self.config.decentralized
-        losses = []
-        # each UAV's agent learns once its own buffer holds the warm-up size, until it stops:
-        # its updates do not depend on which UAVs share this process
-        active = (self.replay.size >= dc.warmup_transitions) & ~self.stopped
-        if dc.own_until_goal and isinstance(self.replay, MixedReplay):
-            self.replay.common_only = self.best_completeness >= 1.0
-        if active.any():
-            some = None if active.all() else np.flatnonzero(active)  # sampled for these only
-            for _ in range(dc.updates_per_episode):
-                batch = self.replay.sample(self.config.agent.batch_size, self.rng, some)  # 35–36
-                warm = self.episodes < dc.actor_warmup_episodes
-                guide = self.guide.targets(batch) if self.guide is not None else None
-                st = self.agent.update(batch, guide, train_actor=not warm, active=active)  # 37
-                self.replay.update_priorities(batch, st.td_error, active)
-                losses.append(st.critic_loss[active])  # the others' are NaN
-                self.updates += 1
-        self.episodes += 1
-        m = self.metrics(roll, losses)
-        t2 = time.perf_counter()
-        m |= {"rollout_s": round(t1 - t0, 4), "update_s": round(t2 - t1, 4)}
-        every = dc.eval_every
-        if every and (self.episodes % every == 0 or self.episodes == dc.episodes):
-            m |= self.greedy_metrics()
-            self._judge(np.array(m["greedy_completeness"]), np.array(m["greedy_return"]))
-            m |= {"kept_swarm_completeness": float(np.clip(self.best_completeness, 0, 1).mean()),
-                  "stopped": int(self.stopped.sum()), "eval_s": round(time.perf_counter() - t2, 4)}  # fmt: skip
-        return m
-
-    def _judge(self, completeness: np.ndarray, returns: np.ndarray) -> None:
+    def judge(self, completeness: np.ndarray, returns: np.ndarray) -> None:
         """After a greedy evaluation: keep the networks of each UAV that flew its best yet, stop
         the UAVs without progress for stop_patience evaluations (they take their kept networks
         back), and at the end of the stage give every UAV its kept networks."""
@@ -217,9 +180,7 @@ class DecentralizedStage:
 
     def save(self, folder: Path) -> None:
         """Checkpoint agents, own transitions, priorities and RNG (not the shared common rows)."""
-        state: dict[str, Any] = {"agent": self.agent.state_dict()}
-        if self.guide is not None:
-            state |= self.guide.state_dict()
+        state: dict[str, Any] = {"agent": self.agent.state_dict()} | self.guide.state_dict()
         for name, rep in self._replays().items():
             state |= {f"{name}.{k}": v for k, v in rep.state_dict(include_common=False).items()}
         state |= {f"kept.{k}": getattr(self, k) for k in KEPT}
@@ -247,8 +208,7 @@ class DecentralizedStage:
             )
         self.agent.load_state_dict(state["agent"])
         precision.resume(self.agent, meta)
-        if self.guide is not None:
-            self.guide.load_state_dict(state)
+        self.guide.load_state_dict(guide_columns(self.guide, state))
         for name, rep in self._replays().items():
             part = {
                 k.removeprefix(f"{name}."): v.numpy()
@@ -291,25 +251,3 @@ def evaluate(stage: DecentralizedStage) -> EvalFile:
     name = stage.scenario.name or "scenario"
     return eval_file_from_rollout(roll, starts, name, stage.config.variant, stage.uav_ids,
                                   stage.config.reading.value)  # fmt: skip
-
-
-TRAIN_LOG = "train.jsonl"
-
-
-def run_decentralized_stage(
-    stage: DecentralizedStage, out: Path, fresh: bool = False,
-    on_episode: Callable[[dict[str, Any]], None] | None = None,
-    checkpoint_every: int | None = None, stop_after: int | None = None,
-    should_stop: Callable[[], bool] | None = None,
-) -> DecentralizedStage:  # fmt: skip
-    """Run (or resume from ``out/decentralized``) the episodes, logging to ``out/train.jsonl``.
-
-    ``should_stop`` is asked after every episode; a stop checkpoints the episodes done so far.
-    """
-    dc = stage.config.decentralized
-    total = dc.episodes if stop_after is None else min(dc.episodes, stop_after)
-    folder = out / "decentralized"
-    run_resumable(stage, folder, out / TRAIN_LOG, "episode", total,
-                  checkpoint_every or dc.checkpoint_every, fresh, on_episode, should_stop,
-                  done=lambda: stage.done, on_start=lambda: precision.record(folder, stage.agent))  # fmt: skip
-    return stage

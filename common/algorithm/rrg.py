@@ -37,8 +37,10 @@ def kf_zeta(scenario: Scenario) -> float:
     )
 
 
+@njit(cache=True)
 def near_radius(n: int, zeta: float, step_max: float, dim: int) -> float:
-    """min{Δs_max, ζ·(ln n / n)^(1/d)} (Algorithm 1, line 10); Δs_max while n = 1."""
+    """min{Δs_max, ζ·(ln n / n)^(1/d)} (Algorithm 1, line 10); Δs_max while n = 1. Compiled:
+    the graph's growth kernel calls it too."""
     if n <= 1:
         return step_max
     return min(step_max, zeta * (math.log(n) / n) ** (1.0 / dim))
@@ -181,7 +183,7 @@ def _grow(verts, n, head, nxt, src, dst, n_edges, s_rand, steps, zeta, step_max,
         t = 1.0 if dist <= steps[it] else steps[it] / dist
         for i in range(d):
             new_v[i] = verts[near_v, i] + t * (s[i] - verts[near_v, i])
-        r = step_max if n <= 1 else min(step_max, zeta * (math.log(n) / n) ** (1.0 / d))
+        r = near_radius(n, zeta, step_max, d)
         m = _near(new_v, r, verts, n, head, nxt, low, h, ncell, strides, brute, tmp)
         if n_edges + 2 * (m + 1) > src.shape[0]:
             return n, n_edges, it, 2

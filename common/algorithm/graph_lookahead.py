@@ -2,7 +2,7 @@
 
 ``V_G(s) = max over the k graph vertices v nearest to s (‖v − s‖ ≤ Δs_max) of
 r(s → v) + (1 − terminal)·γ(s → v)·V(v)``, with the step rewarded and discounted by the real
-environment step and ``V(v)`` the graph's own Bellman values (``ground_server.graph_values``).
+environment step and ``V(v)`` the graph's own Bellman values (``common.algorithm.graph_values``).
 Beyond the paper: it gives the decentralized stage critic targets for the UAVs' own transitions,
 ``r + (1 − terminal)·γ·V_G(s')``, that never bootstrap from the critic itself. (Bootstrapped
 targets of steps of length → 0 carry the critic's own over-estimate back with discount → 1, and

@@ -10,22 +10,34 @@ receives both per buffer row (``rows``).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 
+from common.algorithm.graph_values import (
+    edge_targets,
+    graph_backup,
+    greedy_edges,
+    shortcut_actions,
+)
+from common.algorithm.guide import NewRows
+from common.algorithm.rrg import RRG
 from common.config import GuidanceConfig
-from common.learning.guide import GuideOutput
-from common.learning.transition_store import TransitionStore
+from common.learning.replay import SwarmReplay
 from common.sim.env import Dynamics
-from common.types import Batch, Guidance
-from ground_server.graph_values import edge_targets, graph_backup, greedy_edges, shortcut_actions
-from ground_server.rrg import RRG
+from common.types import NO_GUIDANCE, Batch, Guidance, GuideOutput
 
 
 class GraphGuide:
     """Edges of the stored transitions, the graph's values, edge targets and best actions."""
 
-    def __init__(self, config: GuidanceConfig, dynamics: Dynamics) -> None:
-        self.config, self.dynamics = config, dynamics
+    columns = ("graph.edge_src", "graph.edge_dst", "graph.values", "graph.targets",
+               "graph.best_actions")  # fmt: skip
+
+    def __init__(
+        self, config: GuidanceConfig, dynamics: Dynamics, replay: SwarmReplay, rrg: RRG
+    ) -> None:
+        self.config, self.dynamics, self.replay, self.rrg = config, dynamics, replay, rrg
         self.action_dim = dynamics.action_dim
         self._edge_chunks: list[tuple[np.ndarray, np.ndarray]] = []  # merged on demand
         self._edges = (np.zeros(0, np.int64), np.zeros(0, np.int64))
@@ -34,9 +46,12 @@ class GraphGuide:
         self.row_targets = np.zeros(0, np.float32)  # per stored transition, as of the last backup
         self.best_actions = np.zeros((0, self.action_dim), np.float32)  # per vertex
 
-    def observe(self, src: np.ndarray, dst: np.ndarray) -> None:
-        """The edges of the transitions just stored, in store order."""
-        self._edge_chunks.append((src, dst))
+    def observe(self, new: NewRows) -> None:
+        """The edges of the transitions just stored, in store order; a backup when due."""
+        if len(new.transitions.reward):
+            self._edge_chunks.append((new.src, new.dst))
+        if self.due(new.iteration):
+            self.refresh()
 
     def due(self, iteration: int) -> bool:
         """Whether the graph is backed up after ``iteration`` (1-based) iterations."""
@@ -61,9 +76,9 @@ class GraphGuide:
     def edge_dst(self) -> np.ndarray:
         return self._merged_edges()[1]
 
-    def refresh(self, store: TransitionStore, rrg: RRG) -> None:
+    def refresh(self) -> None:
         """Back up the graph (warm-started from the last values) and recompute edge targets."""
-        t = store.view()
+        t, rrg = self.replay.store.view(), self.rrg
         n = len(self.edge_src)
         r, g, term = t.reward[:n], t.discount[:n], t.terminal[:n]
         self.vertex_values = graph_backup(self.edge_src, self.edge_dst, r, g, term, rrg.n,
@@ -79,10 +94,10 @@ class GraphGuide:
         self.best_actions = actions
         self._target_src = self.edge_src.copy()
 
-    def targets(self, batch: Batch) -> GuideOutput | None:
+    def targets(self, batch: Batch) -> GuideOutput:
         """Graph targets of the sampled rows and the best actions at their start vertices."""
         if not self.config.graph_targets or not len(self.row_targets):
-            return None
+            return NO_GUIDANCE
         idx = batch.index
         known = idx < len(self.row_targets)
         safe = np.minimum(idx, len(self.row_targets) - 1)
@@ -94,11 +109,19 @@ class GraphGuide:
                           self.best_actions[np.minimum(v, len(self.best_actions) - 1)], np.nan)  # fmt: skip
         return GuideOutput(fixed, bc, weight)
 
-    def rows(self, store: TransitionStore, rrg: RRG) -> Guidance:
+    def greedy_edges(self) -> tuple[np.ndarray, np.ndarray]:
+        """Each vertex's best out-edge under the last backup (−1: none; a stored row index),
+        and the end vertex of every stored edge: the graph's own best paths."""
+        t, n = self.replay.store.view(), len(self.edge_src)
+        best = greedy_edges(self.vertex_values, self.edge_src, self.edge_dst, t.reward[:n],
+                            t.discount[:n], t.terminal[:n], self.rrg.n)  # fmt: skip
+        return best, self.edge_dst
+
+    def rows(self) -> Guidance:
         """The graph's target and best action of every stored row (a fresh backup first)."""
-        if len(self.row_targets) < store.size:
-            self.refresh(store, rrg)
-        n = store.size
+        if len(self.row_targets) < self.replay.store.size:
+            self.refresh()
+        n = self.replay.store.size
         action = np.full((n, self.action_dim), np.nan, np.float32)
         if len(self.best_actions):
             action[: len(self._target_src)] = self.best_actions[self._target_src]
@@ -112,7 +135,7 @@ class GraphGuide:
                 "graph.values": self.vertex_values, "graph.targets": self.row_targets,
                 "graph.best_actions": self.best_actions}  # fmt: skip
 
-    def load_state_dict(self, g: dict[str, np.ndarray]) -> None:
+    def load_state_dict(self, g: Mapping[str, np.ndarray]) -> None:
         self._edges, self._edge_chunks = (g["graph.edge_src"], g["graph.edge_dst"]), []
         self.vertex_values, self.row_targets = g["graph.values"], g["graph.targets"]
         self.best_actions = g["graph.best_actions"]
