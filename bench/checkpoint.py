@@ -39,8 +39,16 @@ def filled(n: int, k: int, rng: np.random.Generator) -> SwarmReplay:
     """K agents' replay over n common rows, every priority set (no re-rank: not timed here)."""
     store = TransitionStore(2, 3, n)
     z = np.zeros
-    store.append(Transitions(z((n, 2), np.float32), z((n, 3), np.float32), z(n, np.float32),
-                             z((n, 2), np.float32), z(n, np.float32), z(n, bool)))  # fmt: skip
+    store.append(
+        Transitions(
+            z((n, 2), np.float32),
+            z((n, 3), np.float32),
+            z(n, np.float32),
+            z((n, 2), np.float32),
+            z(n, np.float32),
+            z(n, bool),
+        )
+    )
     rep = SwarmReplay(2, 3, n_agents=k, common=store)
     rep.prio[:, :n] = rng.exponential(size=(k, n)).astype(np.float32)
     rep.order[:, :n] = np.arange(n, dtype=rep.order.dtype)
@@ -95,8 +103,10 @@ def main() -> None:
             )
         for label, pick in (("first round", lambda x: x[0]), ("best round", min)):
             b, n = pick(times["before"]), pick(times["now"])
-            print(f"  {label:11s}: before {b:6.2f} s ({gb / b:4.2f} GB/s)   now {n:6.2f} s"
-                  f" ({gb / n:4.2f} GB/s)   now / before {n / b:5.2f}x the time")  # fmt: skip
+            print(
+                f"  {label:11s}: before {b:6.2f} s ({gb / b:4.2f} GB/s)   now {n:6.2f} s"
+                f" ({gb / n:4.2f} GB/s)   now / before {n / b:5.2f}x the time"
+            )
 
 
 if __name__ == "__main__":

@@ -54,8 +54,10 @@ def main() -> None:
     ap.add_argument("--inputs", type=int, default=25, help="critic inputs (5 octaves in 2-D: 25)")
     ap.add_argument("--rounds", type=int, default=7)
     args = ap.parse_args()
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, K = {args.agents},"
-          f" batch {args.batch}")  # fmt: skip
+    print(
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads, K = {args.agents},"
+        f" batch {args.batch}"
+    )
     for h in args.hidden:
         ways = ways_for(args.agents, args.batch, args.inputs, h)
         for fn in ways.values():  # compiles, and grows the heap, before any timing

@@ -142,16 +142,20 @@ def main() -> None:
         )
         ff = EnsembleDDPG(k, 2, 3, cfg.model_copy(update={"fourier_octaves": 5}))
         t_ff = timed(lambda ens=ff, b=b: ens.update(b), 5)
-        print(f"   with the positional encoding (fourier_octaves = 5, the default):"
-              f" {t_ff * 1e3:8.1f} ms, {t_ff / t_ens:4.2f} × the raw-position ensemble")  # fmt: skip
+        print(
+            f"   with the positional encoding (fourier_octaves = 5, the default):"
+            f" {t_ff * 1e3:8.1f} ms, {t_ff / t_ens:4.2f} × the raw-position ensemble"
+        )
         few = max(1, k // 10)  # e.g. the UAVs not yet stopped (decentralized.stop_patience)
         on = np.arange(k) < few
         t_part = timed(lambda ens=ens, b=b, on=on: ens.update(b, active=on), 5)
         alone = EnsembleDDPG(few, 2, 3, cfg)
         b_few = b.of_agents(np.arange(few))
         t_alone = timed(lambda e=alone, b=b_few: e.update(b), 5)
-        print(f"   {few} of {k} agents active: {t_part * 1e3:8.1f} ms, {t_ens / t_part:4.1f} × less"
-              f" than all {k}; an ensemble of {few} alone {t_alone * 1e3:6.1f} ms")  # fmt: skip
+        print(
+            f"   {few} of {k} agents active: {t_part * 1e3:8.1f} ms, {t_ens / t_part:4.1f} × less"
+            f" than all {k}; an ensemble of {few} alone {t_alone * 1e3:6.1f} ms"
+        )
         if t_16 is None:
             print("   bf16: not native on this CPU (skipped)")
         else:
@@ -161,8 +165,11 @@ def main() -> None:
             )
         auto = EnsembleDDPG(k, 2, 3, cfg.model_copy(update={"precision": "auto"}))
         probe = auto.precision_probe
-        timed_by = (f" (its probe: fp32 {probe['fp32_ms']:.1f} ms, bf16 {probe['bf16_ms']:.1f} ms)"
-                    if probe else " (no probe: narrow layers or bf16 not native)")  # fmt: skip
+        timed_by = (
+            f" (its probe: fp32 {probe['fp32_ms']:.1f} ms, bf16 {probe['bf16_ms']:.1f} ms)"
+            if probe
+            else " (no probe: narrow layers or bf16 not native)"
+        )
         print(f"   precision 'auto' takes {auto.precision.value}{timed_by}")
         # A floor no implementation beats: an update has 10 products of (B × h)·(h × h) size
         # (5 forward passes, the critic's backward, the actor's backward through critic and actor).

@@ -59,10 +59,29 @@ def loop_step(dyn, pos: np.ndarray, actions: np.ndarray):
     for j in range(len(pos)):
         dirs, lengths = k.decode_actions(actions[j : j + 1], cfg.step_min, cfg.step_max, False, 0.0)
         d, length = dirs[0], lengths[0]
-        cut, out = k.sweep(pos[j], d, length, sc.obstacle_centers, sc.obstacle_radii,
-                           sc.goal_center, sc.goal.radius, sc.low, sc.high)  # fmt: skip
-        k.step_reward(pos[j], d, cut, out, sc.goal_center, rm.rho_scale, rm.decay,
-                      cfg.c_goal, cfg.c_obs, False)  # fmt: skip
+        cut, out = k.sweep(
+            pos[j],
+            d,
+            length,
+            sc.obstacle_centers,
+            sc.obstacle_radii,
+            sc.goal_center,
+            sc.goal.radius,
+            sc.low,
+            sc.high,
+        )
+        k.step_reward(
+            pos[j],
+            d,
+            cut,
+            out,
+            sc.goal_center,
+            rm.rho_scale,
+            rm.decay,
+            cfg.c_goal,
+            cfg.c_obs,
+            False,
+        )
         _ = np.exp(-rm.decay * cut)
         nxt[j] = pos[j] + cut * d
         terminal[j] = out != k.MOVED
@@ -82,9 +101,21 @@ def main() -> None:
     batched = measure("batched", args.uavs, args.seconds)
     env = dict(os.environ, NUMBA_DISABLE_JIT="1")
     out = subprocess.run(
-        [sys.executable, __file__, "--child", "loop", "--uavs", str(args.uavs), "--seconds", str(args.seconds)],
-        env=env, capture_output=True, text=True, check=True,
-    )  # fmt: skip
+        [
+            sys.executable,
+            __file__,
+            "--child",
+            "loop",
+            "--uavs",
+            str(args.uavs),
+            "--seconds",
+            str(args.seconds),
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     loop = json.loads(out.stdout.strip().splitlines()[-1])["rate"]
     print(f"N = {args.uavs} UAVs, default 2-D map, path-integral reward, one core")
     print(f"batched (numba kernel):  {batched:12,.0f} UAV-steps/s   (target ≥ 500,000)")

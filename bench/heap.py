@@ -57,8 +57,12 @@ def worker(k: int, h: int, precision: str, keep: bool, repeats: int) -> dict:
         agent.update(b)
     t = (time.perf_counter() - t0) / repeats
     r1 = resource.getrusage(resource.RUSAGE_SELF)
-    return {"ms": t * 1e3, "faults": (r1.ru_minflt - r0.ru_minflt) / repeats,
-            "sys_ms": (r1.ru_stime - r0.ru_stime) * 1e3 / repeats, "threads": torch.get_num_threads()}  # fmt: skip
+    return {
+        "ms": t * 1e3,
+        "faults": (r1.ru_minflt - r0.ru_minflt) / repeats,
+        "sys_ms": (r1.ru_stime - r0.ru_stime) * 1e3 / repeats,
+        "threads": torch.get_num_threads(),
+    }
 
 
 def episodes(keep: bool, n: int) -> dict:
@@ -80,10 +84,13 @@ def episodes(keep: bool, n: int) -> dict:
         parts = [decentralized_episode(stage) for _ in range(n)]
         t = (time.perf_counter() - t0) / n
         r1 = resource.getrusage(resource.RUSAGE_SELF)
-    return {"ms": t * 1e3, "update_ms": sum(m["update_s"] for m in parts) * 1e3 / n,
-            "rollout_ms": sum(m["rollout_s"] for m in parts) * 1e3 / n,
-            "faults": (r1.ru_minflt - r0.ru_minflt) / n,
-            "sys_ms": (r1.ru_stime - r0.ru_stime) * 1e3 / n}  # fmt: skip
+    return {
+        "ms": t * 1e3,
+        "update_ms": sum(m["update_s"] for m in parts) * 1e3 / n,
+        "rollout_ms": sum(m["rollout_s"] for m in parts) * 1e3 / n,
+        "faults": (r1.ru_minflt - r0.ru_minflt) / n,
+        "sys_ms": (r1.ru_stime - r0.ru_stime) * 1e3 / n,
+    }
 
 
 def run(*spec: object) -> dict:
@@ -97,11 +104,16 @@ def report(what: str, figs: dict[bool, list[dict]], unit: str) -> None:
     for keep, fs in figs.items():
         name = "keep_freed_memory" if keep else "glibc defaults   "
         rounds = ", ".join(f"{f['ms']:.1f}" for f in fs)
-        parts = "".join(f", {p[:-3]} {statistics.median(f[p] for f in fs):.1f} ms"
-                        for p in ("update_ms", "rollout_ms") if p in fs[0])  # fmt: skip
-        print(f"{what} {name}: {med[keep]:7.1f} ms per {unit} (median; rounds {rounds}{parts}), "
-              f"{statistics.median(f['faults'] for f in fs):6.0f} page faults and "
-              f"{statistics.median(f['sys_ms'] for f in fs):5.1f} ms in the kernel per {unit}")  # fmt: skip
+        parts = "".join(
+            f", {p[:-3]} {statistics.median(f[p] for f in fs):.1f} ms"
+            for p in ("update_ms", "rollout_ms")
+            if p in fs[0]
+        )
+        print(
+            f"{what} {name}: {med[keep]:7.1f} ms per {unit} (median; rounds {rounds}{parts}), "
+            f"{statistics.median(f['faults'] for f in fs):6.0f} page faults and "
+            f"{statistics.median(f['sys_ms'] for f in fs):5.1f} ms in the kernel per {unit}"
+        )
     print(f"{what}: keep_freed_memory takes {med[True] / med[False]:.2f} × the time")
 
 

@@ -42,9 +42,14 @@ def replay(path: str, patience: int, tol: float) -> dict[str, float]:
             if stopped.all():
                 end = episode
                 break
-    return {"kept_completeness": float(best_c.mean()), "kept_return": float(best_r.mean()),
-            "ends_at": end, "last_completeness": float(comp[-1].mean()),
-            "last_return": float(ret[-1].mean()), "episodes": eps[-1]}  # fmt: skip
+    return {
+        "kept_completeness": float(best_c.mean()),
+        "kept_return": float(best_r.mean()),
+        "ends_at": end,
+        "last_completeness": float(comp[-1].mean()),
+        "last_return": float(ret[-1].mean()),
+        "episodes": eps[-1],
+    }
 
 
 def main() -> None:
@@ -55,13 +60,17 @@ def main() -> None:
     for path in args.logs:
         print(path)
         base = replay(path, 0, args.tol)
-        print(f"  last evaluation (no keep-best): completeness {base['last_completeness']:.2f},"
-              f" mean greedy return {base['last_return']:.2f}, at episode {base['episodes']}")  # fmt: skip
+        print(
+            f"  last evaluation (no keep-best): completeness {base['last_completeness']:.2f},"
+            f" mean greedy return {base['last_return']:.2f}, at episode {base['episodes']}"
+        )
         for patience in (0, 1, 2, 3, 5):
             r = replay(path, patience, args.tol)
-            print(f"  keep-best, stop_patience {patience}: completeness {r['kept_completeness']:.2f},"
-                  f" mean greedy return {r['kept_return']:.2f}, the stage ends at episode"
-                  f" {r['ends_at']}")  # fmt: skip
+            print(
+                f"  keep-best, stop_patience {patience}: completeness {r['kept_completeness']:.2f},"
+                f" mean greedy return {r['kept_return']:.2f}, the stage ends at episode"
+                f" {r['ends_at']}"
+            )
 
 
 if __name__ == "__main__":

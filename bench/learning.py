@@ -76,8 +76,16 @@ def online(sc, cfg: RunConfig, agent, common, minutes: float, seed: int, guidanc
             best = max(best, c)
             history.append((round(time.perf_counter() - t0), c))
     final, step = evaluate(stage.agent, sc, cfg)
-    return {"final": final, "best": best, "length_over_optimum": length_ratio(stage.agent, sc, cfg), "episodes": stage.episodes, "updates": stage.updates,
-            "env_steps": stage.env_steps, "mean_step": step, "history": history}  # fmt: skip
+    return {
+        "final": final,
+        "best": best,
+        "length_over_optimum": length_ratio(stage.agent, sc, cfg),
+        "episodes": stage.episodes,
+        "updates": stage.updates,
+        "env_steps": stage.env_steps,
+        "mean_step": step,
+        "history": history,
+    }
 
 
 def scratch_run(sc, cfg: RunConfig, minutes: float, report: dict) -> None:

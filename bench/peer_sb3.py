@@ -55,9 +55,17 @@ def main() -> None:
     env = UavEnv(sc, cfg.env)
     d = sc.dim
     noise = NormalActionNoise(np.zeros(d + 1), cfg.agent.noise_std * np.ones(d + 1))
-    model = TD3("MlpPolicy", env, action_noise=noise, seed=args.seed, verbose=0,
-                policy_kwargs={"net_arch": list(cfg.agent.hidden)}, batch_size=cfg.agent.batch_size,
-                learning_rate=cfg.agent.actor_lr, tau=cfg.agent.tau)  # fmt: skip
+    model = TD3(
+        "MlpPolicy",
+        env,
+        action_noise=noise,
+        seed=args.seed,
+        verbose=0,
+        policy_kwargs={"net_arch": list(cfg.agent.hidden)},
+        batch_size=cfg.agent.batch_size,
+        learning_rate=cfg.agent.actor_lr,
+        tau=cfg.agent.tau,
+    )
 
     class WallClock(BaseCallback):
         def __init__(self, seconds: float) -> None:
@@ -73,12 +81,18 @@ def main() -> None:
     roll = fly(sc, cfg.env, SB3Agent(model), sc.start_points[None])
     goal = roll.outcome == Outcome.GOAL
     report = {
-        "peer": "stable-baselines3 TD3", "minutes": args.minutes, "wall_s": round(wall, 1),
-        "env_steps": int(model.num_timesteps), "greedy_completeness": roll.completeness,
-        "mean_return": float(roll.returns.mean()), "mean_step": float(roll.step_lengths.mean()),
-        "outcomes": {o.label: int((roll.outcome == o).sum()) for o in Outcome if (roll.outcome == o).any()},
+        "peer": "stable-baselines3 TD3",
+        "minutes": args.minutes,
+        "wall_s": round(wall, 1),
+        "env_steps": int(model.num_timesteps),
+        "greedy_completeness": roll.completeness,
+        "mean_return": float(roll.returns.mean()),
+        "mean_step": float(roll.step_lengths.mean()),
+        "outcomes": {
+            o.label: int((roll.outcome == o).sum()) for o in Outcome if (roll.outcome == o).any()
+        },
         "mean_length_feasible": float(roll.lengths[goal].mean()) if goal.any() else None,
-    }  # fmt: skip
+    }
     print(json.dumps(report, indent=1))
 
 

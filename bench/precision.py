@@ -38,8 +38,10 @@ def main() -> None:
                 args.agents, 2, 3, AgentConfig(hidden=[h, h], precision=p, fourier_octaves=0)
             )
             ms[p] = timed(lambda ens=ens, b=b: ens.update(b), 20 if h <= 128 else 6) * 1e3
-        print(f"hidden 2×{h}: fp32 {ms['fp32']:7.1f} ms, bf16 {ms['bf16']:7.1f} ms,"
-              f" bf16 speed {ms['fp32'] / ms['bf16']:4.2f} ×")  # fmt: skip
+        print(
+            f"hidden 2×{h}: fp32 {ms['fp32']:7.1f} ms, bf16 {ms['bf16']:7.1f} ms,"
+            f" bf16 speed {ms['fp32'] / ms['bf16']:4.2f} ×"
+        )
 
 
 if __name__ == "__main__":

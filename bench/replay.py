@@ -24,8 +24,16 @@ from common.types import Transitions
 def filled(n: int, k: int, rng: np.random.Generator) -> SwarmReplay:
     store = TransitionStore(2, 3, n)
     z = np.zeros
-    store.append(Transitions(z((n, 2), np.float32), z((n, 3), np.float32), rng.normal(size=n).astype(np.float32),
-                             z((n, 2), np.float32), z(n, np.float32), z(n, bool)))  # fmt: skip
+    store.append(
+        Transitions(
+            z((n, 2), np.float32),
+            z((n, 3), np.float32),
+            rng.normal(size=n).astype(np.float32),
+            z((n, 2), np.float32),
+            z(n, np.float32),
+            z(n, bool),
+        )
+    )
     rep = SwarmReplay(2, 3, n_agents=k, common=store)
     rep.update_priorities(np.tile(np.arange(n), (k, 1)), rng.exponential(size=(k, n)))
     for a in range(k):

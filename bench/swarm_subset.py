@@ -44,17 +44,27 @@ def main() -> None:
     guidance = common.guide.rows() if config.guidance.swarm else None
     swarm = common.agent.replicate(len(ids), seed=config.seed, terms=config.swarm_terms())
     starts = scenario.start_points[ids, None, :]
-    stage = DecentralizedStage(scenario, config, swarm, starts, common=common.replay.store,
-                               seed=config.seed + 1, guidance=guidance)  # fmt: skip
+    stage = DecentralizedStage(
+        scenario,
+        config,
+        swarm,
+        starts,
+        common=common.replay.store,
+        seed=config.seed + 1,
+        guidance=guidance,
+    )
     print(f"{len(ids)} UAVs {ids.tolist()}, overrides {args.sets}")
     t0 = time.perf_counter()
 
     def report() -> None:
         roll = fly(scenario, config.env, swarm, starts)
         v = swarm.value(normalize_states(scenario, starts).astype(np.float32)).mean()
-        print(f"episode {stage.episodes:4d}  {time.perf_counter() - t0:7.1f} s  greedy "
-              f"{roll.completeness:.2f}  outcomes {np.bincount(roll.outcome, minlength=5).tolist()}"
-              f"  mean step {roll.step_lengths.mean():.3f}  V(start) {v:.1f}", flush=True)  # fmt: skip
+        print(
+            f"episode {stage.episodes:4d}  {time.perf_counter() - t0:7.1f} s  greedy "
+            f"{roll.completeness:.2f}  outcomes {np.bincount(roll.outcome, minlength=5).tolist()}"
+            f"  mean step {roll.step_lengths.mean():.3f}  V(start) {v:.1f}",
+            flush=True,
+        )
 
     report()
     while stage.episodes < config.decentralized.episodes:

@@ -64,8 +64,16 @@ def weights_receiver(endpoint: str, ident: int, k: int, per_uav: bool) -> None:
                 common = EnsembleDDPG(1, 2, 3, AgentConfig())
                 common.load_state_dict(state)
                 common.replicate(k)
-            ack.put(msgpack.packb({"id": ident, "version": msg.version, "t": time.time(),
-                                   "key": str(sample.key_expr)}))  # fmt: skip
+            ack.put(
+                msgpack.packb(
+                    {
+                        "id": ident,
+                        "version": msg.version,
+                        "t": time.time(),
+                        "key": str(sample.key_expr),
+                    }
+                )
+            )
 
         key = f"{keys.weights}/{ident}/*" if per_uav else keys.weights
         sub = s.declare_subscriber(key, on_weights)
@@ -90,9 +98,22 @@ def metrics_sender(endpoint: str, ident: int, count: int, uavs: int) -> None:
         q = s.declare_subscriber(f"{RUN}/bench/quit", lambda _s: quit_.set("quit"))
         go.wait(120)
         for i in range(1, count + 1):
-            pub.put(encode(MetricsMsg(run=RUN, sender=node, node=node, uav_ids=ids, episode=i,
-                                      returns=[1.0] * uavs, completeness=[0.5] * uavs,
-                                      updates=i, env_steps=i, wall_s=0.0)))  # fmt: skip
+            pub.put(
+                encode(
+                    MetricsMsg(
+                        run=RUN,
+                        sender=node,
+                        node=node,
+                        uav_ids=ids,
+                        episode=i,
+                        returns=[1.0] * uavs,
+                        completeness=[0.5] * uavs,
+                        updates=i,
+                        env_steps=i,
+                        wall_s=0.0,
+                    )
+                )
+            )
         quit_.wait(120)  # close only when the server has counted: closing may drop queued samples
         for h in (pub, sub, token, q):
             h.undeclare()
@@ -134,11 +155,15 @@ def bench_weights(endpoint: str, procs: int, uavs: int, rounds: int) -> dict:
         for mode in ("swarm", "per_uav"):
             per_uav = mode == "per_uav"
             k = uavs // procs
-            kids = [spawn("weights", endpoint, i, "--k", str(k), *(["--per-uav"] if per_uav else []))
-                    for i in range(procs)]  # fmt: skip
+            kids = [
+                spawn("weights", endpoint, i, "--k", str(k), *(["--per-uav"] if per_uav else []))
+                for i in range(procs)
+            ]
             acks: list[dict] = []
-            sub = s.declare_subscriber(f"{RUN}/bench/ack",
-                                       lambda smp, acks=acks: acks.append(msgpack.unpackb(smp.payload.to_bytes())))  # fmt: skip
+            sub = s.declare_subscriber(
+                f"{RUN}/bench/ack",
+                lambda smp, acks=acks: acks.append(msgpack.unpackb(smp.payload.to_bytes())),
+            )
             wait_ready(s, procs)
             times = []
             for r in range(0, rounds + 1):  # round 0 warms the receivers up (first decode, torch)
@@ -169,8 +194,10 @@ def bench_weights(endpoint: str, procs: int, uavs: int, rounds: int) -> dict:
             for p in kids:
                 p.wait(30)
             sub.undeclare()
-            results[mode] = {"median_ms": 1e3 * float(np.median(times)),
-                             "max_ms": 1e3 * float(np.max(times))}  # fmt: skip
+            results[mode] = {
+                "median_ms": 1e3 * float(np.median(times)),
+                "max_ms": 1e3 * float(np.max(times)),
+            }
     results["payload_bytes"] = payload_size
     return results
 
@@ -187,8 +214,10 @@ def bench_metrics(endpoint: str, procs: int, count: int, uavs_per: int) -> dict:
         with open_session(opts.zenoh) as s, (Path(tmp) / "metrics.jsonl").open("w") as mf:
             server.session, server._metrics_file = s, mf
             handles = server.declare(s)
-            kids = [spawn("metrics", endpoint, i, "--count", str(count), "--uavs", str(uavs_per))
-                    for i in range(procs)]  # fmt: skip
+            kids = [
+                spawn("metrics", endpoint, i, "--count", str(count), "--uavs", str(uavs_per))
+                for i in range(procs)
+            ]
             wait_ready(s, procs)
             s.put(f"{RUN}/bench/go", b"1")
             t0 = time.perf_counter()
@@ -214,9 +243,14 @@ def bench_metrics(endpoint: str, procs: int, count: int, uavs_per: int) -> dict:
         m = json.loads(line)
         seen.setdefault(m["node"], set()).add(m["episode"])
     lost = total - sum(len(v) for v in seen.values())
-    return {"messages": total, "received": server.metrics_seen, "lost": lost,
-            "dropped": server.inbox.counters(), "wall_s": wall,
-            "messages_per_s": server.metrics_seen / wall}  # fmt: skip
+    return {
+        "messages": total,
+        "received": server.metrics_seen,
+        "lost": lost,
+        "dropped": server.inbox.counters(),
+        "wall_s": wall,
+        "messages_per_s": server.metrics_seen / wall,
+    }
 
 
 def main() -> None:
@@ -245,18 +279,24 @@ def main() -> None:
         f"weights ({w['payload_bytes']:,} B, full agent state) to {args.uavs} UAVs in {args.procs} processes:"
     )
     print(f"  (after one warm-up round; {args.rounds} rounds; publication → last loaded ensemble)")
-    print(f"  one publication per swarm : median {sw['median_ms']:.1f} ms, max {sw['max_ms']:.1f} ms "
-          f"(target ≤ 100 ms)")  # fmt: skip
-    print(f"  one message per UAV (base): median {pu['median_ms']:.1f} ms, max {pu['max_ms']:.1f} ms "
-          f"→ {pu['median_ms'] / sw['median_ms']:.1f}× slower")  # fmt: skip
+    print(
+        f"  one publication per swarm : median {sw['median_ms']:.1f} ms, max {sw['max_ms']:.1f} ms "
+        f"(target ≤ 100 ms)"
+    )
+    print(
+        f"  one message per UAV (base): median {pu['median_ms']:.1f} ms, max {pu['max_ms']:.1f} ms "
+        f"→ {pu['median_ms'] / sw['median_ms']:.1f}× slower"
+    )
     m = bench_metrics(
         f"tcp/127.0.0.1:{free_port()}", args.procs, args.messages, args.uavs // args.procs
     )
     print(
         f"metrics ingestion by the server path (Inbox → view → metrics.jsonl), {args.procs} senders:"
     )
-    print(f"  {m['received']:,}/{m['messages']:,} received, {m['lost']} lost, dropped {m['dropped']}, "
-          f"{m['messages_per_s']:,.0f} messages/s (target ≥ 5,000 with zero loss)")  # fmt: skip
+    print(
+        f"  {m['received']:,}/{m['messages']:,} received, {m['lost']} lost, dropped {m['dropped']}, "
+        f"{m['messages_per_s']:,.0f} messages/s (target ≥ 5,000 with zero loss)"
+    )
 
 
 if __name__ == "__main__":

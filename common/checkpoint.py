@@ -335,9 +335,11 @@ def numpy_of(state: dict[str, Any], prefix: str) -> dict[str, np.ndarray]:
 
 
 def check_identity(
-    folder: Path, meta: dict[str, Any], new: dict[str, Any],
+    folder: Path,
+    meta: dict[str, Any],
+    new: dict[str, Any],
     normalise: dict[str, Callable[[Any], Any]] | None = None,
-) -> None:  # fmt: skip
+) -> None:
     """Refuse to resume from ``folder`` if an identity entry (config, scenario) of its ``meta``
     differs from ``new`` (after ``normalise[key]``, if given); the error names every changed
     field with both values. Entries the checkpoint lacks (made before this version recorded

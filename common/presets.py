@@ -16,19 +16,37 @@ _PLAIN = {"reward_mode": "pointwise", "discount_mode": "fixed"}
 _ONLINE = {"enabled": True, "kind": "online"}  # every variant has a common stage (DESIGN.md §5)
 
 VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
-    "rvsddpg": {"env": _PATH | {"step_mode": "variable"}, "common": {"enabled": True},
-                "replay": {"prioritized": True}},
-    "rvsddpg-fd": {"env": {"reward_mode": "path", "discount_mode": "fixed", "step_mode": "variable"},
-                   "common": {"enabled": True}, "replay": {"prioritized": True}},
-    "rvsddpg-star": {"env": {"reward_mode": "pointwise", "discount_mode": "step", "step_mode": "variable"},
-                     "common": {"enabled": True}, "replay": {"prioritized": True}},
-    "ddpg-vs": {"env": _PLAIN | {"step_mode": "variable"}, "common": _ONLINE,
-                "replay": {"prioritized": False}},
-    "ddpg-fs-0.6": {"env": _PLAIN | {"step_mode": "fixed", "fixed_step": 0.6},
-                    "common": _ONLINE, "replay": {"prioritized": False}},
-    "ddpg-fs-2": {"env": _PLAIN | {"step_mode": "fixed", "fixed_step": 2.0},
-                  "common": _ONLINE, "replay": {"prioritized": False}},
-}  # fmt: skip
+    "rvsddpg": {
+        "env": _PATH | {"step_mode": "variable"},
+        "common": {"enabled": True},
+        "replay": {"prioritized": True},
+    },
+    "rvsddpg-fd": {
+        "env": {"reward_mode": "path", "discount_mode": "fixed", "step_mode": "variable"},
+        "common": {"enabled": True},
+        "replay": {"prioritized": True},
+    },
+    "rvsddpg-star": {
+        "env": {"reward_mode": "pointwise", "discount_mode": "step", "step_mode": "variable"},
+        "common": {"enabled": True},
+        "replay": {"prioritized": True},
+    },
+    "ddpg-vs": {
+        "env": _PLAIN | {"step_mode": "variable"},
+        "common": _ONLINE,
+        "replay": {"prioritized": False},
+    },
+    "ddpg-fs-0.6": {
+        "env": _PLAIN | {"step_mode": "fixed", "fixed_step": 0.6},
+        "common": _ONLINE,
+        "replay": {"prioritized": False},
+    },
+    "ddpg-fs-2": {
+        "env": _PLAIN | {"step_mode": "fixed", "fixed_step": 2.0},
+        "common": _ONLINE,
+        "replay": {"prioritized": False},
+    },
+}
 
 # 'as_written': Algorithm 1 literally: no graph guidance, no actor terms beyond DDPG's (the
 # plain actor loss −Q), networks of the raw position, one buffer B_j = B ∪ own (line 33),
@@ -36,15 +54,27 @@ VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
 READINGS: dict[str, dict[str, dict[str, Any]]] = {
     "guided": {},
     "as_written": {
-        "guidance": {"graph_targets": False, "behaviour_weight": 0.0, "shortcut_hops": 0,
-                     "swarm": False, "own_targets": "bootstrap", "own_behaviour": False,
-                     "length_bonus": 0.0, "action_reg": 0.0, "swarm_length_bonus": 0.0,
-                     "swarm_action_reg": 0.0},
+        "guidance": {
+            "graph_targets": False,
+            "behaviour_weight": 0.0,
+            "shortcut_hops": 0,
+            "swarm": False,
+            "own_targets": "bootstrap",
+            "own_behaviour": False,
+            "length_bonus": 0.0,
+            "action_reg": 0.0,
+            "swarm_length_bonus": 0.0,
+            "swarm_action_reg": 0.0,
+        },
         "agent": {"bc_weight": 0.0, "fourier_octaves": 0},
-        "decentralized": {"own_fraction": None, "actor_warmup_episodes": 0, "keep_best": False,
-                          "stop_patience": 0},
+        "decentralized": {
+            "own_fraction": None,
+            "actor_warmup_episodes": 0,
+            "keep_best": False,
+            "stop_patience": 0,
+        },
     },
-}  # fmt: skip
+}
 
 
 def preset(variant: str, reading: str) -> dict[str, dict[str, Any]]:

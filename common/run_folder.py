@@ -30,8 +30,9 @@ def load_swarm(run: Path, config: RunConfig) -> EnsembleDDPG:
     for name in SWARM_FOLDERS:
         found = load_checkpoint(run / name)
         if found is not None:
-            return EnsembleDDPG.from_state(found[0]["agent"], config.agent,
-                                           terms=config.swarm_terms())  # fmt: skip
+            return EnsembleDDPG.from_state(
+                found[0]["agent"], config.agent, terms=config.swarm_terms()
+            )
     raise FileNotFoundError(f"{run}: no decentralized-stage checkpoint yet")
 
 
@@ -50,5 +51,10 @@ def evaluate_run(run: Path, scenario: Scenario) -> EvalFile:
         )
     starts = scenario.start_points[:, None, :]
     roll = fly(scenario, config.env, agent, starts)
-    return eval_file_from_rollout(roll, scenario.start_points, scenario.name or "scenario",
-                                  config.variant, reading=config.reading.value)  # fmt: skip
+    return eval_file_from_rollout(
+        roll,
+        scenario.start_points,
+        scenario.name or "scenario",
+        config.variant,
+        reading=config.reading.value,
+    )

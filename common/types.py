@@ -64,8 +64,12 @@ class Batch(NamedTuple):
     def of_agents(self, idx: np.ndarray) -> Batch:
         """The rows of the agents ``idx`` (positions in this batch's K rows)."""
         tail = None if self.common_tail is None else self.common_tail[idx]
-        return self._replace(data=Transitions(*(x[idx] for x in self.data)),
-                             weight=self.weight[idx], index=self.index[idx], common_tail=tail)  # fmt: skip
+        return self._replace(
+            data=Transitions(*(x[idx] for x in self.data)),
+            weight=self.weight[idx],
+            index=self.index[idx],
+            common_tail=tail,
+        )
 
 
 class Guidance(NamedTuple):

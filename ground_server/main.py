@@ -102,8 +102,15 @@ def main(
         if connect
         else ZenohOptions(mode="router", listen=listen or [DEFAULT_LISTEN], config_file=zconf)
     )
-    opts = ServerOptions(out=out, keys=keys, zenoh=zopts, chunk_rows=chunk_rows,
-                         fresh=fresh, stop_nodes_on_exit=stop_nodes, linger_s=linger)  # fmt: skip
+    opts = ServerOptions(
+        out=out,
+        keys=keys,
+        zenoh=zopts,
+        chunk_rows=chunk_rows,
+        fresh=fresh,
+        stop_nodes_on_exit=stop_nodes,
+        linger_s=linger,
+    )
     stop = StopFlag()
     stop_on_signals(stop)
     try:
@@ -114,8 +121,10 @@ def main(
         ev = None
     if ev is None and stop:
         saved = out / "common"
-        console.print(f"stopped ({stop.reason}): the common stage's checkpoint is in {saved}; "
-                      "run the same command again to resume or serve it")  # fmt: skip
+        console.print(
+            f"stopped ({stop.reason}): the common stage's checkpoint is in {saved}; "
+            "run the same command again to resume or serve it"
+        )
         return
     if ev is None:
         console.print("stopped (no evaluation received)")

@@ -58,12 +58,18 @@ def write_swarm_curve(out: Path) -> Path:
     with path.open("w") as f:
         for ep in sorted(per_episode):
             rc = np.array(list(per_episode[ep].values()))
-            line = {"episode": ep, "swarm_return": float(rc[:, 0].mean()),
-                    "swarm_completeness": float(rc[:, 1].mean()), "uavs": len(rc)}  # fmt: skip
+            line = {
+                "episode": ep,
+                "swarm_return": float(rc[:, 0].mean()),
+                "swarm_completeness": float(rc[:, 1].mean()),
+                "uavs": len(rc),
+            }
             if len(greedy.get(ep, {})) == len(rc):  # every UAV evaluated at this episode
                 g = np.array(list(greedy[ep].values()))
-                line |= {"greedy_swarm_return": float(g[:, 0].mean()),
-                         "greedy_swarm_completeness": float(g[:, 1].mean())}  # fmt: skip
+                line |= {
+                    "greedy_swarm_return": float(g[:, 0].mean()),
+                    "greedy_swarm_completeness": float(g[:, 1].mean()),
+                }
             f.write(json.dumps(line) + "\n")
     return path
 

@@ -112,8 +112,9 @@ def monitor(
     stop = StopFlag()
     stop_on_signals(stop)
     try:
-        run_monitor(keys, connect or [DEFAULT_LISTEN], once, as_json, wait, stop=stop,
-                    config_file=zconf)  # fmt: skip
+        run_monitor(
+            keys, connect or [DEFAULT_LISTEN], once, as_json, wait, stop=stop, config_file=zconf
+        )
     except ZenohOpenError as err:  # no router in time, a refused session
         raise fail(str(err)) from None
 

@@ -107,10 +107,17 @@ def _graph_of(run: Path, sc: Scenario, config: RunConfig) -> tuple[CommonStage, 
     if not stage.restore(run / "common"):
         raise FileNotFoundError(f"{run}: no common-stage checkpoint")
     if not isinstance(stage.guide, GraphGuide):
-        raise ValueError(f"{run}: its common stage kept no graph values (guidance.graph_targets"
-                         " and guidance.swarm off): nothing to compare the swarm with")  # fmt: skip
-    look = GraphLookahead(sc, config.env, stage.replay.store.view(), stage.guide.rows(),
-                          config.guidance.lookahead_neighbours)  # fmt: skip
+        raise ValueError(
+            f"{run}: its common stage kept no graph values (guidance.graph_targets"
+            " and guidance.swarm off): nothing to compare the swarm with"
+        )
+    look = GraphLookahead(
+        sc,
+        config.env,
+        stage.replay.store.view(),
+        stage.guide.rows(),
+        config.guidance.lookahead_neighbours,
+    )
     return stage, look
 
 
@@ -143,8 +150,12 @@ def diagnose(
     dyn = Dynamics(sc, config.env)
     paths_of = GraphPaths(stage, look)
     failing = [u for u in ev.uavs if u.outcome != "goal"]
-    at = np.array([u.path[-2] if len(u.path) > 1 and u.outcome != "max_steps" else u.path[-1]
-                   for u in failing]).reshape(-1, sc.dim)  # fmt: skip
+    at = np.array(
+        [
+            u.path[-2] if len(u.path) > 1 and u.outcome != "max_steps" else u.path[-1]
+            for u in failing
+        ]
+    ).reshape(-1, sc.dim)
     obs = np.zeros((agent.k, 1, sc.dim), np.float32)
     obs[[u.id for u in failing], 0] = normalize_states(sc, at)
     actor = agent.act(obs)[[u.id for u in failing], 0]
@@ -159,13 +170,22 @@ def diagnose(
         angle = float(np.degrees(np.arccos(np.clip(a_dirs[j] @ g_dir[0], -1, 1)))) if ok else None
         seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
         f = Failure(
-            uav=u.id, outcome=u.outcome, steps=u.steps, mean_step=float(seg.mean()) if len(seg) else 0.0,
-            at=at[j].tolist(), actor_step=float(a_len[j]), actor_dir=a_dirs[j].tolist(),
-            graph_step=float(g_len[0]) if ok else None, graph_dir=g_dir[0].tolist() if ok else None,
-            angle_deg=angle, graph_reaches_goal=reaches,
-            graph_length=float(np.linalg.norm(np.diff(gp, axis=0), axis=1).sum()) if reaches else None,
+            uav=u.id,
+            outcome=u.outcome,
+            steps=u.steps,
+            mean_step=float(seg.mean()) if len(seg) else 0.0,
+            at=at[j].tolist(),
+            actor_step=float(a_len[j]),
+            actor_dir=a_dirs[j].tolist(),
+            graph_step=float(g_len[0]) if ok else None,
+            graph_dir=g_dir[0].tolist() if ok else None,
+            angle_deg=angle,
+            graph_reaches_goal=reaches,
+            graph_length=float(np.linalg.norm(np.diff(gp, axis=0), axis=1).sum())
+            if reaches
+            else None,
             cause="",
-        )  # fmt: skip
+        )
         f.cause = _cause(f, config.env.step_min)
         failures.append(f)
         flown.append(path)

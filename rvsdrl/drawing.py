@@ -24,8 +24,10 @@ def _sphere(ax, center, radius, color, alpha) -> None:
         center[0] + radius * np.cos(u) * np.sin(v),
         center[1] + radius * np.sin(u) * np.sin(v),
         center[2] + radius * np.cos(v),
-        color=color, alpha=alpha, linewidth=0,
-    )  # fmt: skip
+        color=color,
+        alpha=alpha,
+        linewidth=0,
+    )
 
 
 def draw_scenario(ax: Axes, sc: Scenario, starts: bool = True) -> None:

@@ -35,8 +35,16 @@ from common.sim.scenario import save_scenario
 from rvsdrl.diagnose import DIAGNOSIS_FILES, GRAPH_PATHS_FILE, write_diagnosis
 
 KEEP_LINES = 400  # curves kept in the repository: at most this many lines a log
-TRAIN_KEYS = ("episode", "swarm_return", "swarm_completeness", "greedy_swarm_return",
-              "greedy_swarm_completeness", "updates", "env_steps", "wall_s")  # fmt: skip
+TRAIN_KEYS = (
+    "episode",
+    "swarm_return",
+    "swarm_completeness",
+    "greedy_swarm_return",
+    "greedy_swarm_completeness",
+    "updates",
+    "env_steps",
+    "wall_s",
+)
 
 
 class ExperimentSpec(StrictModel):
@@ -155,10 +163,24 @@ def _scenario_file(spec: ExperimentSpec, scenario: str) -> Path:
 
 def command(spec: ExperimentSpec, run: Run) -> list[str]:
     """The ``rvsdrl train`` command line of one run."""
-    args = [sys.executable, "-m", "rvsdrl.cli", "train", "--variant", run.variant,
-            "-s", str(_scenario_file(spec, run.scenario)), "-o", str(spec.out / run.name),
-            "--seed", str(run.seed), "--set", f"reading={run.reading.value}",
-            "--threads", str(spec.threads_per_run)]  # fmt: skip
+    args = [
+        sys.executable,
+        "-m",
+        "rvsdrl.cli",
+        "train",
+        "--variant",
+        run.variant,
+        "-s",
+        str(_scenario_file(spec, run.scenario)),
+        "-o",
+        str(spec.out / run.name),
+        "--seed",
+        str(run.seed),
+        "--set",
+        f"reading={run.reading.value}",
+        "--threads",
+        str(spec.threads_per_run),
+    ]
     for o in [*spec.overrides, *spec.settings[run.setting]]:
         args += ["--set", o]
     return args
@@ -188,8 +210,13 @@ def run_grid(spec: ExperimentSpec, log=print, poll_s: float = 2.0) -> list[Run]:
             while todo and len(running) < slots:
                 run = todo.pop(0)
                 with (spec.out / f"{run.name}.log").open("w") as f:
-                    proc = subprocess.Popen(command(spec, run), stdout=f, stderr=subprocess.STDOUT,
-                                            env=env, start_new_session=True)  # fmt: skip
+                    proc = subprocess.Popen(
+                        command(spec, run),
+                        stdout=f,
+                        stderr=subprocess.STDOUT,
+                        env=env,
+                        start_new_session=True,
+                    )
                 running[run] = (proc, time.monotonic())
                 log(f"  start {run.name}")
             time.sleep(poll_s)
@@ -201,8 +228,10 @@ def run_grid(spec: ExperimentSpec, log=print, poll_s: float = 2.0) -> list[Run]:
                 if not ok:
                     failed.append(run)
                 took = time.monotonic() - started
-                log(f"  {'done' if ok else 'FAILED'} {run.name} in {took / 60:.1f} min"
-                    f" ({time.monotonic() - t0:.0f} s since start)")  # fmt: skip
+                log(
+                    f"  {'done' if ok else 'FAILED'} {run.name} in {took / 60:.1f} min"
+                    f" ({time.monotonic() - t0:.0f} s since start)"
+                )
     finally:
         signal.signal(signal.SIGTERM, previous)
         for proc, _ in running.values():  # interrupted: the runs checkpoint and resume next time

@@ -70,22 +70,28 @@ def _groups(
     return dict(sorted(groups.items()))
 
 
-FAILURE_NAMES = {"collision": "collision", "out_of_bounds": "out of bounds",
-                 "max_steps": "out of steps"}  # fmt: skip
+FAILURE_NAMES = {
+    "collision": "collision",
+    "out_of_bounds": "out of bounds",
+    "max_steps": "out of steps",
+}
 
 
-def maps_table(folders: list[Path], out: Path, rrt_budget: float,
-               labels: dict[Path, str] | None = None) -> str:  # fmt: skip
+def maps_table(
+    folders: list[Path], out: Path, rrt_budget: float, labels: dict[Path, str] | None = None
+) -> str:
     """Per row and map: what the swarm learnt against what its own RRG knows. Greedy
     completeness, the failures' outcomes (all runs together), feasible length over the exact
     shortest, the graph's own best path from the same starts (``graph_paths.json`` of
     ``rvsdrl diagnose``) over the exact shortest and over the swarm's, and the wall time."""
     from rvsdrl.report import reference_lengths
 
-    rows = ["| Algorithm | Map | Runs | Greedy completeness | Failures (all runs) |"
-            " Length / exact shortest | RRG reaches the goal | RRG's best path / exact shortest |"
-            " Swarm / RRG length (both reach) | Wall time (min) |",
-            "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    rows = [
+        "| Algorithm | Map | Runs | Greedy completeness | Failures (all runs) |"
+        " Length / exact shortest | RRG reaches the goal | RRG's best path / exact shortest |"
+        " Swarm / RRG length (both reach) | Wall time (min) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for (label, scenario), fs in _groups(folders, labels).items():
         comp, fails, ratio, g_reach, g_ratio, vs_graph, walls = [], {}, [], [], [], [], []
         for f in fs:
@@ -105,14 +111,22 @@ def maps_table(folders: list[Path], out: Path, rrt_budget: float,
                 g_reach.append(float(np.mean(g["reaches"])))
                 if q := [n / e for n, e in zip(g["length"], exact, strict=True) if n and e]:
                     g_ratio.append(float(np.mean(q)))
-                both = [u.length / g["length"][u.id] for u in ev.uavs
-                        if u.outcome == "goal" and g["length"][u.id]]  # fmt: skip
+                both = [
+                    u.length / g["length"][u.id]
+                    for u in ev.uavs
+                    if u.outcome == "goal" and g["length"][u.id]
+                ]
                 if both:
                     vs_graph.append(float(np.mean(both)))
             common_wall, train_wall, _ = _walls(f)
             walls.append((common_wall + (train_wall[-1] if train_wall else 0.0)) / 60)
-        failures = ", ".join(f"{n} {FAILURE_NAMES.get(o, o)}" for o, n in
-                             sorted(fails.items(), key=lambda x: -x[1])) or "none"  # fmt: skip
+        failures = (
+            ", ".join(
+                f"{n} {FAILURE_NAMES.get(o, o)}"
+                for o, n in sorted(fails.items(), key=lambda x: -x[1])
+            )
+            or "none"
+        )
         rows.append(
             f"| {label} | {scenario} | {len(fs)} | {mean_std(comp)} | {failures} |"
             f" {mean_std(ratio)} | {mean_std(g_reach, '{:.2f}')} | {mean_std(g_ratio)} |"
@@ -124,10 +138,12 @@ def maps_table(folders: list[Path], out: Path, rrt_budget: float,
 def extra_table(folders: list[Path], labels: dict[Path, str] | None = None) -> str:
     """The columns Table II lacks, per row of the table and map: time, updates and env steps
     to 0.9 greedy completeness, and the wall time of both stages."""
-    rows = ["| Algorithm | Map | Runs | Greedy completeness at the end | Runs reaching 0.9 greedy |"
-            " Episodes to 0.9 | Updates per UAV to 0.9 | Env steps to 0.9 | Wall time to 0.9 (s) |"
-            " Wall time, both stages (s) |",
-            "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    rows = [
+        "| Algorithm | Map | Runs | Greedy completeness at the end | Runs reaching 0.9 greedy |"
+        " Episodes to 0.9 | Updates per UAV to 0.9 | Env steps to 0.9 | Wall time to 0.9 (s) |"
+        " Wall time, both stages (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for (label, scenario), fs in _groups(folders, labels).items():
         final, reach, walls = [], [], []
         for f in fs:
@@ -138,8 +154,9 @@ def extra_table(folders: list[Path], labels: dict[Path, str] | None = None) -> s
             if hit is not None:
                 n_uavs = len(read_eval_file(f / "eval.json").uavs)
                 at = common_wall + train_wall[train.index(hit)]
-                reach.append((hit["episode"], hit.get("updates", 0),
-                              hit.get("env_steps", 0) / n_uavs, at))  # fmt: skip
+                reach.append(
+                    (hit["episode"], hit.get("updates", 0), hit.get("env_steps", 0) / n_uavs, at)
+                )
         cols = [list(x) for x in zip(*reach, strict=True)] if reach else [[], [], [], []]
         rows.append(
             f"| {label} | {scenario} | {len(fs)} | {mean_std(final)} |"
@@ -151,8 +168,10 @@ def extra_table(folders: list[Path], labels: dict[Path, str] | None = None) -> s
 
 
 def paper_table() -> str:
-    rows = ["| Algorithm (paper) | Average Reward | Completeness Rate | Path Difference |",
-            "|---|---|---|---|"]  # fmt: skip
+    rows = [
+        "| Algorithm (paper) | Average Reward | Completeness Rate | Path Difference |",
+        "|---|---|---|---|",
+    ]
     for v, (r, c, d) in PAPER_TABLE_II.items():
         rows.append(f"| {v} | {r} | {c} | {d} |")
     return "\n".join(rows) + "\n"
@@ -196,8 +215,11 @@ def report(spec: ExperimentSpec, rrt_budget: float = 0.2) -> list[Path]:
 def summary(spec: ExperimentSpec) -> dict[str, Any]:
     """How many runs of the grid are finished, and where."""
     runs = grid(spec)
-    return {"runs": len(runs), "finished": sum(finished(spec.out / r.name) for r in runs),
-            "kept": sum(finished(spec.results / r.name) for r in runs)}  # fmt: skip
+    return {
+        "runs": len(runs),
+        "finished": sum(finished(spec.out / r.name) for r in runs),
+        "kept": sum(finished(spec.results / r.name) for r in runs),
+    }
 
 
 def write_document(spec: ExperimentSpec, files: list[Path]) -> Path | None:
@@ -211,8 +233,11 @@ def write_document(spec: ExperimentSpec, files: list[Path]) -> Path | None:
         return os.path.relpath(p.resolve(), base)
 
     s = summary(spec)
-    parts = [f"_Generated by `rvsdrl experiment` from {s['kept']} of {s['runs']} runs of"
-             f" `{spec.name}`; do not edit this block by hand._", ""]  # fmt: skip
+    parts = [
+        f"_Generated by `rvsdrl experiment` from {s['kept']} of {s['runs']} runs of"
+        f" `{spec.name}`; do not edit this block by hand._",
+        "",
+    ]
     for f in files:
         if f.suffix == ".md":
             parts += [f.read_text().strip(), ""]

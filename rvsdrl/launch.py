@@ -37,14 +37,17 @@ PRESETS: dict[str, list[str]] = {
     # cores (at most 150 episodes: each node ends once all its UAVs have stopped, stop_patience)
     "demo": ["common.iterations=14000", "decentralized.episodes=150"],
     "small": [
-        "common.iterations=8000", "common.checkpoint_every=2000", "decentralized.episodes=30",
-        "decentralized.updates_per_episode=20", "decentralized.checkpoint_every=10",
+        "common.iterations=8000",
+        "common.checkpoint_every=2000",
+        "decentralized.episodes=30",
+        "decentralized.updates_per_episode=20",
+        "decentralized.checkpoint_every=10",
     ],
     "default": [],
     # the paper's episode counts: 5,000 common (read here as RRG iterations) + 35,000 decentralized
     # episodes; at 100 UAVs about 21 hours on 2 cores (2.2 s an episode of 50 updates)
     "paper-episodes": ["common.iterations=5000", "decentralized.episodes=35000"],
-}  # fmt: skip
+}
 
 # Names no longer accepted, with the reason given to whoever still uses them.
 RETIRED_PRESETS: dict[str, str] = {
@@ -136,8 +139,13 @@ class Children:
         f = log.open("w")
         self._files.append(f)
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        p = subprocess.Popen([sys.executable, *args], stdout=f, stderr=subprocess.STDOUT,
-                             env=env, start_new_session=True)  # fmt: skip
+        p = subprocess.Popen(
+            [sys.executable, *args],
+            stdout=f,
+            stderr=subprocess.STDOUT,
+            env=env,
+            start_new_session=True,
+        )
         self.procs[name] = p
         return p
 
@@ -198,9 +206,16 @@ def _write_launch_memory(out: Path, peak_rss: dict[str, int]) -> dict[str, Any] 
         "uavs": uavs,
         "peak_rss_bytes": peak_rss,
         "peak_rss_bytes_sum": sum(peak_rss.values()),
-        **{k: per_uav(k) for k in ("rss_bytes_per_uav", "checkpoint_bytes_per_uav",
-                                   "replay_bytes_per_uav", "agent_bytes_per_uav")},
-    }  # fmt: skip
+        **{
+            k: per_uav(k)
+            for k in (
+                "rss_bytes_per_uav",
+                "checkpoint_bytes_per_uav",
+                "replay_bytes_per_uav",
+                "agent_bytes_per_uav",
+            )
+        },
+    }
     (out / MEMORY_FILE).write_text(json.dumps(info, indent=1))
     return info
 
@@ -214,14 +229,43 @@ def _start_swarm(plan: LaunchPlan, kids: Children, run_id: str, endpoint: str):
     if plan.config is not None:
         sets = ["--config", str(plan.config), *sets]
     common = ["--run-id", run_id, "--threads", "1"]
-    server = kids.start("server", ["-m", "ground_server.main", "-s", str(scenario_file),
-                                   "-o", str(out / "server"), "--variant", plan.variant,
-                                   "--listen", endpoint, *common, *sets], out / "logs" / "server.log")  # fmt: skip
+    server = kids.start(
+        "server",
+        [
+            "-m",
+            "ground_server.main",
+            "-s",
+            str(scenario_file),
+            "-o",
+            str(out / "server"),
+            "--variant",
+            plan.variant,
+            "--listen",
+            endpoint,
+            *common,
+            *sets,
+        ],
+        out / "logs" / "server.log",
+    )
     for i, ids in enumerate(split_ids(len(plan.scenario.starts), plan.procs)):
         name = f"node-{i}"
-        kids.start(name, ["-m", "uav_node.main", "--uav-ids", f"{ids[0]}-{ids[-1]}", "--node-id",
-                          name, "-o", str(out / "nodes" / name), "--connect", endpoint, *common],
-                   out / "logs" / f"{name}.log")  # fmt: skip
+        kids.start(
+            name,
+            [
+                "-m",
+                "uav_node.main",
+                "--uav-ids",
+                f"{ids[0]}-{ids[-1]}",
+                "--node-id",
+                name,
+                "-o",
+                str(out / "nodes" / name),
+                "--connect",
+                endpoint,
+                *common,
+            ],
+            out / "logs" / f"{name}.log",
+        )
     return server
 
 
@@ -250,8 +294,13 @@ def _watch(plan: LaunchPlan, kids: Children, server, session, run_id: str, stop:
     deadline = None if plan.timeout_s is None else time.monotonic() + plan.timeout_s
     obs = SwarmObserver(session, Keys.of_run(run_id))
     try:
-        with Live(render(obs.view.snapshot()), console=Console(), refresh_per_second=4,
-                  transient=False, auto_refresh=plan.monitor) as live:  # fmt: skip
+        with Live(
+            render(obs.view.snapshot()),
+            console=Console(),
+            refresh_per_second=4,
+            transient=False,
+            auto_refresh=plan.monitor,
+        ) as live:
             while server.poll() is None and not stop:
                 if deadline is not None and time.monotonic() > deadline:
                     stop.set("launch timeout")

@@ -23,38 +23,63 @@ def _fmt(x: float | None, spec: str = ".2f") -> str:
 def render(snap: dict[str, Any], max_rows: int = 40) -> Group:
     """The monitor's picture of a ``SwarmView.snapshot()``."""
     head = Text.assemble(
-        ("stage ", "bold"), f"{snap['stage']} ({snap['progress']:.0%})  ",
-        ("server ", "bold"), "up" if snap["server_alive"] else "DOWN", "  ",
-        ("UAVs alive ", "bold"), f"{snap['uavs_alive']}/{snap['n_uavs']}  ",
-        ("evaluated ", "bold"), f"{snap['evaluated']}  ",
-        ("swarm return ", "bold"), _fmt(snap["swarm_return"]), "  ",
-        ("completeness ", "bold"), _fmt(snap["swarm_completeness"]),
-    )  # fmt: skip
+        ("stage ", "bold"),
+        f"{snap['stage']} ({snap['progress']:.0%})  ",
+        ("server ", "bold"),
+        "up" if snap["server_alive"] else "DOWN",
+        "  ",
+        ("UAVs alive ", "bold"),
+        f"{snap['uavs_alive']}/{snap['n_uavs']}  ",
+        ("evaluated ", "bold"),
+        f"{snap['evaluated']}  ",
+        ("swarm return ", "bold"),
+        _fmt(snap["swarm_return"]),
+        "  ",
+        ("completeness ", "bold"),
+        _fmt(snap["swarm_completeness"]),
+    )
     nodes = Table(title="nodes", expand=False)
     for col in ("node", "alive", "state", "UAVs", "dropped"):
         nodes.add_column(col)
     for name, n in snap["nodes"].items():
         ids = n["uav_ids"]
         span = f"{ids[0]}–{ids[-1]} ({len(ids)})" if ids else "—"
-        nodes.add_row(name, "yes" if n["alive"] else "[red]no", n["state"], span,
-                      str(sum(n["dropped"].values())))  # fmt: skip
+        nodes.add_row(
+            name,
+            "yes" if n["alive"] else "[red]no",
+            n["state"],
+            span,
+            str(sum(n["dropped"].values())),
+        )
     uavs = Table(title="UAVs", expand=False)
     for col in ("uav", "node", "alive", "episode", "return", "completeness", "last seen"):
         uavs.add_column(col, justify="right")
     for u in snap["uavs"][:max_rows]:
         seen = "—" if u["last_seen_s"] is None else f"{u['last_seen_s']:.1f} s"
-        uavs.add_row(str(u["uav_id"]), u["node"], "yes" if u["alive"] else "[red]no",
-                     str(u["episode"]), _fmt(u["return"]), _fmt(u["completeness"]), seen)  # fmt: skip
+        uavs.add_row(
+            str(u["uav_id"]),
+            u["node"],
+            "yes" if u["alive"] else "[red]no",
+            str(u["episode"]),
+            _fmt(u["return"]),
+            _fmt(u["completeness"]),
+            seen,
+        )
     if len(snap["uavs"]) > max_rows:
         uavs.caption = f"… {len(snap['uavs']) - max_rows} more (use --json for all)"
     return Group(head, nodes, uavs)
 
 
 def run_monitor(
-    keys: Keys, connect: list[str], once: bool = False, as_json: bool = False,
-    wait: float = 2.0, interval: float = 0.5, stop: StopFlag | None = None,
+    keys: Keys,
+    connect: list[str],
+    once: bool = False,
+    as_json: bool = False,
+    wait: float = 2.0,
+    interval: float = 0.5,
+    stop: StopFlag | None = None,
     config_file: str | None = None,
-) -> dict[str, Any]:  # fmt: skip
+) -> dict[str, Any]:
     """Watch the swarm until ``stop`` (or for ``wait`` seconds with ``once``); last snapshot.
 
     ``config_file``: a Zenoh JSON5 config (TLS, user/password) to join a secured deployment.

@@ -153,8 +153,14 @@ class _TangentGraph:
     stays inside, and a shortest path bends only around discs: the graph holds it even where
     discs reach out of the box (a wall across the map)."""
 
-    def __init__(self, start: np.ndarray, goal: np.ndarray, centers: np.ndarray,
-                 radii: np.ndarray, bounds: np.ndarray) -> None:  # fmt: skip
+    def __init__(
+        self,
+        start: np.ndarray,
+        goal: np.ndarray,
+        centers: np.ndarray,
+        radii: np.ndarray,
+        bounds: np.ndarray,
+    ) -> None:
         self.centers, self.radii = centers, radii
         self.low, self.high = bounds[:, 0] - BOX_TOL, bounds[:, 1] + BOX_TOL
         self.nodes: list[np.ndarray] = [start, goal]
@@ -199,8 +205,13 @@ class _TangentGraph:
             ang, [*ang[1:], (ang[0][0] + 2 * math.pi, ang[0][1])], strict=True
         ):
             da = a2 - a1
-            mids = c + r * np.stack([np.cos(a1 + da * np.linspace(0.1, 0.9, 5)),
-                                     np.sin(a1 + da * np.linspace(0.1, 0.9, 5))], 1)  # fmt: skip
+            mids = c + r * np.stack(
+                [
+                    np.cos(a1 + da * np.linspace(0.1, 0.9, 5)),
+                    np.sin(a1 + da * np.linspace(0.1, 0.9, 5)),
+                ],
+                1,
+            )
             if len(others) and np.any(
                 np.linalg.norm(mids[:, None] - centers[others][None], axis=2) < radii[others][None]
             ):

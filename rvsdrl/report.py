@@ -111,9 +111,10 @@ def learning_curves(runs: list[Path], out: Path, labels: dict[Path, str] | None 
         ylabel="mean return of the swarm (eq. 16)\n(solid: exploring, dashed: greedy)",
     )
     axes[1].set(
-        xlabel="decentralized episode", ylabel="completeness (solid: exploring, dashed: greedy)",
+        xlabel="decentralized episode",
+        ylabel="completeness (solid: exploring, dashed: greedy)",
         ylim=(0, 1),
-    )  # fmt: skip
+    )
     handles, names = axes[0].get_legend_handles_labels()
     rows = -(-len(names) // 3)  # three columns under the plots
     fig.legend(handles, names, loc="lower center", ncol=3, fontsize="small", frameon=False)
@@ -238,7 +239,7 @@ def table(
     lines = [
         "| Algorithm | Map | Runs | Average Reward | Completeness Rate | Path Difference (vs RRT*) | Length / exact shortest |",
         "|---|---|---|---|---|---|---|",
-    ]  # fmt: skip
+    ]
     for (variant, scenario), evs in sorted(groups.items()):
         rew, comp, diff, ratio = [], [], [], []
         ref = refs[scenario]
@@ -256,8 +257,11 @@ def table(
             f"| {variant} | {scenario} | {len(evs)} | {mean_std(rew)} | {mean_std(comp)} |"
             f" {mean_std(diff)} | {mean_std(ratio)} |"
         )
-    lines += ["", f"Average reward: undiscounted reward sum of the greedy test episode, mean over UAVs; "
-              f"RRT*: OMPL, {rrt_budget:g} s per start, re-checked exactly and cut at the goal entry."]  # fmt: skip
+    lines += [
+        "",
+        f"Average reward: undiscounted reward sum of the greedy test episode, mean over UAVs; "
+        f"RRT*: OMPL, {rrt_budget:g} s per start, re-checked exactly and cut at the goal entry.",
+    ]
     path = out / "table.md"
     path.write_text("\n".join(lines) + "\n")
     return path

@@ -17,21 +17,30 @@ from common.config_files import variant_config
 from common.sim.scenario import Scenario
 
 TINY_BUDGET = [
-    "common.iterations=150", "common.warmup_transitions=100", "common.checkpoint_every=50",
-    "guidance.backup_every=50", "decentralized.episodes=2", "decentralized.updates_per_episode=2",
-    "decentralized.warmup_transitions=10", "decentralized.eval_every=1", "agent.batch_size=32",
+    "common.iterations=150",
+    "common.warmup_transitions=100",
+    "common.checkpoint_every=50",
+    "guidance.backup_every=50",
+    "decentralized.episodes=2",
+    "decentralized.updates_per_episode=2",
+    "decentralized.warmup_transitions=10",
+    "decentralized.eval_every=1",
+    "agent.batch_size=32",
     "env.max_steps=20",
-]  # fmt: skip
+]
 
 
 def warm_up(dim: int) -> None:
     """One tiny ``rvsddpg`` training in ``dim`` dimensions (the kernels specialise on it)."""
     box = [(0.0, 4.0)] * dim
     sc = Scenario(
-        name=f"warmup-{dim}d", dim=dim, bounds=box,
+        name=f"warmup-{dim}d",
+        dim=dim,
+        bounds=box,
         obstacles=[{"center": [2.0] * dim, "radius": 0.5}],
-        goal={"center": [3.5] * dim, "radius": 0.4}, starts=[[0.5] * dim, [1.0] + [0.5] * (dim - 1)],
-    )  # fmt: skip
+        goal={"center": [3.5] * dim, "radius": 0.4},
+        starts=[[0.5] * dim, [1.0] + [0.5] * (dim - 1)],
+    )
     with tempfile.TemporaryDirectory(prefix="rvsdrl-warmup-") as tmp:
         run_training(sc, variant_config("rvsddpg", overrides=TINY_BUDGET), Path(tmp) / "run")
 

@@ -21,11 +21,17 @@ TINY_SCENARIO = """{"name": "tiny", "dim": 2, "bounds": [[0, 4], [0, 4]],
  "starts": [[0.5, 0.5], [0.5, 1.0], [1.0, 0.5]]}"""
 
 TINY = [
-    "common.iterations=150", "common.warmup_transitions=100", "common.checkpoint_every=50",
-    "guidance.backup_every=50", "decentralized.episodes=6", "decentralized.updates_per_episode=2",
-    "decentralized.warmup_transitions=10", "agent.hidden=[16, 16]", "agent.batch_size=32",
+    "common.iterations=150",
+    "common.warmup_transitions=100",
+    "common.checkpoint_every=50",
+    "guidance.backup_every=50",
+    "decentralized.episodes=6",
+    "decentralized.updates_per_episode=2",
+    "decentralized.warmup_transitions=10",
+    "agent.hidden=[16, 16]",
+    "agent.batch_size=32",
     "env.max_steps=20",
-]  # fmt: skip
+]
 
 
 def sets(overrides: list[str]) -> list[str]:
@@ -50,8 +56,13 @@ class Proc:
         self.name, self.log = name, log
         self.file = log.open("w")
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        self.p = subprocess.Popen([sys.executable, *args], stdout=self.file,
-                                  stderr=subprocess.STDOUT, env=env, start_new_session=True)  # fmt: skip
+        self.p = subprocess.Popen(
+            [sys.executable, *args],
+            stdout=self.file,
+            stderr=subprocess.STDOUT,
+            env=env,
+            start_new_session=True,
+        )
 
     @property
     def running(self) -> bool:
@@ -92,15 +103,45 @@ class Swarm:
         self.procs: list[Proc] = []
 
     def server(self, overrides: list[str], *extra: str, name: str = "server") -> Proc:
-        args = ["-m", "ground_server.main", "-s", str(self.scenario), "-o", str(self.tmp / "server"),
-                "--listen", self.endpoint, "--run-id", self.run_id, "--linger", "0.5",
-                *sets(overrides), *extra]  # fmt: skip
+        args = [
+            "-m",
+            "ground_server.main",
+            "-s",
+            str(self.scenario),
+            "-o",
+            str(self.tmp / "server"),
+            "--listen",
+            self.endpoint,
+            "--run-id",
+            self.run_id,
+            "--linger",
+            "0.5",
+            *sets(overrides),
+            *extra,
+        ]
         return self._start(name, args)
 
     def node(self, ids: str, name: str, *extra: str, overrides: list[str] = ()) -> Proc:
-        args = ["-m", "uav_node.main", "--uav-ids", ids, "--node-id", name,
-                "-o", str(self.tmp / name), "--connect", self.endpoint, "--run-id", self.run_id,
-                "--checkpoint-every", "2", "--lease-ms", "1000", *sets(list(overrides)), *extra]  # fmt: skip
+        args = [
+            "-m",
+            "uav_node.main",
+            "--uav-ids",
+            ids,
+            "--node-id",
+            name,
+            "-o",
+            str(self.tmp / name),
+            "--connect",
+            self.endpoint,
+            "--run-id",
+            self.run_id,
+            "--checkpoint-every",
+            "2",
+            "--lease-ms",
+            "1000",
+            *sets(list(overrides)),
+            *extra,
+        ]
         return self._start(name, args)
 
     def _start(self, name: str, args: list[str]) -> Proc:

@@ -14,10 +14,13 @@ from common.types import Batch, Transitions
 
 def random_batch(rng, k: int, b: int, d: int = 2) -> Batch:
     t = Transitions(
-        rng.uniform(-1, 1, (k, b, d)).astype(np.float32), rng.uniform(-1, 1, (k, b, d + 1)).astype(np.float32),
-        rng.normal(size=(k, b)).astype(np.float32), rng.uniform(-1, 1, (k, b, d)).astype(np.float32),
-        rng.uniform(0.5, 1, (k, b)).astype(np.float32), rng.random((k, b)) < 0.2,
-    )  # fmt: skip
+        rng.uniform(-1, 1, (k, b, d)).astype(np.float32),
+        rng.uniform(-1, 1, (k, b, d + 1)).astype(np.float32),
+        rng.normal(size=(k, b)).astype(np.float32),
+        rng.uniform(-1, 1, (k, b, d)).astype(np.float32),
+        rng.uniform(0.5, 1, (k, b)).astype(np.float32),
+        rng.random((k, b)) < 0.2,
+    )
     return Batch(t, rng.uniform(0.2, 1, (k, b)).astype(np.float32), np.zeros((k, b), np.int64))
 
 

@@ -154,8 +154,12 @@ except CheckpointError as err:
 def test_a_checkpoint_that_cannot_be_written_says_so_and_loses_nothing(tmp_path: Path) -> None:
     """A write that fails (here: a file-size limit, as a full disk would) raises a clear error,
     leaves no partial file and keeps the checkpoint before it."""
-    res = subprocess.run([sys.executable, "-c", FAILED_WRITE, str(tmp_path)], capture_output=True,
-                         text=True, timeout=60)  # fmt: skip
+    res = subprocess.run(
+        [sys.executable, "-c", FAILED_WRITE, str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert res.returncode == 3, res.stderr[-2000:]
     assert "could not be written" in res.stdout and "MiB free" in res.stdout
     assert "run the same command again to resume" in res.stdout
@@ -169,8 +173,17 @@ def _train_common(out: Path, fault: str | None = None) -> subprocess.CompletedPr
         env[FAULT_ENV] = fault
     scenario = out.parent / "tiny.json"
     scenario.write_text(TINY_SCENARIO)
-    args = [sys.executable, "-m", "rvsdrl.cli", "train-common", "-s", str(scenario), "-o", str(out),
-            *sets(TINY)]  # fmt: skip
+    args = [
+        sys.executable,
+        "-m",
+        "rvsdrl.cli",
+        "train-common",
+        "-s",
+        str(scenario),
+        "-o",
+        str(out),
+        *sets(TINY),
+    ]
     return subprocess.run(args, capture_output=True, text=True, timeout=240, env=env)
 
 

@@ -52,8 +52,16 @@ _SERVER_DIRS = itertools.count()
 
 def server(ctx: Ctx, *args: str) -> list[str]:
     out = ctx.dir / f"server-{next(_SERVER_DIRS)}"
-    return [sys.executable, "-m", "ground_server.main", "--set", "common.iterations=10",
-            "-o", str(out), *args]  # fmt: skip
+    return [
+        sys.executable,
+        "-m",
+        "ground_server.main",
+        "--set",
+        "common.iterations=10",
+        "-o",
+        str(out),
+        *args,
+    ]
 
 
 def node(*args: str) -> list[str]:
@@ -67,10 +75,12 @@ def router(*args: str) -> list[str]:
 def scenario_file(ctx: Ctx, name: str, **change) -> str:
     """A scenario JSON with ``change`` applied (``NaN`` written as JSON's ``NaN``)."""
     data = {
-        "dim": 2, "bounds": [[0, 10], [0, 10]],
+        "dim": 2,
+        "bounds": [[0, 10], [0, 10]],
         "obstacles": [{"center": [5, 5], "radius": 1}, {"center": [2, 8], "radius": 1}],
-        "goal": {"center": [9, 9], "radius": 0.5}, "starts": [[1, 1]],
-    } | change  # fmt: skip
+        "goal": {"center": [9, 9], "radius": 0.5},
+        "starts": [[1, 1]],
+    } | change
     return text_file(ctx, name, json.dumps(data))  # json.dumps writes float("nan") as NaN
 
 
@@ -238,24 +248,38 @@ def test_bad_input_gives_one_error_line_and_exit_code_2(case: str, results) -> N
 
 def _scenario(**change) -> dict:
     return {
-        "dim": 2, "bounds": [[0, 10], [0, 10]],
+        "dim": 2,
+        "bounds": [[0, 10], [0, 10]],
         "obstacles": [{"center": [5, 5], "radius": 1}] * 4,
-        "goal": {"center": [9, 9], "radius": 0.5}, "starts": [[1, 1]],
-    } | change  # fmt: skip
+        "goal": {"center": [9, 9], "radius": 0.5},
+        "starts": [[1, 1]],
+    } | change
 
 
 NAN_FIELDS = [
-    (_scenario(obstacles=[*_scenario()["obstacles"][:3], {"center": [5, 8], "radius": NAN}]),
-     "obstacles[3].radius = nan: must be a finite number > 0"),
-    (_scenario(obstacles=[{"center": [5, NAN], "radius": 1}]),
-     "obstacles[0].center = [5, nan]: must hold finite numbers"),
-    (_scenario(goal={"center": [9, 9], "radius": NAN}), "goal.radius = nan: must be a finite number > 0"),
-    (_scenario(goal={"center": [NAN, 9], "radius": 0.5}), "goal.center = [nan, 9]: must hold finite numbers"),
+    (
+        _scenario(obstacles=[*_scenario()["obstacles"][:3], {"center": [5, 8], "radius": NAN}]),
+        "obstacles[3].radius = nan: must be a finite number > 0",
+    ),
+    (
+        _scenario(obstacles=[{"center": [5, NAN], "radius": 1}]),
+        "obstacles[0].center = [5, nan]: must hold finite numbers",
+    ),
+    (
+        _scenario(goal={"center": [9, 9], "radius": NAN}),
+        "goal.radius = nan: must be a finite number > 0",
+    ),
+    (
+        _scenario(goal={"center": [NAN, 9], "radius": 0.5}),
+        "goal.center = [nan, 9]: must hold finite numbers",
+    ),
     (_scenario(bounds=[[0, NAN], [0, 10]]), "bounds[0] = [0.0, nan] must be finite"),
     (_scenario(starts=[[1, 1], [math.inf, 1]]), "starts[1] = [inf, 1.0] must hold finite numbers"),
-    (_scenario(obstacles=[{"center": [5, 5], "radius": -2}]),
-     "obstacles[0].radius = -2: must be a finite number > 0"),
-]  # fmt: skip
+    (
+        _scenario(obstacles=[{"center": [5, 5], "radius": -2}]),
+        "obstacles[0].radius = -2: must be a finite number > 0",
+    ),
+]
 
 
 @pytest.mark.parametrize(

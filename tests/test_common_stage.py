@@ -16,9 +16,14 @@ from common.config_files import build_config
 from common.sim.default_scenarios import default_2d
 
 SMALL = [
-    "common.iterations=120", "common.warmup_transitions=200", "common.checkpoint_every=40",
-    "common.updates_per_iteration=2", "agent.hidden=[16, 16]", "agent.batch_size=32", "seed=4",
-]  # fmt: skip
+    "common.iterations=120",
+    "common.warmup_transitions=200",
+    "common.checkpoint_every=40",
+    "common.updates_per_iteration=2",
+    "agent.hidden=[16, 16]",
+    "agent.batch_size=32",
+    "seed=4",
+]
 
 
 def small_config(*extra: str) -> RunConfig:
@@ -130,8 +135,12 @@ def test_the_online_common_stage_learns_from_the_swarm_alone_and_resumes(tmp_pat
     from common.algorithm.online_stage import OnlineCommonStage
 
     sc = default_2d(6)
-    cfg = small_config("common.kind=online", "common.online_updates_per_episode=8",
-                       "common.checkpoint_every=5", "env.max_steps=15")  # fmt: skip
+    cfg = small_config(
+        "common.kind=online",
+        "common.online_updates_per_episode=8",
+        "common.checkpoint_every=5",
+        "env.max_steps=15",
+    )
     assert common_iterations(cfg) == 30  # 120 iterations × 2 updates / 8 per episode
     straight = run_common_stage(sc, cfg, tmp_path / "a")
     assert isinstance(straight, OnlineCommonStage) and straight.iteration == 30

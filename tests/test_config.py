@@ -66,13 +66,18 @@ def test_guidance_fields_keep_their_old_names(tmp_path: Path) -> None:
     from common.config_migrations import MOVED_TO_GUIDANCE
 
     old = tmp_path / "old.toml"
-    old.write_text("[common]\ngraph_bc = 0.5\ngraph_backup_every = 7\n"
-                   "[decentralized]\nown_targets = 'bootstrap'\ngraph_guidance = false\n")  # fmt: skip
+    old.write_text(
+        "[common]\ngraph_bc = 0.5\ngraph_backup_every = 7\n"
+        "[decentralized]\nown_targets = 'bootstrap'\ngraph_guidance = false\n"
+    )
     cfg = build_config(RunConfig, old)
     g = cfg.guidance
     assert (g.behaviour_weight, g.backup_every, g.own_targets, g.swarm) == (
-        0.5, 7, OwnTargets.BOOTSTRAP, False,
-    )  # fmt: skip
+        0.5,
+        7,
+        OwnTargets.BOOTSTRAP,
+        False,
+    )
     assert (
         build_config(RunConfig, old, ["guidance.behaviour_weight=2"]).guidance.behaviour_weight == 2
     )

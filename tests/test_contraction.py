@@ -21,8 +21,12 @@ def grid_mdp(sc: Scenario, cfg: EnvConfig, spacing: float, step_multiples: list[
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, sc.dim)
     states = grid[~sc.in_obstacle(grid) & ~sc.in_goal(grid)]
     index = {tuple(np.round(p / spacing).astype(int)): i for i, p in enumerate(states)}
-    moves = [(sign * np.eye(sc.dim)[axis], k * spacing)
-             for axis in range(sc.dim) for sign in (1.0, -1.0) for k in step_multiples]  # fmt: skip
+    moves = [
+        (sign * np.eye(sc.dim)[axis], k * spacing)
+        for axis in range(sc.dim)
+        for sign in (1.0, -1.0)
+        for k in step_multiples
+    ]
     n_s, n_a = len(states), len(moves)
     reward, discount = np.zeros((n_s, n_a)), np.zeros((n_s, n_a))
     terminal, nxt = np.zeros((n_s, n_a), bool), np.zeros((n_s, n_a), int)
@@ -42,12 +46,30 @@ def bellman(q, reward, discount, terminal, nxt):
 @pytest.mark.parametrize(
     ("scenario", "spacing", "multiples"),
     [
-        (Scenario(dim=1, bounds=[(0, 4)], obstacles=[{"center": [1.0], "radius": 0.22}],
-                  goal={"center": [3.6], "radius": 0.23}, starts=[[2.0]]), 0.05, [1, 2, 5, 12]),
-        (Scenario(dim=2, bounds=[(0, 3), (0, 3)], obstacles=[{"center": [1.5, 1.5], "radius": 0.43}],
-                  goal={"center": [2.5, 2.5], "radius": 0.33}, starts=[[0.5, 0.5]]), 0.1, [1, 3, 8]),
+        (
+            Scenario(
+                dim=1,
+                bounds=[(0, 4)],
+                obstacles=[{"center": [1.0], "radius": 0.22}],
+                goal={"center": [3.6], "radius": 0.23},
+                starts=[[2.0]],
+            ),
+            0.05,
+            [1, 2, 5, 12],
+        ),
+        (
+            Scenario(
+                dim=2,
+                bounds=[(0, 3), (0, 3)],
+                obstacles=[{"center": [1.5, 1.5], "radius": 0.43}],
+                goal={"center": [2.5, 2.5], "radius": 0.33},
+                starts=[[0.5, 0.5]],
+            ),
+            0.1,
+            [1, 3, 8],
+        ),
     ],
-)  # fmt: skip
+)
 def test_bellman_operator_contracts_at_the_theorem_rate(scenario, spacing, multiples) -> None:
     cfg = EnvConfig(step_min=spacing * min(multiples), gamma0=0.9, kappa=0.05)
     mdp = grid_mdp(scenario, cfg, spacing, multiples)

@@ -18,12 +18,25 @@ def test_router_admits_known_users_only(tmp_path: Path, monkeypatch) -> None:
     monkeypatch.chdir(ROOT)  # the configs name deploy/users.txt relative to the checkout
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
-    router = Proc("router", [str(ROOT / "deploy" / "router.py"), "--listen", ep,
-                             "--zenoh-config", "deploy/router-auth.json5"], tmp_path / "router.log")  # fmt: skip
+    router = Proc(
+        "router",
+        [
+            str(ROOT / "deploy" / "router.py"),
+            "--listen",
+            ep,
+            "--zenoh-config",
+            "deploy/router-auth.json5",
+        ],
+        tmp_path / "router.log",
+    )
     try:
         wait_until(lambda: "listening" in router.text(), 60, "the router up")
-        good = ZenohOptions(mode="client", connect=[ep], connect_timeout_s=5.0,
-                            config_file="deploy/client-auth.json5")  # fmt: skip
+        good = ZenohOptions(
+            mode="client",
+            connect=[ep],
+            connect_timeout_s=5.0,
+            config_file="deploy/client-auth.json5",
+        )
         with open_session(good) as s:
             got = []
             sub = s.declare_subscriber("rvsdrl/x/t", lambda smp: got.append(smp.payload.to_bytes()))

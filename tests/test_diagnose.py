@@ -21,8 +21,12 @@ def test_diagnose_explains_every_failing_uav(tmp_path: Path) -> None:
     run = tmp_path / "run"
     sc = small_map(6)
     run_training(sc, build_config(RunConfig, overrides=TINY), run)
-    res = subprocess.run([sys.executable, "-m", "rvsdrl.cli", "diagnose", str(run)],
-                         capture_output=True, text=True, timeout=240)  # fmt: skip
+    res = subprocess.run(
+        [sys.executable, "-m", "rvsdrl.cli", "diagnose", str(run)],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
     assert res.returncode == 0, res.stderr[-2000:]
     failing = [u for u in read_eval_file(run / "eval.json").uavs if u.outcome != "goal"]
     assert failing, "the tiny budget leaves failures to explain"
@@ -42,8 +46,9 @@ def test_diagnose_explains_every_failing_uav(tmp_path: Path) -> None:
         assert graph["reaches"][r["uav"]] == r["graph_reaches_goal"]
         assert graph["length"][r["uav"]] == r["graph_length"]
     assert any(graph["reaches"]), "the graph reaches the goal from some start"
-    for start, reaches, length in zip(sc.start_points, graph["reaches"], graph["length"],
-                                      strict=True):  # fmt: skip
+    for start, reaches, length in zip(
+        sc.start_points, graph["reaches"], graph["length"], strict=True
+    ):
         assert (length is None) == (not reaches)
         if reaches:  # no shorter than the straight line to the goal disc
             gap = np.linalg.norm(start - sc.goal_center) - sc.goal.radius

@@ -40,9 +40,12 @@ def test_fixed_step_mode_ignores_the_length_output(rng) -> None:
 
 def test_finished_uavs_stay_finished_until_reset() -> None:
     sc = Scenario(
-        dim=2, bounds=[(0, 10), (0, 10)], obstacles=[{"center": [5, 2], "radius": 1}],
-        goal={"center": [5, 8], "radius": 1}, starts=[[5, 4.5], [5, 5.5], [1, 1]],
-    )  # fmt: skip
+        dim=2,
+        bounds=[(0, 10), (0, 10)],
+        obstacles=[{"center": [5, 2], "radius": 1}],
+        goal={"center": [5, 8], "radius": 1},
+        starts=[[5, 4.5], [5, 5.5], [1, 1]],
+    )
     env = SwarmEnv(sc, EnvConfig(max_steps=3))
     up, down, right = [1, 0, 1], [1, 0, -1], [-0.9, 1, 0]  # long step up/down, short step right
     step = env.step(np.array([up, down, right], float))
@@ -83,8 +86,9 @@ def test_episode_return_equals_path_return_of_its_path(rng) -> None:
 
 def test_normalized_states_span_minus_one_to_one() -> None:
     sc = default_2d()
-    np.testing.assert_allclose(normalize_states(sc, np.array([[0, 0], [10, 10], [5, 2.5]])),
-                               [[-1, -1], [1, 1], [0, -0.5]])  # fmt: skip
+    np.testing.assert_allclose(
+        normalize_states(sc, np.array([[0, 0], [10, 10], [5, 2.5]])), [[-1, -1], [1, 1], [0, -0.5]]
+    )
 
 
 @pytest.mark.parametrize("make", [default_2d, default_3d])

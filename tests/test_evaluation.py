@@ -28,9 +28,13 @@ class Scripted:
 
 def test_hand_made_policy_has_known_outcomes(tmp_path: Path) -> None:
     sc = Scenario(
-        name="hand", dim=2, bounds=[(0, 10), (0, 10)], obstacles=[{"center": [5, 5], "radius": 1}],
-        goal={"center": [1, 9], "radius": 0.5}, starts=[[1, 1], [1, 5], [1, 2], [4, 9]],
-    )  # fmt: skip
+        name="hand",
+        dim=2,
+        bounds=[(0, 10), (0, 10)],
+        obstacles=[{"center": [5, 5], "radius": 1}],
+        goal={"center": [1, 9], "radius": 0.5},
+        starts=[[1, 1], [1, 5], [1, 2], [4, 9]],
+    )
     cfg = EnvConfig(max_steps=7)
     right, left, creep_up = [1, 1, 0], [1, -1, 0], [-1, 0, 1]  # Δs = 2, 2, 0.01
     roll = fly(sc, cfg, Scripted([right, right, creep_up, left]), sc.start_points[:, None, :])
@@ -61,12 +65,23 @@ def test_hand_made_policy_has_known_outcomes(tmp_path: Path) -> None:
 
 
 def test_eval_file_rejects_inconsistent_entries() -> None:
-    good = {"id": 0, "start": [0, 0], "outcome": "goal", "path": [[0, 0], [3, 4]], "length": 5.0,
-            "return": 1.0, "reward_sum": 1.0, "steps": 1}  # fmt: skip
+    good = {
+        "id": 0,
+        "start": [0, 0],
+        "outcome": "goal",
+        "path": [[0, 0], [3, 4]],
+        "length": 5.0,
+        "return": 1.0,
+        "reward_sum": 1.0,
+        "steps": 1,
+    }
     summary = {"completeness": 1.0, "mean_return": 1.0, "mean_length_feasible": 5.0}
     EvalFile.model_validate({"scenario": "s", "variant": "v", "uavs": [good], "summary": summary})
-    for bad, msg in [({"outcome": "crashed"}, "outcome"), ({"length": 4.0}, "path measures 5.0"),
-                     ({"start": [1, 1]}, "is not start")]:  # fmt: skip
+    for bad, msg in [
+        ({"outcome": "crashed"}, "outcome"),
+        ({"length": 4.0}, "path measures 5.0"),
+        ({"start": [1, 1]}, "is not start"),
+    ]:
         with pytest.raises(ValidationError, match=msg):
             EvalFile.model_validate(
                 {"scenario": "s", "variant": "v", "uavs": [good | bad], "summary": summary}

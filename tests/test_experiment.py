@@ -24,12 +24,19 @@ def write_spec(tmp: Path, **extra: str) -> Path:
     (tmp / "RESULTS.md").write_text("# Results\n\nHand-written text stays.\n")
     sets = ", ".join(f'"{o}"' for o in TINY)
     lines = [
-        'name = "tiny-grid"', f'out = "{tmp / "runs"}"', f'results = "{tmp / "kept"}"',
-        f'document = "{tmp / "RESULTS.md"}"', 'variants = ["rvsddpg", "ddpg-vs"]',
-        'readings = ["guided", "as_written"]', "seeds = [0]", f'scenarios = ["{tmp / "tiny.json"}"]',
-        f"overrides = [{sets}]", "threads = 2", "threads_per_run = 1",
+        'name = "tiny-grid"',
+        f'out = "{tmp / "runs"}"',
+        f'results = "{tmp / "kept"}"',
+        f'document = "{tmp / "RESULTS.md"}"',
+        'variants = ["rvsddpg", "ddpg-vs"]',
+        'readings = ["guided", "as_written"]',
+        "seeds = [0]",
+        f'scenarios = ["{tmp / "tiny.json"}"]',
+        f"overrides = [{sets}]",
+        "threads = 2",
+        "threads_per_run = 1",
         *[f"{k} = {v}" for k, v in extra.items()],
-    ]  # fmt: skip
+    ]
     path = tmp / "grid.toml"
     path.write_text("\n".join(lines) + "\n")
     return path
@@ -53,8 +60,12 @@ def test_a_grid_runs_once_keeps_its_results_and_regenerates_its_tables(tmp_path:
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     for name in names:
         kept = tmp_path / "kept" / name
-        assert {p.name for p in kept.iterdir()} >= {"config.json", "scenario.json", "eval.json",
-                                                      "train.jsonl"}  # fmt: skip
+        assert {p.name for p in kept.iterdir()} >= {
+            "config.json",
+            "scenario.json",
+            "eval.json",
+            "train.jsonl",
+        }
     guided = tmp_path / "kept" / "rvsddpg-guided-tiny-s0"  # its diagnosis and the graph's paths
     assert {"diagnosis.md", "diagnosis.json", "graph_paths.json"} <= {
         p.name for p in guided.iterdir()
@@ -133,8 +144,10 @@ def test_a_bad_experiment_file_names_the_field(tmp_path: Path) -> None:
 
 def test_named_settings_are_one_more_axis_with_their_own_rows(tmp_path: Path) -> None:
     spec_file = write_spec(tmp_path)
-    spec_file.write_text(spec_file.read_text() + "\n[settings]\n\"\" = []\n"
-                         "no-graph-targets = [\"guidance.graph_targets=false\"]\n")  # fmt: skip
+    spec_file.write_text(
+        spec_file.read_text() + '\n[settings]\n"" = []\n'
+        'no-graph-targets = ["guidance.graph_targets=false"]\n'
+    )
     spec = load_spec(spec_file)
     runs = grid(spec)
     assert len(runs) == 6 and len({r.name for r in runs}) == 6
@@ -151,9 +164,13 @@ def test_a_grid_runs_seed_by_seed(tmp_path: Path) -> None:
     spec = load_spec(write_spec(tmp_path))
     spec = spec.model_copy(update={"seeds": [0, 1]})
     assert [r.name for r in grid(spec)] == [
-        "rvsddpg-guided-tiny-s0", "rvsddpg-as_written-tiny-s0", "ddpg-vs-guided-tiny-s0",
-        "rvsddpg-guided-tiny-s1", "rvsddpg-as_written-tiny-s1", "ddpg-vs-guided-tiny-s1",
-    ]  # fmt: skip
+        "rvsddpg-guided-tiny-s0",
+        "rvsddpg-as_written-tiny-s0",
+        "ddpg-vs-guided-tiny-s0",
+        "rvsddpg-guided-tiny-s1",
+        "rvsddpg-as_written-tiny-s1",
+        "ddpg-vs-guided-tiny-s1",
+    ]
 
 
 def test_wall_time_adds_up_the_segments_of_a_resumed_run() -> None:

@@ -16,9 +16,12 @@ from common.types import Outcome
 def one_ball(dim: int, center, radius) -> Scenario:
     goal = [9.0] * dim
     return Scenario(
-        dim=dim, bounds=[(0, 10)] * dim, obstacles=[{"center": center, "radius": radius}],
-        goal={"center": goal, "radius": 0.5}, starts=[[1.0] * dim],
-    )  # fmt: skip
+        dim=dim,
+        bounds=[(0, 10)] * dim,
+        obstacles=[{"center": center, "radius": radius}],
+        goal={"center": goal, "radius": 0.5},
+        starts=[[1.0] * dim],
+    )
 
 
 def move(sc: Scenario, start, direction, length):
@@ -82,23 +85,32 @@ def test_leaving_the_box_is_cut_at_the_wall() -> None:
 
 def test_first_event_wins_and_ties_go_to_collision() -> None:
     sc = Scenario(
-        dim=2, bounds=[(0, 10), (0, 10)], obstacles=[{"center": [5, 5], "radius": 1}],
-        goal={"center": [8, 5], "radius": 1}, starts=[[1, 5]],
-    )  # fmt: skip
+        dim=2,
+        bounds=[(0, 10), (0, 10)],
+        obstacles=[{"center": [5, 5], "radius": 1}],
+        goal={"center": [8, 5], "radius": 1},
+        starts=[[1, 5]],
+    )
     assert move(sc, [2.0, 5.0], [1, 0], 8.0)[0] is Outcome.COLLISION  # obstacle before goal
     assert (
         move(sc, [9.5, 5.0], [-1, 0], 8.0)[0] is Outcome.GOAL
     )  # from the other side the goal comes first
     tie = Scenario(
-        dim=2, bounds=[(0, 10), (0, 10)], obstacles=[{"center": [5, 4], "radius": 1}],
-        goal={"center": [5, 6], "radius": 1}, starts=[[1, 5]],
-    )  # fmt: skip
+        dim=2,
+        bounds=[(0, 10), (0, 10)],
+        obstacles=[{"center": [5, 4], "radius": 1}],
+        goal={"center": [5, 6], "radius": 1},
+        starts=[[1, 5]],
+    )
     # both balls touch the line y = 5 only at x = 5: tangent to both → no event
     assert move(tie, [4.0, 5.0], [1, 0], 2.0)[0] is Outcome.MOVED
     overlap = Scenario(
-        dim=2, bounds=[(0, 10), (0, 10)], obstacles=[{"center": [5, 4.5], "radius": 1}],
-        goal={"center": [5, 5.5], "radius": 1}, starts=[[1, 5]],
-    )  # fmt: skip
+        dim=2,
+        bounds=[(0, 10), (0, 10)],
+        obstacles=[{"center": [5, 4.5], "radius": 1}],
+        goal={"center": [5, 5.5], "radius": 1},
+        starts=[[1, 5]],
+    )
     assert move(overlap, [3.0, 5.0], [1, 0], 3.0)[0] is Outcome.COLLISION  # same entry point
 
 

@@ -27,8 +27,13 @@ def corridor(dim: int, obstacles: list[dict] | None = None) -> tuple[Scenario, n
     goal[0] = 8.0
     start = np.full(dim, 5.0)
     start[0] = 1.0
-    sc = Scenario(dim=dim, bounds=[(0.0, 10.0)] * dim, obstacles=obstacles or [],
-                  goal={"center": goal.tolist(), "radius": 0.5}, starts=[start.tolist()])  # fmt: skip
+    sc = Scenario(
+        dim=dim,
+        bounds=[(0.0, 10.0)] * dim,
+        obstacles=obstacles or [],
+        goal={"center": goal.tolist(), "radius": 0.5},
+        starts=[start.tolist()],
+    )
     verts = start + np.linspace(0.0, 1.0, 24)[:, None] * (goal - start)  # 0.30 apart
     return sc, verts
 
@@ -100,12 +105,22 @@ def test_own_rows_get_graph_targets_and_actions(tmp_path: Path) -> None:
     """guidance.own_targets / own_behaviour reach the update: own rows of a batch get
     r + (1 − terminal)·γ·V_G(s') and the graph's best action at s; 'bootstrap' leaves them NaN."""
     sc = default_2d(2)
-    cfg = small_config("decentralized.warmup_transitions=1", "decentralized.updates_per_episode=2",
-                       "guidance.own_behaviour=true")  # fmt: skip
+    cfg = small_config(
+        "decentralized.warmup_transitions=1",
+        "decentralized.updates_per_episode=2",
+        "guidance.own_behaviour=true",
+    )
     common = run_common_stage(sc, cfg, tmp_path)
     store, guidance = common.replay.store, common.guide.rows()
-    dec = DecentralizedStage(sc, cfg, common.agent.replicate(2), sc.start_points[:, None, :],
-                             store, seed=1, guidance=guidance)  # fmt: skip
+    dec = DecentralizedStage(
+        sc,
+        cfg,
+        common.agent.replicate(2),
+        sc.start_points[:, None, :],
+        store,
+        seed=1,
+        guidance=guidance,
+    )
     for _ in range(3):
         decentralized_episode(dec)
     batch = dec.replay.sample(64, dec.rng)
@@ -121,8 +136,15 @@ def test_own_rows_get_graph_targets_and_actions(tmp_path: Path) -> None:
     np.testing.assert_allclose(action[own], best, atol=1e-4)
 
     plain = small_config("guidance.own_targets=bootstrap")
-    boot = DecentralizedStage(sc, plain, common.agent.replicate(2), sc.start_points[:, None, :],
-                              store, seed=1, guidance=guidance)  # fmt: skip
+    boot = DecentralizedStage(
+        sc,
+        plain,
+        common.agent.replicate(2),
+        sc.start_points[:, None, :],
+        store,
+        seed=1,
+        guidance=guidance,
+    )
     assert boot.guide.lookahead is None
     decentralized_episode(boot)
     b = boot.replay.sample(64, boot.rng)

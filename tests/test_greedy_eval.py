@@ -18,14 +18,23 @@ from ground_server.results import METRICS_LOG, write_swarm_curve
 
 
 def test_greedy_metrics_every_eval_every_episodes_and_after_the_last() -> None:
-    sc = Scenario(dim=1, bounds=[(0, 10)], goal={"center": [9.0], "radius": 0.5},
-                  starts=[[0.5], [8.0], [3.0]])  # fmt: skip
-    cfg = build_config(RunConfig, overrides=[
-        "agent.hidden=[16, 16]", "agent.batch_size=16", "decentralized.updates_per_episode=2",
-        "decentralized.warmup_transitions=20", "env.max_steps=10", "decentralized.episodes=7",
-        "decentralized.eval_every=3", "decentralized.keep_best=false",
-        "decentralized.stop_patience=0",  # the live policy at each evaluation: tests/test_keep_best.py
-    ])  # fmt: skip
+    sc = Scenario(
+        dim=1, bounds=[(0, 10)], goal={"center": [9.0], "radius": 0.5}, starts=[[0.5], [8.0], [3.0]]
+    )
+    cfg = build_config(
+        RunConfig,
+        overrides=[
+            "agent.hidden=[16, 16]",
+            "agent.batch_size=16",
+            "decentralized.updates_per_episode=2",
+            "decentralized.warmup_transitions=20",
+            "env.max_steps=10",
+            "decentralized.episodes=7",
+            "decentralized.eval_every=3",
+            "decentralized.keep_best=false",
+            "decentralized.stop_patience=0",  # the live policy at each evaluation: tests/test_keep_best.py
+        ],
+    )
     stage = DecentralizedStage(sc, cfg, EnsembleDDPG(3, 1, 2, cfg.agent), sc.start_points[:, None])
     logged = []
     for _ in range(7):
@@ -41,13 +50,26 @@ def test_greedy_metrics_every_eval_every_episodes_and_after_the_last() -> None:
 
 def test_the_swarm_curve_holds_greedy_points_where_every_uav_was_evaluated(tmp_path) -> None:
     def msg(node, ids, episode, greedy):
-        return MetricsMsg(run="r", node=node, uav_ids=ids, episode=episode,
-                          returns=[1.0] * len(ids), completeness=[0.0] * len(ids), updates=0,
-                          env_steps=0, wall_s=0.0, greedy_returns=[2.0] * len(ids) if greedy else None,
-                          greedy_completeness=[1.0] * len(ids) if greedy else None)  # fmt: skip
+        return MetricsMsg(
+            run="r",
+            node=node,
+            uav_ids=ids,
+            episode=episode,
+            returns=[1.0] * len(ids),
+            completeness=[0.0] * len(ids),
+            updates=0,
+            env_steps=0,
+            wall_s=0.0,
+            greedy_returns=[2.0] * len(ids) if greedy else None,
+            greedy_completeness=[1.0] * len(ids) if greedy else None,
+        )
 
-    lines = [msg("a", [0], 1, True), msg("b", [1, 2], 1, True),  # all three: a greedy point
-             msg("a", [0], 2, True), msg("b", [1, 2], 2, False)]  # one node only: none  # fmt: skip
+    lines = [
+        msg("a", [0], 1, True),
+        msg("b", [1, 2], 1, True),  # all three: a greedy point
+        msg("a", [0], 2, True),
+        msg("b", [1, 2], 2, False),
+    ]  # one node only: none
     (tmp_path / METRICS_LOG).write_text("".join(m.model_dump_json() + "\n" for m in lines))
     curve = [json.loads(x) for x in write_swarm_curve(tmp_path).read_text().splitlines()]
     assert curve[0]["greedy_swarm_completeness"] == 1.0 and curve[0]["greedy_swarm_return"] == 2.0

@@ -40,9 +40,16 @@ def test_guidance_rows_map_common_indices_only() -> None:
     assert target[0, :2].tolist() == [0, 3] and np.isnan(target[0, 2:]).all()
     assert action[0, 1].tolist() == [9, 10, 11] and np.isnan(action[0, 2:]).all()
     store = TransitionStore(2, 3)
-    store.append(Transitions(np.zeros((5, 2), np.float32), np.zeros((5, 3), np.float32),
-                             np.zeros(5, np.float32), np.zeros((5, 2), np.float32),
-                             np.ones(5, np.float32), np.zeros(5, bool)))  # fmt: skip
+    store.append(
+        Transitions(
+            np.zeros((5, 2), np.float32),
+            np.zeros((5, 3), np.float32),
+            np.zeros(5, np.float32),
+            np.zeros((5, 2), np.float32),
+            np.ones(5, np.float32),
+            np.zeros(5, bool),
+        )
+    )
     rep = SwarmReplay(2, 3, 1, common=store)
     assert rep.common_rows(np.array([[1, 4, 5, 9]])).tolist() == [[1, 4, -1, -1]]
     mixed = MixedReplay(rep, SwarmReplay(2, 3, 1), 0.5)
@@ -56,8 +63,12 @@ def test_guidance_rows_map_common_indices_only() -> None:
 
 def test_graph_bc_reaches_the_common_stage_actor(tmp_path: Path) -> None:
     """With a strong graph behaviour term the actor copies the graph's best actions."""
-    cfg = small_config("guidance.graph_targets=true", "guidance.backup_every=20",
-                       "guidance.behaviour_weight=50", "common.iterations=200")  # fmt: skip
+    cfg = small_config(
+        "guidance.graph_targets=true",
+        "guidance.backup_every=20",
+        "guidance.behaviour_weight=50",
+        "common.iterations=200",
+    )
     stage = run_common_stage(default_2d(10), cfg, tmp_path)
     g = stage.guide.rows()
     ok = np.isfinite(g.action[:, 0])
@@ -70,9 +81,14 @@ def test_graph_bc_reaches_the_common_stage_actor(tmp_path: Path) -> None:
 
 def test_decentralized_graph_guidance_fixes_common_targets(tmp_path: Path) -> None:
     sc = default_2d(2)
-    cfg = small_config("guidance.graph_targets=true", "guidance.behaviour_weight=1", "guidance.swarm=true",
-                       "decentralized.warmup_transitions=1", "decentralized.updates_per_episode=40",
-                       "decentralized.own_fraction=none")  # fmt: skip
+    cfg = small_config(
+        "guidance.graph_targets=true",
+        "guidance.behaviour_weight=1",
+        "guidance.swarm=true",
+        "decentralized.warmup_transitions=1",
+        "decentralized.updates_per_episode=40",
+        "decentralized.own_fraction=none",
+    )
     stage = run_common_stage(sc, cfg, tmp_path)
     store = stage.replay.store
     const = Guidance(
@@ -90,8 +106,9 @@ def test_decentralized_graph_guidance_fixes_common_targets(tmp_path: Path) -> No
         q = agent.critics[0](agent.critic_input(agent.features(obs), act)).numpy()
     assert abs(np.median(q) - 7.0) < 2.0  # the fixed targets won over the bootstrapped ones
     off = small_config("guidance.swarm=false")
-    plain = DecentralizedStage(sc, off, stage.agent.replicate(2), sc.start_points[:, None, :], store,
-                               guidance=const)  # fmt: skip
+    plain = DecentralizedStage(
+        sc, off, stage.agent.replicate(2), sc.start_points[:, None, :], store, guidance=const
+    )
     assert isinstance(plain.guide, NullGuide)  # guidance.swarm=false switches it off
 
 
@@ -99,12 +116,22 @@ def test_actor_warmup_trains_the_critic_only(tmp_path: Path) -> None:
     """decentralized.actor_warmup_episodes: the copied actor is left as it is for that many
     episodes while the critic trains; afterwards both train."""
     sc = default_2d(2)
-    cfg = small_config("decentralized.warmup_transitions=1", "decentralized.updates_per_episode=3",
-                       "decentralized.actor_warmup_episodes=2")  # fmt: skip
+    cfg = small_config(
+        "decentralized.warmup_transitions=1",
+        "decentralized.updates_per_episode=3",
+        "decentralized.actor_warmup_episodes=2",
+    )
     common = run_common_stage(sc, cfg, tmp_path)
     agent = common.agent.replicate(2)
-    dec = DecentralizedStage(sc, cfg, agent, sc.start_points[:, None, :], common.replay.store,
-                             seed=1, guidance=common.guide.rows())  # fmt: skip
+    dec = DecentralizedStage(
+        sc,
+        cfg,
+        agent,
+        sc.start_points[:, None, :],
+        common.replay.store,
+        seed=1,
+        guidance=common.guide.rows(),
+    )
     actor0 = [p.detach().clone() for p in agent.actor.parameters()]
     critic0 = [p.detach().clone() for p in agent.critics.parameters()]
     for _ in range(2):
@@ -123,18 +150,22 @@ def test_swarm_length_bonus_and_action_reg_reach_the_swarm_only(tmp_path: Path) 
 
     sc = default_2d(2)
     cfg = small_config(
-        "guidance.length_bonus=0.1", "guidance.swarm_length_bonus=0.7",
-        "guidance.action_reg=0", "guidance.swarm_action_reg=0.05",
-    )  # fmt: skip
+        "guidance.length_bonus=0.1",
+        "guidance.swarm_length_bonus=0.7",
+        "guidance.action_reg=0",
+        "guidance.swarm_action_reg=0.05",
+    )
     stage = build_swarm(sc, cfg, tmp_path)
     assert stage.agent.terms == ActorTerms(0.7, 0.05)
     common = run_common_stage(sc, cfg, tmp_path / "common")
     assert common.agent.terms == ActorTerms(0.1, 0.0)
     # the old names: agent.* the common agent's, decentralized.* the swarm's (None: the same)
     same = small_config(
-        "agent.length_bonus=0.2", "decentralized.length_bonus=none",
-        "agent.action_reg=0.3", "decentralized.action_reg=none",
-    )  # fmt: skip
+        "agent.length_bonus=0.2",
+        "decentralized.length_bonus=none",
+        "agent.action_reg=0.3",
+        "decentralized.action_reg=none",
+    )
     assert same.swarm_terms() == same.common_terms() == ActorTerms(0.2, 0.3)
 
 
@@ -179,8 +210,12 @@ def test_an_as_written_run_has_no_guidance_one_buffer_and_the_plain_actor_loss(
     decentralized_episode(swarm)  # own transitions beside the common ones
     batch = swarm.replay.sample(cfg.agent.batch_size, np.random.default_rng(5))
     assert swarm.guide.targets(batch) is NO_GUIDANCE
-    bare = EnsembleDDPG.from_state(swarm.agent.state_dict(), AgentConfig(**{
-        k: getattr(cfg.agent, k) for k in ("hidden", "batch_size", "fourier_octaves")}))  # fmt: skip
+    bare = EnsembleDDPG.from_state(
+        swarm.agent.state_dict(),
+        AgentConfig(
+            **{k: getattr(cfg.agent, k) for k in ("hidden", "batch_size", "fourier_octaves")}
+        ),
+    )
     swarm.agent.update(batch, swarm.guide.targets(batch))
     bare.update(batch)
     for a, b in zip(swarm.agent.actor.parameters(), bare.actor.parameters(), strict=True):

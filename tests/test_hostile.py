@@ -75,10 +75,24 @@ def forged_goal_eval(swarm: Swarm, epoch: str, node: str = "ghost") -> bytes:
     for i, start in enumerate(sc.start_points):
         path = [start.tolist(), sc.goal_center.tolist()]
         length = float(np.linalg.norm(sc.goal_center - start))
-        uavs.append({"id": i, "start": start.tolist(), "outcome": "goal", "path": path,
-                     "length": length, "return": 99.0, "reward_sum": 99.0, "steps": 1})  # fmt: skip
-    ev = {"scenario": "tiny", "variant": "rvsddpg", "uavs": uavs,
-          "summary": {"completeness": 1.0, "mean_return": 99.0, "mean_length_feasible": 4.0}}  # fmt: skip
+        uavs.append(
+            {
+                "id": i,
+                "start": start.tolist(),
+                "outcome": "goal",
+                "path": path,
+                "length": length,
+                "return": 99.0,
+                "reward_sum": 99.0,
+                "steps": 1,
+            }
+        )
+    ev = {
+        "scenario": "tiny",
+        "variant": "rvsddpg",
+        "uavs": uavs,
+        "summary": {"completeness": 1.0, "mean_return": 99.0, "mean_length_feasible": 4.0},
+    }
     return encode(EvalMsg(run=swarm.keys.prefix, node=node, epoch=epoch, evaluation=ev))
 
 
@@ -100,31 +114,48 @@ def test_a_hostile_client_cannot_write_forge_bloat_or_stop_the_swarm(swarm: Swar
         for i in range(3500):
             junk = {"kind": f"{i}-" + "k" * 20_000, "v": 1, "run": run}
             s.put(k.metrics("na"), msgpack.packb(junk), congestion_control=BLOCK)
-        wait_until(lambda: stage_of(s, swarm)[0].dropped.get(Drop.WRONG_KIND, 0) >= 3500, 120,
-                   "the server counting the junk")  # fmt: skip
+        wait_until(
+            lambda: stage_of(s, swarm)[0].dropped.get(Drop.WRONG_KIND, 0) >= 3500,
+            120,
+            "the server counting the junk",
+        )
         stage, size = stage_of(s, swarm)
         assert size < 2048, size  # bounded, whatever was received
         assert set(stage.dropped) <= set(Drop)
 
         nodes = [swarm.node("0", "na"), swarm.node("1-2", "nb")]
         wait_until(lambda: obs.update().alive_nodes() == ["na", "nb"], 120, "both nodes alive")
-        wait_until(lambda: all(node_episodes(swarm, n) >= 2 for n in ("na", "nb")), 120,
-                   "both nodes training")  # fmt: skip
+        wait_until(
+            lambda: all(node_episodes(swarm, n) >= 2 for n in ("na", "nb")),
+            120,
+            "both nodes training",
+        )
         # 2. a stop command that the server never sent
         s.put(k.control, encode(ControlMsg(run=run, command="stop", reason="hostile")))
         # 3. final weights whose node names a path outside the server folder
         state = {"actor": {}, "critics": {}}
         for node in ("../../../../" + str(swarm.tmp / "evil").lstrip("/"), "../common"):
-            raw = FinalWeightsMsg.model_construct(run=run, node=node, uav_ids=[0],
-                                                  epoch=stage.epoch, state=state)  # fmt: skip
+            raw = FinalWeightsMsg.model_construct(
+                run=run, node=node, uav_ids=[0], epoch=stage.epoch, state=state
+            )
             s.put(k.final_weights("na"), encode(raw))
         # ... or the name of a real node on another's key, or a node that never joined
-        s.put(k.final_weights("na"), encode(FinalWeightsMsg(run=run, node="nb", uav_ids=[1],
-                                                            epoch=stage.epoch, state=state)))  # fmt: skip
+        s.put(
+            k.final_weights("na"),
+            encode(
+                FinalWeightsMsg(run=run, node="nb", uav_ids=[1], epoch=stage.epoch, state=state)
+            ),
+        )
         # (a stranger never holds a token; the ghost's token comes later, and the server may
         # see it before messages sent earlier: no order between two subscriptions)
-        s.put(k.final_weights("stranger"), encode(FinalWeightsMsg(
-            run=run, node="stranger", uav_ids=[0], epoch=stage.epoch, state=state)))  # fmt: skip
+        s.put(
+            k.final_weights("stranger"),
+            encode(
+                FinalWeightsMsg(
+                    run=run, node="stranger", uav_ids=[0], epoch=stage.epoch, state=state
+                )
+            ),
+        )
         # 4. a forged evaluation (never joined; then joined but claiming others' UAVs)
         s.put(k.evaluation("stranger"), forged_goal_eval(swarm, stage.epoch, node="stranger"))
         token = s.liveliness().declare_token(k.alive_node("ghost"))
@@ -148,8 +179,10 @@ def test_a_hostile_client_cannot_write_forge_bloat_or_stop_the_swarm(swarm: Swar
 
         def refused_stop() -> bool:
             snap = obs.update(0.1).snapshot()
-            return all(snap["nodes"].get(n, {}).get("dropped", {}).get(Drop.NOT_THE_SERVER)
-                       for n in ("na", "nb"))  # fmt: skip
+            return all(
+                snap["nodes"].get(n, {}).get("dropped", {}).get(Drop.NOT_THE_SERVER)
+                for n in ("na", "nb")
+            )
 
         wait_until(refused_stop, 30, "the nodes refusing the unconfirmed stop")
     assert server.wait(240) == 0, server.text()[-3000:]
@@ -180,12 +213,16 @@ def test_a_node_takes_nothing_from_queryables_that_are_not_its_server(swarm: Swa
     ):
         zid = str(s.zid())
         answers = {
-            k.stage: encode(StageMsg(run=run, stage="serving", weights_version=1, epoch=fake,
-                                     server=zid, n_uavs=3)),
+            k.stage: encode(
+                StageMsg(
+                    run=run, stage="serving", weights_version=1, epoch=fake, server=zid, n_uavs=3
+                )
+            ),
             k.weights: encode(WeightsMsg(run=run, version=1, epoch=fake, state=state)),
-            k.buffer_info: encode(BufferInfoMsg(run=run, version=1, epoch=fake, size=0,
-                                                chunk_rows=10)),
-        }  # fmt: skip
+            k.buffer_info: encode(
+                BufferInfoMsg(run=run, version=1, epoch=fake, size=0, chunk_rows=10)
+            ),
+        }
         handles = [
             s.declare_queryable(key, lambda q, raw=raw: q.reply(q.key_expr, raw))
             for key, raw in answers.items()

@@ -17,10 +17,17 @@ from common.config_files import build_config
 from common.learning.agent import EnsembleDDPG
 from common.sim.scenario import Scenario
 
-LINE = Scenario(dim=1, bounds=[(0, 10)], goal={"center": [9.0], "radius": 0.5},
-                starts=[[6.0], [7.0], [7.5]])  # fmt: skip
-BASE = ["agent.hidden=[16, 16]", "agent.batch_size=16", "decentralized.updates_per_episode=2",
-        "decentralized.warmup_transitions=20", "env.max_steps=10", "decentralized.eval_every=2"]  # fmt: skip
+LINE = Scenario(
+    dim=1, bounds=[(0, 10)], goal={"center": [9.0], "radius": 0.5}, starts=[[6.0], [7.0], [7.5]]
+)
+BASE = [
+    "agent.hidden=[16, 16]",
+    "agent.batch_size=16",
+    "decentralized.updates_per_episode=2",
+    "decentralized.warmup_transitions=20",
+    "env.max_steps=10",
+    "decentralized.eval_every=2",
+]
 
 
 def stage_of(*sets: str, episodes: int = 16) -> DecentralizedStage:
@@ -107,5 +114,11 @@ def test_keep_best_and_the_stop_rule_resume_bit_for_bit(tmp_path: Path) -> None:
 def test_keep_best_needs_greedy_evaluations() -> None:
     with pytest.raises(ConfigError, match="eval_every = 0 with keep_best = True"):
         build_config(RunConfig, overrides=["decentralized.eval_every=0"])
-    build_config(RunConfig, overrides=["decentralized.eval_every=0", "decentralized.keep_best=false",
-                                       "decentralized.stop_patience=0"])  # fmt: skip
+    build_config(
+        RunConfig,
+        overrides=[
+            "decentralized.eval_every=0",
+            "decentralized.keep_best=false",
+            "decentralized.stop_patience=0",
+        ],
+    )

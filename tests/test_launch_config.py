@@ -11,8 +11,9 @@ from common.config_files import variant_config
 from rvsdrl.launch import PRESETS, launch_overrides
 
 
-def effective(preset: str, config: Path | None, sets: list[str] | None = None,
-              seed: int | None = None) -> RunConfig:  # fmt: skip
+def effective(
+    preset: str, config: Path | None, sets: list[str] | None = None, seed: int | None = None
+) -> RunConfig:
     """The config the launched server builds: its file, then the launch's ``--set`` fields."""
     return variant_config("rvsddpg", config, launch_overrides(preset, config, sets, seed))
 

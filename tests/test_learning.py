@@ -15,12 +15,23 @@ from common.types import Outcome
 
 
 def test_ddpg_learns_to_reach_the_goal_in_1d() -> None:
-    sc = Scenario(dim=1, bounds=[(0, 10)], goal={"center": [9.0], "radius": 0.5},
-                  starts=[[0.5], [1.5], [3.0], [4.5], [6.0], [2.2]])  # fmt: skip
-    cfg = build_config(RunConfig, overrides=[
-        "agent.hidden=[32, 32]", "agent.batch_size=64", "decentralized.updates_per_episode=30",
-        "decentralized.warmup_transitions=64", "env.max_steps=30", "seed=0",
-    ])  # fmt: skip
+    sc = Scenario(
+        dim=1,
+        bounds=[(0, 10)],
+        goal={"center": [9.0], "radius": 0.5},
+        starts=[[0.5], [1.5], [3.0], [4.5], [6.0], [2.2]],
+    )
+    cfg = build_config(
+        RunConfig,
+        overrides=[
+            "agent.hidden=[32, 32]",
+            "agent.batch_size=64",
+            "decentralized.updates_per_episode=30",
+            "decentralized.warmup_transitions=64",
+            "env.max_steps=30",
+            "seed=0",
+        ],
+    )
     agent = EnsembleDDPG(1, 1, 2, cfg.agent, seed=0, terms=cfg.common_terms())
     before = fly(sc, cfg.env, agent, sc.start_points[None])
     assert not np.any(before.outcome == Outcome.GOAL)  # the untrained actor does not get there

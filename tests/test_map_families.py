@@ -35,8 +35,13 @@ def test_the_grid_check_is_conservative_in_narrow_gaps(gap: float, open_: bool) 
     lower = np.arange(5 - gap / 2 - r, -r, -0.9)
     upper = np.arange(5 + gap / 2 + r, 10 + r, 0.9)
     wall = [{"center": [5.0, float(y)], "radius": r} for y in np.r_[lower, upper]]
-    sc = Scenario(dim=2, bounds=[(0, 10), (0, 10)], obstacles=wall,
-                  goal={"center": [9, 5], "radius": 0.5}, starts=[[1, 5]])  # fmt: skip
+    sc = Scenario(
+        dim=2,
+        bounds=[(0, 10), (0, 10)],
+        obstacles=wall,
+        goal={"center": [9, 5], "radius": 0.5},
+        starts=[[1, 5]],
+    )
     assert GoalReach(sc)(sc.start_points).tolist() == [open_]
 
 
@@ -74,22 +79,47 @@ def test_the_suite_holds_the_required_kinds() -> None:
 def test_the_grid_check_refuses_a_start_walled_off_from_the_goal() -> None:
     from common.sim.scenario import Scenario
 
-    ring = [{"center": [5 + 2 * np.cos(a), 5 + 2 * np.sin(a)], "radius": 0.4}
-            for a in np.linspace(0, 2 * np.pi, 24, endpoint=False)]  # fmt: skip
-    sc = Scenario(dim=2, bounds=[(0, 10), (0, 10)], obstacles=ring,
-                  goal={"center": [9, 9], "radius": 0.5}, starts=[[5, 5], [1, 1]])  # fmt: skip
+    ring = [
+        {"center": [5 + 2 * np.cos(a), 5 + 2 * np.sin(a)], "radius": 0.4}
+        for a in np.linspace(0, 2 * np.pi, 24, endpoint=False)
+    ]
+    sc = Scenario(
+        dim=2,
+        bounds=[(0, 10), (0, 10)],
+        obstacles=ring,
+        goal={"center": [9, 9], "radius": 0.5},
+        starts=[[5, 5], [1, 1]],
+    )
     assert GoalReach(sc)(sc.start_points).tolist() == [False, True]
 
 
 def test_generate_is_seeded_and_refuses_bad_arguments(tmp_path: Path) -> None:
     args = [sys.executable, "-m", "rvsdrl.cli", "scenario", "generate"]
     for name in ("a", "b"):
-        res = subprocess.run([*args, str(tmp_path / f"{name}.json"), "--kind", "walls",
-                              "--dim", "3", "--seed", "5", "--uavs", "20"],
-                             capture_output=True, text=True, timeout=120)  # fmt: skip
+        res = subprocess.run(
+            [
+                *args,
+                str(tmp_path / f"{name}.json"),
+                "--kind",
+                "walls",
+                "--dim",
+                "3",
+                "--seed",
+                "5",
+                "--uavs",
+                "20",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert res.returncode == 0, res.stderr
     assert (tmp_path / "a.json").read_text() == (tmp_path / "b.json").read_text()
     assert len(load_scenario(tmp_path / "a.json").starts) == 20
-    bad = subprocess.run([*args, str(tmp_path / "c.json"), "--starts", "everywhere"],
-                         capture_output=True, text=True, timeout=120)  # fmt: skip
+    bad = subprocess.run(
+        [*args, str(tmp_path / "c.json"), "--starts", "everywhere"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert bad.returncode == 2 and "starts = 'everywhere'" in bad.stderr

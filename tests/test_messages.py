@@ -28,7 +28,7 @@ from common.wire.messages import (
     encode,
     state_digest,
     tree_to_wire,
-)  # fmt: skip
+)
 
 RUN = "rvsdrl/test"
 
@@ -82,14 +82,26 @@ def test_the_epoch_digest_sees_every_weight() -> None:
 
 
 def good_metrics(**kw) -> MetricsMsg:
-    fields = {"run": RUN, "node": "n1", "uav_ids": [0, 1], "episode": 3, "returns": [1.0, 2.0],
-              "completeness": [0.0, 1.0], "updates": 5, "env_steps": 9, "wall_s": 0.5} | kw  # fmt: skip
+    fields = {
+        "run": RUN,
+        "node": "n1",
+        "uav_ids": [0, 1],
+        "episode": 3,
+        "returns": [1.0, 2.0],
+        "completeness": [0.0, 1.0],
+        "updates": 5,
+        "env_steps": 9,
+        "wall_s": 0.5,
+    } | kw
     return MetricsMsg(**fields)
 
 
 def test_messages_round_trip() -> None:
-    for msg in (good_metrics(), StageMsg(run=RUN, stage="serving", evaluated=[1]),
-                ControlMsg(run=RUN, command="stop", reason="x")):  # fmt: skip
+    for msg in (
+        good_metrics(),
+        StageMsg(run=RUN, stage="serving", evaluated=[1]),
+        ControlMsg(run=RUN, command="stop", reason="x"),
+    ):
         assert decode(encode(msg), type(msg), RUN) == msg
 
 
@@ -108,13 +120,19 @@ def raw(obj) -> bytes:
         (encode(StageMsg(run="rvsdrl/other", stage="done")), StageMsg, "foreign run"),
         (raw({"kind": "control", "v": 1, "run": RUN, "command": "rm -rf"}), ControlMsg, "command"),
         (b"\x00" * (MAX_MESSAGE_BYTES + 1), MetricsMsg, "oversized"),
-        (raw({**good_metrics().model_dump(), "kind": "metrics", "returns": [float("nan"), 1.0]}),
-         MetricsMsg, "non-finite"),
-        (raw({**good_metrics().model_dump(), "kind": "metrics", "returns": [1.0]}), MetricsMsg,
-         "one per UAV"),
+        (
+            raw({**good_metrics().model_dump(), "kind": "metrics", "returns": [float("nan"), 1.0]}),
+            MetricsMsg,
+            "non-finite",
+        ),
+        (
+            raw({**good_metrics().model_dump(), "kind": "metrics", "returns": [1.0]}),
+            MetricsMsg,
+            "one per UAV",
+        ),
         (raw({**good_metrics().model_dump(), "kind": "metrics", "extra": 1}), MetricsMsg, "extra"),
     ],
-)  # fmt: skip
+)
 def test_bad_messages_are_refused_with_a_reason(payload: bytes, model, reason: str) -> None:
     with pytest.raises(WireError, match=reason) as err:
         decode(payload, model, RUN)
@@ -139,8 +157,11 @@ def test_a_foreign_text_is_cut_in_the_reason_and_never_a_counter_key() -> None:
         decode(raw({"kind": "x" * 20_000, "v": 1, "run": RUN}), MetricsMsg, RUN)
     assert err.value.reason is Drop.WRONG_KIND and len(str(err.value)) < 200
     with pytest.raises(WireError, match="dropped"):  # a stage message counts fixed reasons only
-        decode(raw({"kind": "stage", "v": 1, "run": RUN, "stage": "done",
-                    "dropped": {"y" * 100: 1}}), StageMsg, RUN)  # fmt: skip
+        decode(
+            raw({"kind": "stage", "v": 1, "run": RUN, "stage": "done", "dropped": {"y" * 100: 1}}),
+            StageMsg,
+            RUN,
+        )
 
 
 def test_nan_weights_and_lying_arrays_are_refused() -> None:
@@ -152,16 +173,48 @@ def test_nan_weights_and_lying_arrays_are_refused() -> None:
         )
     huge = {"dtype": "float32", "shape": [10**9, 10], "data": b"1234"}
     with pytest.raises(WireError, match="elements"):
-        decode(raw({"kind": "weights", "v": 1, "run": RUN, "version": 1, "epoch": "",
-                    "state": {"w": {"__array__": huge}}}), WeightsMsg)  # fmt: skip
+        decode(
+            raw(
+                {
+                    "kind": "weights",
+                    "v": 1,
+                    "run": RUN,
+                    "version": 1,
+                    "epoch": "",
+                    "state": {"w": {"__array__": huge}},
+                }
+            ),
+            WeightsMsg,
+        )
     short = {"dtype": "float32", "shape": [4], "data": b"123"}
     with pytest.raises(WireError, match="bytes do not hold"):
-        decode(raw({"kind": "weights", "v": 1, "run": RUN, "version": 1, "epoch": "",
-                    "state": {"w": {"__array__": short}}}), WeightsMsg)  # fmt: skip
+        decode(
+            raw(
+                {
+                    "kind": "weights",
+                    "v": 1,
+                    "run": RUN,
+                    "version": 1,
+                    "epoch": "",
+                    "state": {"w": {"__array__": short}},
+                }
+            ),
+            WeightsMsg,
+        )
     with pytest.raises(WireError, match="dtype"):
-        decode(raw({"kind": "weights", "v": 1, "run": RUN, "version": 1, "epoch": "",
-                    "state": {"w": {"__array__": {"dtype": "object", "shape": [1], "data": b"x"}}}}),
-               WeightsMsg)  # fmt: skip
+        decode(
+            raw(
+                {
+                    "kind": "weights",
+                    "v": 1,
+                    "run": RUN,
+                    "version": 1,
+                    "epoch": "",
+                    "state": {"w": {"__array__": {"dtype": "object", "shape": [1], "data": b"x"}}},
+                }
+            ),
+            WeightsMsg,
+        )
 
 
 def test_buffer_chunks_need_every_field_and_finite_transitions() -> None:
@@ -172,9 +225,15 @@ def test_buffer_chunks_need_every_field_and_finite_transitions() -> None:
     assert decode(encode(msg), BufferChunkMsg, RUN).rows() == n
     bad = dict(fields, reward=Array.of(np.full(n, np.inf, np.float32)))
     with pytest.raises(WireError, match="NaN or inf"):
-        decode(encode(BufferChunkMsg.model_construct(run=RUN, version=1, epoch="ab", index=0,
-                                                     start=0, fields=bad)),
-               BufferChunkMsg, RUN)  # fmt: skip
+        decode(
+            encode(
+                BufferChunkMsg.model_construct(
+                    run=RUN, version=1, epoch="ab", index=0, start=0, fields=bad
+                )
+            ),
+            BufferChunkMsg,
+            RUN,
+        )
     missing = {k: v for k, v in fields.items() if k != "terminal"}
     with pytest.raises(ValueError, match="need"):
         BufferChunkMsg(run=RUN, version=1, epoch="ab", index=0, start=0, fields=missing)
@@ -191,10 +250,17 @@ def test_every_message_and_config_field_says_what_it_is() -> None:
     from common import config
     from common.wire import messages
 
-    models = [c for _, c in inspect.getmembers(messages, inspect.isclass)
-              if issubclass(c, messages.Message) and c is not messages.Message]  # fmt: skip
-    models += [c for _, c in inspect.getmembers(config, inspect.isclass)
-               if issubclass(c, config.StrictModel) and c is not config.StrictModel]  # fmt: skip
-    missing = [f"{m.__name__}.{f}" for m in models for f, i in m.model_fields.items()
-               if not i.description]  # fmt: skip
+    models = [
+        c
+        for _, c in inspect.getmembers(messages, inspect.isclass)
+        if issubclass(c, messages.Message) and c is not messages.Message
+    ]
+    models += [
+        c
+        for _, c in inspect.getmembers(config, inspect.isclass)
+        if issubclass(c, config.StrictModel) and c is not config.StrictModel
+    ]
+    missing = [
+        f"{m.__name__}.{f}" for m in models for f, i in m.model_fields.items() if not i.description
+    ]
     assert missing == []

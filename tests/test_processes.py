@@ -75,10 +75,24 @@ def test_killed_node_resumes_from_its_checkpoint(swarm: Swarm) -> None:
         b2 = swarm.node("1-2", "nb")
         wait_until(lambda: "nb" in obs.update().alive_nodes(), 60, "nb back in the swarm view")
         mon = subprocess.run(
-            [sys.executable, "-m", "rvsdrl.cli", "monitor", "--once", "--json", "--connect",
-             swarm.endpoint, "--run-id", swarm.run_id, "--wait", "2"],
-            capture_output=True, text=True, timeout=60,
-        )  # fmt: skip
+            [
+                sys.executable,
+                "-m",
+                "rvsdrl.cli",
+                "monitor",
+                "--once",
+                "--json",
+                "--connect",
+                swarm.endpoint,
+                "--run-id",
+                swarm.run_id,
+                "--wait",
+                "2",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert mon.returncode == 0, mon.stderr
         snap = json.loads(mon.stdout)
         assert snap["server_alive"] and snap["stage"] == "serving" and snap["n_uavs"] == 3
@@ -100,17 +114,23 @@ def test_nodes_survive_a_server_kill_and_rejoin(swarm: Swarm) -> None:
     out = swarm.tmp / "server"
     logs = [swarm.tmp / n / "train.jsonl" for n in ("na", "nb")]
     wait_until(
-        lambda: all(len(episodes_of(out, n)) >= 2 for n in ("na", "nb"))
-        and all(p.exists() for p in logs),
-        120, "first metrics of both nodes at the server",
-    )  # fmt: skip
+        lambda: (
+            all(len(episodes_of(out, n)) >= 2 for n in ("na", "nb"))
+            and all(p.exists() for p in logs)
+        ),
+        120,
+        "first metrics of both nodes at the server",
+    )
     server.signal(signal.SIGKILL)
     server.wait(10)
     counts = [len(p.read_text().splitlines()) for p in logs]
     wait_until(
-        lambda: all(len(p.read_text().splitlines()) > c + 3 for p, c in zip(logs, counts, strict=True)),
-        60, "the nodes training on without the server",
-    )  # fmt: skip
+        lambda: all(
+            len(p.read_text().splitlines()) > c + 3 for p, c in zip(logs, counts, strict=True)
+        ),
+        60,
+        "the nodes training on without the server",
+    )
     assert all(n.running for n in nodes)
     seen = len(metric_lines(out))
     server2 = swarm.server(LONG, name="server2")
@@ -133,22 +153,53 @@ def hostile_payloads(swarm: Swarm) -> list[bytes]:
     nan = np.full((4, 4), np.nan, np.float32)
     arr = Array.of(nan).model_dump()
     return [
-        rng.bytes(1000), b"", b"\xc1", msgpack.packb([1, 2, 3]),
+        rng.bytes(1000),
+        b"",
+        b"\xc1",
+        msgpack.packb([1, 2, 3]),
         msgpack.packb({"kind": "stage", "v": 99, "run": run, "stage": "done"}),
         encode(StageMsg(run="rvsdrl/other", stage="done", evaluated=[0, 1, 2])),
-        msgpack.packb({"kind": "weights", "v": 1, "run": run, "version": 7,
-                       "state": {"actor": {"w": {"__array__": arr}}}}),
-        msgpack.packb({"kind": "buffer_chunk", "v": 1, "run": run, "version": 1, "index": 0,
-                       "start": 0, "fields": {"obs": {"dtype": "float32", "shape": [10**9, 2],
-                                                      "data": b"1234"}}}),
-        msgpack.packb({"kind": "metrics", "v": 1, "run": run, "node": "x", "uav_ids": [0],
-                       "episode": 1, "returns": [float("nan")], "completeness": [1.0],
-                       "updates": 0, "env_steps": 0, "wall_s": 0.0}),
-        msgpack.packb({"kind": "eval", "v": 1, "run": run, "node": "x",
-                       "evaluation": {"uavs": [{"id": 99}]}}),
+        msgpack.packb(
+            {
+                "kind": "weights",
+                "v": 1,
+                "run": run,
+                "version": 7,
+                "state": {"actor": {"w": {"__array__": arr}}},
+            }
+        ),
+        msgpack.packb(
+            {
+                "kind": "buffer_chunk",
+                "v": 1,
+                "run": run,
+                "version": 1,
+                "index": 0,
+                "start": 0,
+                "fields": {"obs": {"dtype": "float32", "shape": [10**9, 2], "data": b"1234"}},
+            }
+        ),
+        msgpack.packb(
+            {
+                "kind": "metrics",
+                "v": 1,
+                "run": run,
+                "node": "x",
+                "uav_ids": [0],
+                "episode": 1,
+                "returns": [float("nan")],
+                "completeness": [1.0],
+                "updates": 0,
+                "env_steps": 0,
+                "wall_s": 0.0,
+            }
+        ),
+        msgpack.packb(
+            {"kind": "eval", "v": 1, "run": run, "node": "x", "evaluation": {"uavs": [{"id": 99}]}}
+        ),
         msgpack.packb({"kind": "control", "v": 1, "run": "rvsdrl/other", "command": "stop"}),
         encode(WeightsMsg(run="rvsdrl/other", version=1, epoch="", state={})),
-    ]  # fmt: skip
+    ]
 
 
 def test_hostile_messages_are_dropped_and_change_nothing(swarm: Swarm, tmp_path: Path) -> None:
@@ -160,14 +211,30 @@ def test_hostile_messages_are_dropped_and_change_nothing(swarm: Swarm, tmp_path:
     from common.config_files import build_config
     from common.sim.default_scenarios import load_scenario
 
-    cfg = [*TINY, "guidance.graph_targets=true", "guidance.behaviour_weight=1", "guidance.swarm=true",
-           "decentralized.episodes=30"]  # fmt: skip
+    cfg = [
+        *TINY,
+        "guidance.graph_targets=true",
+        "guidance.behaviour_weight=1",
+        "guidance.swarm=true",
+        "decentralized.episodes=30",
+    ]
     server = swarm.server(cfg)
     node = swarm.node("0-2", "nall")
     k = swarm.keys
-    topics = [k.map, k.stage, k.weights, k.buffer_info, k.buffer_chunk, k.control,
-              k.metrics("nall"), k.status("nall"), k.evaluation("nall"), k.final_weights("nall"),
-              k.metrics("ghost"), k.evaluation("ghost")]  # fmt: skip
+    topics = [
+        k.map,
+        k.stage,
+        k.weights,
+        k.buffer_info,
+        k.buffer_chunk,
+        k.control,
+        k.metrics("nall"),
+        k.status("nall"),
+        k.evaluation("nall"),
+        k.final_weights("nall"),
+        k.metrics("ghost"),
+        k.evaluation("ghost"),
+    ]
     with swarm.observer() as obs:
         wait_until(lambda: obs.update().alive_nodes() == ["nall"], 120, "the node alive")
         with open_session(ZenohOptions(mode="client", connect=[swarm.endpoint])) as s:
@@ -212,10 +279,28 @@ def test_launch_runs_the_swarm_and_draws_the_report(tmp_path: Path) -> None:
     scenario.write_text(TINY_SCENARIO)
     out = tmp_path / "launch"
     res = subprocess.run(
-        [sys.executable, "-m", "rvsdrl.cli", "launch", "-s", str(scenario), "--procs", "2",
-         "--out", str(out), "--no-live", "--timeout", "200", "--rrt-budget", "0.05", *sets(TINY)],
-        capture_output=True, text=True, timeout=280,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "rvsdrl.cli",
+            "launch",
+            "-s",
+            str(scenario),
+            "--procs",
+            "2",
+            "--out",
+            str(out),
+            "--no-live",
+            "--timeout",
+            "200",
+            "--rrt-budget",
+            "0.05",
+            *sets(TINY),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=280,
+    )
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     ev = read_eval_file(out / "eval.json")
     assert [u.id for u in ev.uavs] == [0, 1, 2]

@@ -11,8 +11,12 @@ from tests.swarm import wait_until
 
 
 def replies(session: zenoh.Session, selector: str) -> dict[str, bytes]:
-    got = session.get(selector, timeout=2.0, target=zenoh.QueryTarget.ALL,
-                      consolidation=zenoh.ConsolidationMode.NONE)  # fmt: skip
+    got = session.get(
+        selector,
+        timeout=2.0,
+        target=zenoh.QueryTarget.ALL,
+        consolidation=zenoh.ConsolidationMode.NONE,
+    )
     return {str(r.ok.key_expr): r.ok.payload.to_bytes() for r in got if r.ok is not None}
 
 
@@ -37,11 +41,16 @@ def test_each_node_answers_a_wildcard_query_on_its_own_key() -> None:
         open_session(client) as n1,
         open_session(client) as n2,
     ):
-        handles = [serve(n1, keys.evaluation("n1"), lambda q: flaky()),
-                   serve(n2, keys.evaluation("n2"), lambda q: b"from n2"),
-                   serve(n2, keys.final_weights("n2"), lambda q: None)]  # fmt: skip
-        got = wait_until(lambda: (r := replies(server, keys.evaluation())) and len(r) == 2 and r,
-                         30, "both nodes' replies")  # fmt: skip
+        handles = [
+            serve(n1, keys.evaluation("n1"), lambda q: flaky()),
+            serve(n2, keys.evaluation("n2"), lambda q: b"from n2"),
+            serve(n2, keys.final_weights("n2"), lambda q: None),
+        ]
+        got = wait_until(
+            lambda: (r := replies(server, keys.evaluation())) and len(r) == 2 and r,
+            30,
+            "both nodes' replies",
+        )
         assert got == {keys.evaluation("n1"): b"from n1", keys.evaluation("n2"): b"from n2"}
         assert {keys.node_of(k) for k in got} == {"n1", "n2"}
         assert calls["n1"] >= 2  # the first call raised; the queryable answered later ones

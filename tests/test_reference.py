@@ -13,9 +13,12 @@ from rvsdrl.reference import exact_shortest_2d, rrt_star
 
 def one_disc(goal_r: float = 0.5) -> Scenario:
     return Scenario(
-        dim=2, bounds=[(-2, 12), (-5, 5)], obstacles=[{"center": [5, 0], "radius": 1}],
-        goal={"center": [10, 0], "radius": goal_r}, starts=[[0, 0]],
-    )  # fmt: skip
+        dim=2,
+        bounds=[(-2, 12), (-5, 5)],
+        obstacles=[{"center": [5, 0], "radius": 1}],
+        goal={"center": [10, 0], "radius": goal_r},
+        starts=[[0, 0]],
+    )
 
 
 def test_exact_shortest_path_around_one_disc() -> None:
@@ -38,9 +41,12 @@ def test_exact_shortest_path_in_free_space_and_between_two_discs() -> None:
     )
     # a gap between two discs on the straight line: the straight line is optimal through it
     gap = Scenario(
-        dim=2, bounds=[(0, 10), (-5, 5)], goal={"center": [9, 0], "radius": 0.5}, starts=[[1, 0]],
+        dim=2,
+        bounds=[(0, 10), (-5, 5)],
+        goal={"center": [9, 0], "radius": 0.5},
+        starts=[[1, 0]],
         obstacles=[{"center": [5, 1.2], "radius": 1}, {"center": [5, -1.2], "radius": 1}],
-    )  # fmt: skip
+    )
     assert exact_shortest_2d(gap, np.array([1.0, 0.0])).length == pytest.approx(7.5)
 
 
@@ -49,8 +55,13 @@ def test_exact_shortest_path_stays_in_the_box_where_discs_reach_out_of_it() -> N
     the wall outside the box (where the graph without the box found its shortest path)."""
     ys = np.linspace(0, 10, 25)  # centred on both faces, overlapping
     wall = [{"center": [5.0, float(y)], "radius": 0.35} for y in ys if abs(y - 7.5) > 1.0]
-    sc = Scenario(dim=2, bounds=[(0, 10), (0, 10)], obstacles=wall,
-                  goal={"center": [9, 0.8], "radius": 0.5}, starts=[[1, 0.8]])  # fmt: skip
+    sc = Scenario(
+        dim=2,
+        bounds=[(0, 10), (0, 10)],
+        obstacles=wall,
+        goal={"center": [9, 0.8], "radius": 0.5},
+        starts=[[1, 0.8]],
+    )
     ref = exact_shortest_2d(sc, np.array([1.0, 0.8]))
     assert ref is not None
     assert np.all(sc.in_bounds(ref.path))

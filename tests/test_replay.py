@@ -13,10 +13,13 @@ from common.types import Transitions
 
 def fake(n: int, rng: np.random.Generator, d: int = 2) -> Transitions:
     return Transitions(
-        rng.normal(size=(n, d)).astype(np.float32), rng.normal(size=(n, d + 1)).astype(np.float32),
-        rng.normal(size=n).astype(np.float32), rng.normal(size=(n, d)).astype(np.float32),
-        rng.uniform(0.8, 1, n).astype(np.float32), rng.random(n) < 0.1,
-    )  # fmt: skip
+        rng.normal(size=(n, d)).astype(np.float32),
+        rng.normal(size=(n, d + 1)).astype(np.float32),
+        rng.normal(size=n).astype(np.float32),
+        rng.normal(size=(n, d)).astype(np.float32),
+        rng.uniform(0.8, 1, n).astype(np.float32),
+        rng.random(n) < 0.1,
+    )
 
 
 def primed(n: int, alpha: float, rng, k: int = 1) -> tuple[SwarmReplay, np.ndarray]:

@@ -11,11 +11,17 @@ from common.sim.scenario import Scenario
 from rvsdrl.report import make_report, run_labels
 
 TINY = [  # a swarm trained just enough to have a checkpoint, an RRG and an eval.json
-    "common.iterations=60", "common.warmup_transitions=40", "common.checkpoint_every=30",
-    "common.updates_per_iteration=1", "agent.hidden=[16, 16]", "agent.batch_size=16",
-    "decentralized.episodes=2", "decentralized.updates_per_episode=1",
-    "decentralized.warmup_transitions=8", "env.max_steps=8",
-]  # fmt: skip
+    "common.iterations=60",
+    "common.warmup_transitions=40",
+    "common.checkpoint_every=30",
+    "common.updates_per_iteration=1",
+    "agent.hidden=[16, 16]",
+    "agent.batch_size=16",
+    "decentralized.episodes=2",
+    "decentralized.updates_per_episode=1",
+    "decentralized.warmup_transitions=8",
+    "env.max_steps=8",
+]
 
 
 def test_runs_sharing_a_folder_name_get_distinct_labels(tmp_path: Path) -> None:
@@ -47,18 +53,28 @@ def test_labels_are_filesystem_safe_and_repeats_get_an_index() -> None:
 
 def test_report_of_two_runs_named_alike_writes_two_value_maps(tmp_path: Path) -> None:
     sc = Scenario(
-        name="tiny", dim=2, bounds=[(0, 4), (0, 4)], obstacles=[{"center": [2, 2], "radius": 0.5}],
-        goal={"center": [3.5, 3.5], "radius": 0.4}, starts=[[0.5, 0.5], [0.5, 1.0]],
-    )  # fmt: skip
+        name="tiny",
+        dim=2,
+        bounds=[(0, 4), (0, 4)],
+        obstacles=[{"center": [2, 2], "radius": 0.5}],
+        goal={"center": [3.5, 3.5], "radius": 0.4},
+        starts=[[0.5, 0.5], [0.5, 1.0]],
+    )
     runs = [tmp_path / "a" / "s0", tmp_path / "b" / "s0"]
     for seed, run in enumerate(runs):
         run_training(sc, variant_config("rvsddpg", overrides=[*TINY, f"seed={seed}"]), run)
     files = make_report(runs, tmp_path / "report", rrt_budget=0.02)
     names = sorted(f.name for f in files)
-    assert names == sorted([
-        "learning_curves.png", "value_map_a-s0.png", "value_map_b-s0.png",
-        "rrg_a-s0.png", "rrg_b-s0.png", "table.md",
-    ])  # fmt: skip
+    assert names == sorted(
+        [
+            "learning_curves.png",
+            "value_map_a-s0.png",
+            "value_map_b-s0.png",
+            "rrg_a-s0.png",
+            "rrg_b-s0.png",
+            "table.md",
+        ]
+    )
     assert all(f.is_file() for f in files)
     a, b = (tmp_path / "report" / f"value_map_{x}-s0.png" for x in "ab")
     assert a.read_bytes() != b.read_bytes()  # two seeds, two pictures: neither overwrote the other

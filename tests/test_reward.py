@@ -124,9 +124,12 @@ def test_quadrature_matches_dense_trapezoid(dim: int) -> None:
 
 def test_region_impulse_is_discounted_at_the_entry_point() -> None:
     sc = Scenario(
-        dim=2, bounds=[(0, 10), (0, 10)], obstacles=[{"center": [5, 8], "radius": 1}],
-        goal={"center": [5, 5], "radius": 1}, starts=[[1, 5]],
-    )  # fmt: skip
+        dim=2,
+        bounds=[(0, 10), (0, 10)],
+        obstacles=[{"center": [5, 8], "radius": 1}],
+        goal={"center": [5, 5], "radius": 1},
+        starts=[[1, 5]],
+    )
     cfg = EnvConfig(c_rho=0.0, c_goal=10.0, c_obs=7.0, gamma0=0.9, kappa=0.5)
     res = Dynamics(sc, cfg).move(np.array([[2.0, 5.0]]), np.array([[1.0, 0.0]]), np.array([2.0]))
     assert res.outcome[0] == Outcome.GOAL
@@ -147,8 +150,18 @@ def test_density_and_discount_formulas() -> None:
     model = RewardModel(sc, cfg)
     assert model.d_ref == pytest.approx(5.0)  # arena diagonal
     # eq. 13 (pointwise mode rewards ρ at the step's end: here s' = (3.5, 4.5), ‖s' − g‖ = 5)
-    rho = step_reward(np.array([2.0, 4.5]), np.array([1.0, 0.0]), 1.5, int(Outcome.MOVED),
-                      sc.goal_center, model.rho_scale, model.decay, 0.0, 0.0, True)  # fmt: skip
+    rho = step_reward(
+        np.array([2.0, 4.5]),
+        np.array([1.0, 0.0]),
+        1.5,
+        int(Outcome.MOVED),
+        sc.goal_center,
+        model.rho_scale,
+        model.decay,
+        0.0,
+        0.0,
+        True,
+    )
     assert rho == pytest.approx(-2.0 * 5.0 / 5.0)
     # eq. 15: γ_k = γ0^(L/κ) of the travelled length, or the fixed γ
     one = (np.array([[2.0, 2.0]]), np.array([[1.0, 0.0]]), np.array([0.5]))

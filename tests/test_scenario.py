@@ -52,10 +52,14 @@ def test_extra_fields_are_kept_and_round_trip(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("dim", [1, 2, 3, 5])
 def test_any_dimension_loads(dim: int) -> None:
-    sc = scenario_from_dict({
-        "dim": dim, "bounds": [[0, 1]] * dim, "goal": {"center": [0.8] * dim, "radius": 0.1},
-        "starts": [[0.1] * dim],
-    })  # fmt: skip
+    sc = scenario_from_dict(
+        {
+            "dim": dim,
+            "bounds": [[0, 1]] * dim,
+            "goal": {"center": [0.8] * dim, "radius": 0.1},
+            "starts": [[0.1] * dim],
+        }
+    )
     assert sc.obstacles == [] and sc.obstacle_centers.shape == (0, dim)
 
 
@@ -71,31 +75,84 @@ def mutate(path: str, value):
 
 
 REJECTIONS = [
-    ("dim must be at least 1", mutate("dim", 0), r"dim = 0: Input should be greater than or equal to 1"),
+    (
+        "dim must be at least 1",
+        mutate("dim", 0),
+        r"dim = 0: Input should be greater than or equal to 1",
+    ),
     ("dim is an integer", mutate("dim", "two"), r"dim = 'two'"),
     ("bounds has dim pairs", mutate("bounds", [[0, 10]]), r"bounds has 1 pairs but dim = 2"),
     ("low < high", mutate("bounds/1", [5, 5]), r"bounds\[1\] = \[5.0, 5.0\] needs low < high"),
     ("bounds are pairs", mutate("bounds/0", [0, 1, 2]), r"bounds\[0\] = \[0, 1, 2\]"),
-    ("finite bounds", mutate("bounds/0", [0, float("inf")]), r"bounds\[0\] = \[0.0, inf\] must be finite"),
-    ("obstacle has dim coordinates", mutate("obstacles/1/center", [6.0]),
-     r"obstacles\[1\].center = \[6.0\] has 1 coordinates, dim = 2"),
+    (
+        "finite bounds",
+        mutate("bounds/0", [0, float("inf")]),
+        r"bounds\[0\] = \[0.0, inf\] must be finite",
+    ),
+    (
+        "obstacle has dim coordinates",
+        mutate("obstacles/1/center", [6.0]),
+        r"obstacles\[1\].center = \[6.0\] has 1 coordinates, dim = 2",
+    ),
     ("obstacle radius > 0", mutate("obstacles/0/radius", -1.0), r"obstacles\[0\].radius = -1.0"),
-    ("obstacle centre finite", mutate("obstacles/0/center", [float("nan"), 1.0]),
-     r"obstacles\[0\].center = \[nan, 1.0\]"),
-    ("goal has dim coordinates", mutate("goal/center", [9, 9, 9]), r"goal.center = \[9.0, 9.0, 9.0\] has 3 coordinates, dim = 2"),
-    ("goal inside bounds", mutate("goal/center", [9.8, 9.0]),
-     r"goal = \{center \[9.8, 9.0\], radius 0.5\} is not inside bounds"),
+    (
+        "obstacle centre finite",
+        mutate("obstacles/0/center", [float("nan"), 1.0]),
+        r"obstacles\[0\].center = \[nan, 1.0\]",
+    ),
+    (
+        "goal has dim coordinates",
+        mutate("goal/center", [9, 9, 9]),
+        r"goal.center = \[9.0, 9.0, 9.0\] has 3 coordinates, dim = 2",
+    ),
+    (
+        "goal inside bounds",
+        mutate("goal/center", [9.8, 9.0]),
+        r"goal = \{center \[9.8, 9.0\], radius 0.5\} is not inside bounds",
+    ),
     ("goal radius > 0", mutate("goal/radius", 0), r"goal.radius = 0"),
-    ("goal required", {k: v for k, v in base().items() if k != "goal"}, r"goal: missing \(required\)"),
-    ("starts required", {k: v for k, v in base().items() if k != "starts"}, r"starts: missing \(required\)"),
+    (
+        "goal required",
+        {k: v for k, v in base().items() if k != "goal"},
+        r"goal: missing \(required\)",
+    ),
+    (
+        "starts required",
+        {k: v for k, v in base().items() if k != "starts"},
+        r"starts: missing \(required\)",
+    ),
     ("starts non-empty", mutate("starts", []), r"starts is empty"),
-    ("start has dim coordinates", mutate("starts/1", [1.0]), r"starts\[1\] = \[1.0\] has 1 coordinates"),
-    ("start inside bounds", mutate("starts/1", [11.0, 1.0]), r"starts\[1\] = \[11.0, 1.0\] lies outside bounds"),
-    ("start outside obstacles", mutate("starts/1", [6.2, 6.1]), r"starts\[1\] = \[6.2, 6.1\] lies inside obstacles\[1\]"),
-    ("start on an obstacle surface", mutate("starts/0", [6.0, 7.0]), r"starts\[0\] = \[6.0, 7.0\] lies inside obstacles\[1\]"),
-    ("start outside the goal", mutate("starts/0", [9.1, 9.1]), r"starts\[0\] = \[9.1, 9.1\] lies inside goal"),
-    ("start finite", mutate("starts/0", [float("nan"), 1.0]), r"starts\[0\] = \[nan, 1.0\] must hold finite"),
-]  # fmt: skip
+    (
+        "start has dim coordinates",
+        mutate("starts/1", [1.0]),
+        r"starts\[1\] = \[1.0\] has 1 coordinates",
+    ),
+    (
+        "start inside bounds",
+        mutate("starts/1", [11.0, 1.0]),
+        r"starts\[1\] = \[11.0, 1.0\] lies outside bounds",
+    ),
+    (
+        "start outside obstacles",
+        mutate("starts/1", [6.2, 6.1]),
+        r"starts\[1\] = \[6.2, 6.1\] lies inside obstacles\[1\]",
+    ),
+    (
+        "start on an obstacle surface",
+        mutate("starts/0", [6.0, 7.0]),
+        r"starts\[0\] = \[6.0, 7.0\] lies inside obstacles\[1\]",
+    ),
+    (
+        "start outside the goal",
+        mutate("starts/0", [9.1, 9.1]),
+        r"starts\[0\] = \[9.1, 9.1\] lies inside goal",
+    ),
+    (
+        "start finite",
+        mutate("starts/0", [float("nan"), 1.0]),
+        r"starts\[0\] = \[nan, 1.0\] must hold finite",
+    ),
+]
 
 
 @pytest.mark.parametrize(("rule", "data", "message"), REJECTIONS, ids=[r[0] for r in REJECTIONS])

@@ -31,8 +31,9 @@ def test_a_node_waiting_for_its_router_stops_within_two_seconds(tmp_path: Path, 
         p.signal(sig)
         # the wait ends within one connect attempt (ATTEMPT_MS); the interpreter's exit after
         # it is not the node's to bound, and takes longer on a loaded machine
-        wait_until(lambda: f"stopped: {sig.name}" in p.text(), 10, "the node saying it stopped",
-                   every=0.02)  # fmt: skip
+        wait_until(
+            lambda: f"stopped: {sig.name}" in p.text(), 10, "the node saying it stopped", every=0.02
+        )
         assert time.monotonic() - t0 < 2.0
         assert p.wait(10) == 0
         assert "Traceback" not in p.text()
@@ -55,8 +56,17 @@ def test_a_connect_timeout_ends_the_wait_with_one_line(tmp_path: Path) -> None:
 def test_a_node_without_credentials_fails_at_once(tmp_path: Path, monkeypatch) -> None:
     monkeypatch.chdir(ROOT)  # the configs name deploy/users.txt relative to the checkout
     ep = f"tcp/127.0.0.1:{free_port()}"
-    router = Proc("router", [str(ROOT / "deploy" / "router.py"), "--listen", ep,
-                             "--zenoh-config", "deploy/router-auth.json5"], tmp_path / "router.log")  # fmt: skip
+    router = Proc(
+        "router",
+        [
+            str(ROOT / "deploy" / "router.py"),
+            "--listen",
+            ep,
+            "--zenoh-config",
+            "deploy/router-auth.json5",
+        ],
+        tmp_path / "router.log",
+    )
     try:
         wait_until(lambda: "listening" in router.text(), 60, "the router up")
         p = node(tmp_path, "--connect", ep)  # waits for ever by default: the refusal ends it
@@ -71,8 +81,11 @@ def sigterm_in_common_stage(tmp_path: Path, name: str, args: list[str], log: Pat
     (exited)."""
     p = Proc(name, args, tmp_path / f"{name}.log")
     try:
-        wait_until(lambda: log.exists() and len(log.read_text().splitlines()) >= 20, 120,
-                   "the common stage under way")  # fmt: skip
+        wait_until(
+            lambda: log.exists() and len(log.read_text().splitlines()) >= 20,
+            120,
+            "the common stage under way",
+        )
         p.signal(signal.SIGTERM)
         p.wait(60)
     finally:
@@ -111,8 +124,19 @@ def test_a_ground_server_stopped_in_its_common_stage_checkpoints_and_says_so(
     scenario.write_text(TINY_SCENARIO)
     out = tmp_path / "server"
     cfg = [*TINY, "common.iterations=5000", "common.checkpoint_every=5000"]
-    args = ["-m", "ground_server.main", "-s", str(scenario), "-o", str(out), "--listen",
-            f"tcp/127.0.0.1:{free_port()}", "--run-id", "sig", *sets(cfg)]  # fmt: skip
+    args = [
+        "-m",
+        "ground_server.main",
+        "-s",
+        str(scenario),
+        "-o",
+        str(out),
+        "--listen",
+        f"tcp/127.0.0.1:{free_port()}",
+        "--run-id",
+        "sig",
+        *sets(cfg),
+    ]
     log = out / "common" / "common.jsonl"
     p = sigterm_in_common_stage(tmp_path, "server", args, log)
     assert p.p.returncode == 0

@@ -19,17 +19,27 @@ from common.sim.eval_file import read_eval_file
 from common.sim.scenario import Scenario
 
 TINY = [
-    "common.iterations=300", "common.warmup_transitions=200", "common.checkpoint_every=100",
-    "agent.hidden=[16, 16]", "agent.batch_size=32", "decentralized.episodes=6",
-    "decentralized.updates_per_episode=3", "decentralized.warmup_transitions=32", "env.max_steps=15",
-]  # fmt: skip
+    "common.iterations=300",
+    "common.warmup_transitions=200",
+    "common.checkpoint_every=100",
+    "agent.hidden=[16, 16]",
+    "agent.batch_size=32",
+    "decentralized.episodes=6",
+    "decentralized.updates_per_episode=3",
+    "decentralized.warmup_transitions=32",
+    "env.max_steps=15",
+]
 
 
 def small_map(n: int = 3) -> Scenario:
     return Scenario(
-        name="small", dim=2, bounds=[(0, 6), (0, 6)], obstacles=[{"center": [3, 3], "radius": 0.8}],
-        goal={"center": [5.2, 5.2], "radius": 0.5}, starts=[[0.5 + 0.4 * i, 0.8] for i in range(n)],
-    )  # fmt: skip
+        name="small",
+        dim=2,
+        bounds=[(0, 6), (0, 6)],
+        obstacles=[{"center": [3, 3], "radius": 0.8}],
+        goal={"center": [5.2, 5.2], "radius": 0.5},
+        starts=[[0.5 + 0.4 * i, 0.8] for i in range(n)],
+    )
 
 
 @pytest.mark.parametrize(
@@ -121,8 +131,9 @@ def test_killed_and_resumed_run_ends_with_the_same_evaluation(tmp_path: Path) ->
 
 def test_resume_with_another_config_is_refused_but_more_episodes_continue(tmp_path: Path) -> None:
     sc = small_map()
-    run_training(sc, variant_config("rvsddpg", overrides=TINY), tmp_path, checkpoint_every=2,
-                 stop_after=4)  # fmt: skip
+    run_training(
+        sc, variant_config("rvsddpg", overrides=TINY), tmp_path, checkpoint_every=2, stop_after=4
+    )
     other = variant_config("rvsddpg", overrides=[*TINY, "decentralized.own_fraction=0.5"])
     with pytest.raises(CheckpointMismatch, match=r"decentralized.own_fraction: 0.1 → 0.5"):
         run_training(sc, other, tmp_path)
@@ -139,11 +150,22 @@ def test_timeout_terminal_option_marks_truncated_steps_terminal() -> None:
     from common.algorithm.decentralized import DecentralizedStage
     from common.learning.agent import EnsembleDDPG
 
-    open_map = Scenario(dim=2, bounds=[(0, 20), (0, 20)], goal={"center": [19, 19], "radius": 0.5},
-                        starts=[[10, 10], [9, 9], [11, 8]])  # fmt: skip
+    open_map = Scenario(
+        dim=2,
+        bounds=[(0, 20), (0, 20)],
+        goal={"center": [19, 19], "radius": 0.5},
+        starts=[[10, 10], [9, 9], [11, 8]],
+    )
     for flag in (False, True):
-        cfg = variant_config("ddpg-fs-0.6", overrides=[*TINY, f"env.timeout_terminal={flag}", "env.max_steps=2",
-                                                       "decentralized.updates_per_episode=0"])  # fmt: skip
+        cfg = variant_config(
+            "ddpg-fs-0.6",
+            overrides=[
+                *TINY,
+                f"env.timeout_terminal={flag}",
+                "env.max_steps=2",
+                "decentralized.updates_per_episode=0",
+            ],
+        )
         agent = EnsembleDDPG(3, 2, 3, cfg.agent)
         stage = DecentralizedStage(open_map, cfg, agent, open_map.start_points[:, None, :])
         decentralized_episode(stage)  # every UAV makes two free 0.6 steps, the second one truncates
@@ -168,10 +190,17 @@ def test_report_draws_every_run_and_tables_seeds_per_variant_and_map(tmp_path: P
     runs.append(run)
     files = make_report(runs, tmp_path / "report", rrt_budget=0.05)
     names = sorted(f.name for f in files)
-    assert names == sorted([
-        "learning_curves.png", "value_map_rvsddpg-s0.png", "value_map_rvsddpg-s1.png",
-        "value_map_ddpg-vs-s0.png", "rrg_rvsddpg-s0.png", "rrg_rvsddpg-s1.png", "table.md",
-    ])  # fmt: skip
+    assert names == sorted(
+        [
+            "learning_curves.png",
+            "value_map_rvsddpg-s0.png",
+            "value_map_rvsddpg-s1.png",
+            "value_map_ddpg-vs-s0.png",
+            "rrg_rvsddpg-s0.png",
+            "rrg_rvsddpg-s1.png",
+            "table.md",
+        ]
+    )
     for f in files:
         if f.suffix == ".png":
             with Image.open(f) as im:

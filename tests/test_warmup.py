@@ -47,8 +47,9 @@ def test_an_inactive_agent_does_not_change_and_a_late_one_learns_as_alone(rng) -
     ens = EnsembleDDPG(3, 2, 3, cfg, seed=1)
     start = map_stacked(ens.state_dict(), 3, lambda t: t.clone())
     lone = EnsembleDDPG(1, 2, 3, cfg, seed=9)  # agent 2, alone, from the same weights
-    lone.load_state_dict(map_stacked(start, 3, lambda t: t[2:3].clone())
-                         | {"noise_gen": lone.noise_gen.get_state()})  # fmt: skip
+    lone.load_state_dict(
+        map_stacked(start, 3, lambda t: t[2:3].clone()) | {"noise_gen": lone.noise_gen.get_state()}
+    )
     for step in range(6):
         batch = random_batch(rng, 3, 32)
         active = np.array([True, False, step >= 2])
@@ -59,16 +60,21 @@ def test_an_inactive_agent_does_not_change_and_a_late_one_learns_as_alone(rng) -
     for net in ("actor", "critics", "actor_target", "critic_targets"):
         for name, t0 in start[net].items():
             assert torch.equal(now[net][name][1], t0[1]), (net, name)  # agent 1: untouched
-            torch.testing.assert_close(now[net][name][2:3], lone.state_dict()[net][name],
-                                       rtol=1e-5, atol=1e-6)  # fmt: skip
+            torch.testing.assert_close(
+                now[net][name][2:3], lone.state_dict()[net][name], rtol=1e-5, atol=1e-6
+            )
     assert ens.agent_updates.tolist() == [6, 0, 4]
     assert ens.critic_opt.steps.tolist() == [6, 0, 4]
 
 
-@pytest.mark.parametrize("cfg", [
-    AgentConfig(hidden=[16, 16], fourier_octaves=2),
-    AgentConfig(hidden=[16, 16], twin_critic=True, actor_delay=2, target_noise=0.2),
-], ids=["ddpg", "td3"])  # fmt: skip
+@pytest.mark.parametrize(
+    "cfg",
+    [
+        AgentConfig(hidden=[16, 16], fourier_octaves=2),
+        AgentConfig(hidden=[16, 16], twin_critic=True, actor_delay=2, target_noise=0.2),
+    ],
+    ids=["ddpg", "td3"],
+)
 def test_a_partial_update_is_the_update_of_the_active_agents_alone(cfg, rng) -> None:
     """With agents 0 and 2 of 4 active, each step (critic targets and behaviour actions of a
     guide included) gives them what an ensemble of those two agents alone gets from the same
@@ -78,8 +84,10 @@ def test_a_partial_update_is_the_update_of_the_active_agents_alone(cfg, rng) -> 
     for _ in range(3):  # all four in step for a while, so the pair starts from trained state
         ens.update(random_batch(rng, k, 32))
     pair = EnsembleDDPG(2, 2, 3, cfg, seed=5)
-    pair.load_state_dict(map_stacked(ens.state_dict(), k, lambda t: t[idx].clone())
-                         | {"noise_gen": ens.noise_gen.get_state()})  # fmt: skip
+    pair.load_state_dict(
+        map_stacked(ens.state_dict(), k, lambda t: t[idx].clone())
+        | {"noise_gen": ens.noise_gen.get_state()}
+    )
     start = map_stacked(ens.state_dict(), k, lambda t: t.clone())
     rows = EnsembleDDPG(k, 2, 3, cfg, seed=6)  # fed batches of the active agents' rows only
     rows.load_state_dict(start | {"noise_gen": ens.noise_gen.get_state()})
@@ -93,8 +101,9 @@ def test_a_partial_update_is_the_update_of_the_active_agents_alone(cfg, rng) -> 
         some = GuideOutput(guide.target[idx], guide.action[idx], 0.5)
         st3 = rows.update(batch.of_agents(idx)._replace(agents=idx), some)
         np.testing.assert_array_equal(st3.td_error, st.td_error)
-        st2 = pair.update(batch.of_agents(idx), GuideOutput(guide.target[idx],
-                                                              guide.action[idx], 0.5))  # fmt: skip
+        st2 = pair.update(
+            batch.of_agents(idx), GuideOutput(guide.target[idx], guide.action[idx], 0.5)
+        )
         np.testing.assert_allclose(st.td_error[idx], st2.td_error, rtol=1e-5, atol=1e-6)
         assert np.isnan(st.critic_loss[[1, 3]]).all() and (st.td_error[[1, 3]] == 0).all()
     now, alone = ens.state_dict(), pair.state_dict()
@@ -120,12 +129,20 @@ def test_a_partial_update_is_the_update_of_the_active_agents_alone(cfg, rng) -> 
 def test_each_uav_starts_learning_when_its_own_buffer_is_warm() -> None:
     """Plain DDPG (no common buffer): a UAV's agent is updated in exactly the episodes after
     which its own buffer holds the warm-up size, whatever the others hold."""
-    sc = Scenario(dim=1, bounds=[(0, 10)], goal={"center": [9.0], "radius": 0.5},
-                  starts=[[0.5], [8.0], [3.0]])  # fmt: skip
-    cfg = build_config(RunConfig, overrides=[
-        "agent.hidden=[16, 16]", "agent.batch_size=16", "decentralized.updates_per_episode=3",
-        "decentralized.warmup_transitions=25", "env.max_steps=10", "seed=0",
-    ])  # fmt: skip
+    sc = Scenario(
+        dim=1, bounds=[(0, 10)], goal={"center": [9.0], "radius": 0.5}, starts=[[0.5], [8.0], [3.0]]
+    )
+    cfg = build_config(
+        RunConfig,
+        overrides=[
+            "agent.hidden=[16, 16]",
+            "agent.batch_size=16",
+            "decentralized.updates_per_episode=3",
+            "decentralized.warmup_transitions=25",
+            "env.max_steps=10",
+            "seed=0",
+        ],
+    )
     agent = EnsembleDDPG(3, 1, 2, cfg.agent, seed=0)
     stage = DecentralizedStage(sc, cfg, agent, sc.start_points[:, None], seed=0)
     expected = np.zeros(3, np.int64)
@@ -144,8 +161,10 @@ def test_a_torch_adam_state_of_an_older_checkpoint_loads() -> None:
     """Checkpoints written before per-agent step counts hold a torch.optim.Adam state: every
     agent resumes at its step with its moments."""
     gen = torch.Generator().manual_seed(1)
-    params = [torch.randn(3, 4, 5, generator=gen, requires_grad=True),
-              torch.randn(3, 1, 5, generator=gen, requires_grad=True)]  # fmt: skip
+    params = [
+        torch.randn(3, 4, 5, generator=gen, requires_grad=True),
+        torch.randn(3, 1, 5, generator=gen, requires_grad=True),
+    ]
     old = torch.optim.Adam(params, lr=0.01)
     for _ in range(4):
         for p in params:

@@ -125,11 +125,21 @@ def main(
     except ValueError as err:
         raise fail(str(err)) from None
     opts = NodeOptions(
-        node_id=name, uav_ids=ids, out=out or Path("runs") / name, keys=keys,
-        zenoh=ZenohOptions(mode="client", connect=connect or [DEFAULT_LISTEN], lease_ms=lease_ms,
-                           config_file=zconf, connect_timeout_s=connect_timeout),
-        overrides=set_, linger_s=linger, checkpoint_every=checkpoint_every,
-    )  # fmt: skip
+        node_id=name,
+        uav_ids=ids,
+        out=out or Path("runs") / name,
+        keys=keys,
+        zenoh=ZenohOptions(
+            mode="client",
+            connect=connect or [DEFAULT_LISTEN],
+            lease_ms=lease_ms,
+            config_file=zconf,
+            connect_timeout_s=connect_timeout,
+        ),
+        overrides=set_,
+        linger_s=linger,
+        checkpoint_every=checkpoint_every,
+    )
     stop = StopFlag()
     stop_on_signals(stop)
     try:

@@ -46,9 +46,14 @@ ShouldStop = Callable[[], bool] | None
 
 
 def train(
-    agent: EnsembleDDPG, replay: SwarmReplay | MixedReplay, guide: Guide, rng: np.random.Generator,
-    updates: int, active: np.ndarray | None = None, train_actor: bool = True,
-) -> list[UpdateStats]:  # fmt: skip
+    agent: EnsembleDDPG,
+    replay: SwarmReplay | MixedReplay,
+    guide: Guide,
+    rng: np.random.Generator,
+    updates: int,
+    active: np.ndarray | None = None,
+    train_actor: bool = True,
+) -> list[UpdateStats]:
     """``Agent.train(B)``: ``updates`` times, a batch of n_B by eq. 10 (lines 35–36 for a UAV),
     the guide's targets for it, one update (eq. 9), the priorities of its TD errors."""
     subset = None if active is None or active.all() else np.flatnonzero(active)
@@ -74,16 +79,22 @@ def common_iteration(stage: CommonStage) -> Metrics:
         NewRows(t, stage.iteration + 1, edges.src[stats.kept], edges.dst[stats.kept])
     )
     stage.collisions += stats.collisions
-    m: Metrics = {"iteration": stage.iteration + 1, "vertices": stage.rrg.n,
-                  "transitions": int(stage.replay.size[0]), "new_transitions": stats.transitions}  # fmt: skip
+    m: Metrics = {
+        "iteration": stage.iteration + 1,
+        "vertices": stage.rrg.n,
+        "transitions": int(stage.replay.size[0]),
+        "new_transitions": stats.transitions,
+    }
     if stage.replay.size[0] >= max(cs.warmup_transitions, 1):
         done = train(
             stage.agent, stage.replay, stage.guide, stage.rng, cs.updates_per_iteration
         )  # 27
         stage.updates += len(done)
         if done:
-            m |= {"critic_loss": float(np.mean([float(s.critic_loss[0]) for s in done])),
-                  "q_mean": float(np.mean([float(s.q_mean[0]) for s in done]))}  # fmt: skip
+            m |= {
+                "critic_loss": float(np.mean([float(s.critic_loss[0]) for s in done])),
+                "q_mean": float(np.mean([float(s.q_mean[0]) for s in done])),
+            }
     m["updates"] = stage.updates
     stage.iteration += 1
     return m
@@ -103,8 +114,12 @@ def online_episode(stage: OnlineCommonStage) -> Metrics:
     roll = fly(stage.scenario, stage.config.env, stage.agent, stage.starts, stage.rng, store)
     goal = roll.outcome == Outcome.GOAL
     stage.collisions += int((roll.outcome == Outcome.COLLISION).sum())
-    m: Metrics = {"iteration": stage.iteration + 1, "transitions": int(stage.replay.size[0]),
-                  "swarm_return": float(roll.returns.mean()), "swarm_completeness": float(goal.mean())}  # fmt: skip
+    m: Metrics = {
+        "iteration": stage.iteration + 1,
+        "transitions": int(stage.replay.size[0]),
+        "swarm_return": float(roll.returns.mean()),
+        "swarm_completeness": float(goal.mean()),
+    }
     if stage.replay.size[0] >= max(cs.warmup_transitions, 1):
         done = train(
             stage.agent, stage.replay, stage.guide, stage.rng, cs.online_updates_per_episode
@@ -125,9 +140,14 @@ def common_iterations(config: RunConfig) -> int:
 
 
 def run_common_stage(
-    scenario: Scenario, config: RunConfig, out: Path, fresh: bool = False,
-    stop_after: int | None = None, on_iteration: OnStep = None, should_stop: ShouldStop = None,
-) -> CommonStage | OnlineCommonStage:  # fmt: skip
+    scenario: Scenario,
+    config: RunConfig,
+    out: Path,
+    fresh: bool = False,
+    stop_after: int | None = None,
+    on_iteration: OnStep = None,
+    should_stop: ShouldStop = None,
+) -> CommonStage | OnlineCommonStage:
     """Lines 3–28, resumable in ``out`` (a checkpoint every ``common.checkpoint_every``).
 
     ``stop_after`` ends the run after that many iterations in total (the stage resumes from
@@ -141,17 +161,31 @@ def run_common_stage(
         step = lambda: common_iteration(stage)  # noqa: E731
     total = common_iterations(config)
     total = total if stop_after is None else min(stop_after, total)
-    run_resumable(stage, step, out, out / METRICS_FILE, "iteration", total,  # lines 5, 28
-                  config.common.checkpoint_every, fresh, on_iteration, should_stop,
-                  on_start=lambda: precision.record(out, stage.agent))  # fmt: skip
+    run_resumable(
+        stage,
+        step,
+        out,
+        out / METRICS_FILE,
+        "iteration",
+        total,  # lines 5, 28
+        config.common.checkpoint_every,
+        fresh,
+        on_iteration,
+        should_stop,
+        on_start=lambda: precision.record(out, stage.agent),
+    )
     return stage
 
 
 # ---------------------------------------------------------------------------- line 29
 def copy_common(
-    scenario: Scenario, config: RunConfig, common: dict[str, Any], uav_ids: list[int],
-    store: TransitionStore | None = None, guidance: Guidance | None = None,
-) -> DecentralizedStage:  # fmt: skip
+    scenario: Scenario,
+    config: RunConfig,
+    common: dict[str, Any],
+    uav_ids: list[int],
+    store: TransitionStore | None = None,
+    guidance: Guidance | None = None,
+) -> DecentralizedStage:
     """Line 29, ``Agent_j ← Agent_com`` for the UAVs ``uav_ids``: each agent a copy of the
     common agent's state ``common``, the one seed rule of the swarm, wherever it runs.
     ``store`` and ``guidance``: what the common stage left (ignored without one)."""
@@ -159,8 +193,16 @@ def copy_common(
     swarm = agent.replicate(len(uav_ids), seed=config.seed, terms=config.swarm_terms())
     starts = scenario.start_points[uav_ids][:, None, :]
     has_common = config.common.enabled and store is not None and store.size > 0
-    return DecentralizedStage(scenario, config, swarm, starts, store if has_common else None,
-                              seed=config.seed + 1 + uav_ids[0], guidance=guidance, uav_ids=uav_ids)  # fmt: skip
+    return DecentralizedStage(
+        scenario,
+        config,
+        swarm,
+        starts,
+        store if has_common else None,
+        seed=config.seed + 1 + uav_ids[0],
+        guidance=guidance,
+        uav_ids=uav_ids,
+    )
 
 
 # ----------------------------------------------------------- decentralized stage (30–39)
@@ -170,8 +212,9 @@ def decentralized_episode(stage: DecentralizedStage) -> Metrics:
     t0 = time.perf_counter()
     dc = stage.config.decentralized
     # line 33: B_j ← B is the replay's view of the shared common rows (``stage.replay``)
-    roll = fly(stage.scenario, stage.config.env, stage.agent, stage.starts, stage.rng,
-               stage.store)  # line 34  # fmt: skip
+    roll = fly(
+        stage.scenario, stage.config.env, stage.agent, stage.starts, stage.rng, stage.store
+    )  # line 34
     t1 = time.perf_counter()
     # a UAV's agent learns once its own buffer holds the warm-up size, until it stops: its
     # updates do not depend on which UAVs share this process
@@ -181,8 +224,15 @@ def decentralized_episode(stage: DecentralizedStage) -> Metrics:
     losses = []
     if active.any():
         warm = stage.episodes < dc.actor_warmup_episodes
-        done = train(stage.agent, stage.replay, stage.guide, stage.rng,  # lines 35–37
-                     dc.updates_per_episode, active, train_actor=not warm)  # fmt: skip
+        done = train(
+            stage.agent,
+            stage.replay,
+            stage.guide,
+            stage.rng,  # lines 35–37
+            dc.updates_per_episode,
+            active,
+            train_actor=not warm,
+        )
         losses = [st.critic_loss[active] for st in done]  # the others' are NaN
         stage.updates += len(done)
     stage.episodes += 1
@@ -192,54 +242,82 @@ def decentralized_episode(stage: DecentralizedStage) -> Metrics:
     if dc.eval_every and (stage.episodes % dc.eval_every == 0 or stage.episodes == dc.episodes):
         m |= stage.greedy_metrics()
         stage.judge(np.array(m["greedy_completeness"]), np.array(m["greedy_return"]))
-        m |= {"kept_swarm_completeness": float(np.clip(stage.best_completeness, 0, 1).mean()),
-              "stopped": int(stage.stopped.sum()), "eval_s": round(time.perf_counter() - t2, 4)}  # fmt: skip
+        m |= {
+            "kept_swarm_completeness": float(np.clip(stage.best_completeness, 0, 1).mean()),
+            "stopped": int(stage.stopped.sum()),
+            "eval_s": round(time.perf_counter() - t2, 4),
+        }
     return m
 
 
 def run_decentralized_stage(
-    stage: DecentralizedStage, out: Path, fresh: bool = False, on_episode: OnStep = None,
-    checkpoint_every: int | None = None, stop_after: int | None = None,
+    stage: DecentralizedStage,
+    out: Path,
+    fresh: bool = False,
+    on_episode: OnStep = None,
+    checkpoint_every: int | None = None,
+    stop_after: int | None = None,
     should_stop: ShouldStop = None,
-) -> DecentralizedStage:  # fmt: skip
+) -> DecentralizedStage:
     """Lines 30–39, resumable from ``out/decentralized``, logging to ``out/train.jsonl``; ends
     early when every UAV has stopped learning (``decentralized.stop_patience``).
     ``should_stop`` is asked after every episode; a stop checkpoints the episodes done so far."""
     dc = stage.config.decentralized
     total = dc.episodes if stop_after is None else min(dc.episodes, stop_after)  # line 31
     folder = out / "decentralized"
-    run_resumable(stage, lambda: decentralized_episode(stage), folder, out / TRAIN_LOG,
-                  "episode", total, checkpoint_every or dc.checkpoint_every, fresh, on_episode,
-                  should_stop, done=lambda: stage.done,
-                  on_start=lambda: precision.record(folder, stage.agent))  # fmt: skip
+    run_resumable(
+        stage,
+        lambda: decentralized_episode(stage),
+        folder,
+        out / TRAIN_LOG,
+        "episode",
+        total,
+        checkpoint_every or dc.checkpoint_every,
+        fresh,
+        on_episode,
+        should_stop,
+        done=lambda: stage.done,
+        on_start=lambda: precision.record(folder, stage.agent),
+    )
     return stage
 
 
 # ------------------------------------------------------------------------- the whole run
 def build_swarm(
-    scenario: Scenario, config: RunConfig, out: Path, fresh: bool = False,
-    on_iteration: OnStep = None, should_stop: ShouldStop = None,
-) -> DecentralizedStage | None:  # fmt: skip
+    scenario: Scenario,
+    config: RunConfig,
+    out: Path,
+    fresh: bool = False,
+    on_iteration: OnStep = None,
+    should_stop: ShouldStop = None,
+) -> DecentralizedStage | None:
     """The common stage (if enabled), then line 29 for every UAV. None if ``should_stop``
     ended the common stage (checkpointed) before its end."""
     ids = list(range(len(scenario.starts)))
     if not config.common.enabled:
         return copy_common(scenario, config, common_agent(scenario, config).state_dict(), ids)
-    stage = run_common_stage(scenario, config, out / "common", fresh, on_iteration=on_iteration,
-                             should_stop=should_stop)  # fmt: skip
+    stage = run_common_stage(
+        scenario, config, out / "common", fresh, on_iteration=on_iteration, should_stop=should_stop
+    )
     if stage.iteration < common_iterations(config):
         return None
     guidance = stage.guide.rows() if config.guidance.swarm else None
-    return copy_common(scenario, config, stage.agent.state_dict(), ids, stage.replay.store,
-                       guidance)  # fmt: skip
+    return copy_common(
+        scenario, config, stage.agent.state_dict(), ids, stage.replay.store, guidance
+    )
 
 
 def run_training(
-    scenario: Scenario, config: RunConfig, out: Path, fresh: bool = False,
-    on_iteration: OnStep = None, on_episode: OnStep = None,
-    checkpoint_every: int | None = None, stop_after: int | None = None,
+    scenario: Scenario,
+    config: RunConfig,
+    out: Path,
+    fresh: bool = False,
+    on_iteration: OnStep = None,
+    on_episode: OnStep = None,
+    checkpoint_every: int | None = None,
+    stop_after: int | None = None,
     should_stop: ShouldStop = None,
-) -> tuple[DecentralizedStage | None, EvalFile | None]:  # fmt: skip
+) -> tuple[DecentralizedStage | None, EvalFile | None]:
     """Lines 1–39 (resumable), then the greedy evaluation written to ``out/eval.json``.
 
     ``should_stop`` is asked after every iteration and episode: a stop checkpoints the stage in
@@ -250,8 +328,9 @@ def run_training(
     stage = build_swarm(scenario, config, out, fresh, on_iteration, should_stop)
     if stage is None:
         return None, None
-    run_decentralized_stage(stage, out, fresh, on_episode, checkpoint_every, stop_after,
-                            should_stop)  # fmt: skip
+    run_decentralized_stage(
+        stage, out, fresh, on_episode, checkpoint_every, stop_after, should_stop
+    )
     if not stage.complete:
         return stage, None
     ev = evaluate(stage)

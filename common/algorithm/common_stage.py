@@ -30,10 +30,16 @@ METRICS_FILE = "common.jsonl"
 # config fields a common-stage checkpoint does not depend on (its resume may change them)
 # (guidance.swarm stays: with it the stage keeps the graph's edges even without graph targets)
 COMMON_DROP = (
-    "decentralized", "agent.device", "agent.precision", "common.checkpoint_every",
-    "guidance.own_targets", "guidance.own_behaviour", "guidance.lookahead_neighbours",
-    "guidance.swarm_length_bonus", "guidance.swarm_action_reg",
-)  # fmt: skip
+    "decentralized",
+    "agent.device",
+    "agent.precision",
+    "common.checkpoint_every",
+    "guidance.own_targets",
+    "guidance.own_behaviour",
+    "guidance.lookahead_neighbours",
+    "guidance.swarm_length_bonus",
+    "guidance.swarm_action_reg",
+)
 
 
 def common_agent(scenario: Scenario, config: RunConfig) -> EnsembleDDPG:
@@ -82,8 +88,9 @@ class CommonStageState:
 
     def restore(self, folder: Path) -> bool:
         """Load the checkpoint in ``folder`` if there is one; False if there is none."""
-        found = load_checked(folder, run_identity(self.config, self.scenario, self._drop),
-                             self._drop)  # fmt: skip
+        found = load_checked(
+            folder, run_identity(self.config, self.scenario, self._drop), self._drop
+        )
         if found is None:
             return False
         state, meta = found

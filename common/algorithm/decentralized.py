@@ -30,10 +30,15 @@ from common.types import Guidance, Outcome
 # config fields a decentralized-stage checkpoint does not depend on (a resume may extend the
 # episodes or change how often it checkpoints, or the device)
 DECENTRALIZED_DROP = (
-    "decentralized.episodes", "decentralized.checkpoint_every", "decentralized.eval_every",
-    "decentralized.keep_best", "decentralized.stop_patience", "decentralized.stop_tol",
-    "agent.device", "agent.precision",
-)  # fmt: skip
+    "decentralized.episodes",
+    "decentralized.checkpoint_every",
+    "decentralized.eval_every",
+    "decentralized.keep_best",
+    "decentralized.stop_patience",
+    "decentralized.stop_tol",
+    "agent.device",
+    "agent.precision",
+)
 KEPT = ("best_completeness", "best_return", "kept_at", "calm", "stopped_at")  # per-UAV arrays
 TRAIN_LOG = "train.jsonl"
 
@@ -51,9 +56,12 @@ def swarm_replay(
 
 
 def swarm_guide(
-    scenario: Scenario, config: RunConfig, common: TransitionStore | None,
-    guidance: Guidance | None, replay: SwarmReplay | MixedReplay,
-) -> Guide:  # fmt: skip
+    scenario: Scenario,
+    config: RunConfig,
+    common: TransitionStore | None,
+    guidance: Guidance | None,
+    replay: SwarmReplay | MixedReplay,
+) -> Guide:
     """The stage's guide: the graph's (``guidance.swarm``, with the server's guidance of the
     common rows), else the null guide."""
     if config.guidance.swarm and common is not None and guidance is not None:
@@ -169,8 +177,10 @@ class DecentralizedStage:
         """What each UAV holds alone: its replay's priorities, ranks and own rows, and its
         agent (networks, targets, Adam moments)."""
         k = self.starts.shape[0] * self.starts.shape[1]
-        return {"replay_bytes_per_uav": self.replay.bytes_per_agent() * self.agent.k / k,
-                "agent_bytes_per_uav": self.agent.nbytes() / k}  # fmt: skip
+        return {
+            "replay_bytes_per_uav": self.replay.bytes_per_agent() * self.agent.k / k,
+            "agent_bytes_per_uav": self.agent.nbytes() / k,
+        }
 
     # ------------------------------------------------------------ persistence
     def _replays(self) -> dict[str, SwarmReplay]:
@@ -186,11 +196,18 @@ class DecentralizedStage:
         state |= {f"kept.{k}": getattr(self, k) for k in KEPT}
         if self.kept is not None:
             state["kept.networks"] = self.kept
-        meta = self._identity() | {
-            "stage": "decentralized", "episodes": self.episodes, "updates": self.updates,
-            "env_steps": self.env_steps, "rng": self.rng.bit_generator.state,
-            "agents": int(self.starts.shape[0]),
-        } | precision.checkpoint_meta(self.agent)  # fmt: skip
+        meta = (
+            self._identity()
+            | {
+                "stage": "decentralized",
+                "episodes": self.episodes,
+                "updates": self.updates,
+                "env_steps": self.env_steps,
+                "rng": self.rng.bit_generator.state,
+                "agents": int(self.starts.shape[0]),
+            }
+            | precision.checkpoint_meta(self.agent)
+        )
         save_checkpoint(folder, state, meta)
 
     def _identity(self) -> dict[str, Any]:
@@ -249,5 +266,6 @@ def evaluate(stage: DecentralizedStage) -> EvalFile:
     roll = fly(stage.scenario, stage.config.env, stage.agent, stage.starts)
     starts = stage.starts.reshape(-1, stage.scenario.dim)
     name = stage.scenario.name or "scenario"
-    return eval_file_from_rollout(roll, starts, name, stage.config.variant, stage.uav_ids,
-                                  stage.config.reading.value)  # fmt: skip
+    return eval_file_from_rollout(
+        roll, starts, name, stage.config.variant, stage.uav_ids, stage.config.reading.value
+    )

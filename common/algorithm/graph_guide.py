@@ -31,8 +31,13 @@ from common.types import NO_GUIDANCE, Batch, Guidance, GuideOutput
 class GraphGuide:
     """Edges of the stored transitions, the graph's values, edge targets and best actions."""
 
-    columns = ("graph.edge_src", "graph.edge_dst", "graph.values", "graph.targets",
-               "graph.best_actions")  # fmt: skip
+    columns = (
+        "graph.edge_src",
+        "graph.edge_dst",
+        "graph.values",
+        "graph.targets",
+        "graph.best_actions",
+    )
 
     def __init__(
         self, config: GuidanceConfig, dynamics: Dynamics, replay: SwarmReplay, rrg: RRG
@@ -81,13 +86,20 @@ class GraphGuide:
         t, rrg = self.replay.store.view(), self.rrg
         n = len(self.edge_src)
         r, g, term = t.reward[:n], t.discount[:n], t.terminal[:n]
-        self.vertex_values = graph_backup(self.edge_src, self.edge_dst, r, g, term, rrg.n,
-                                          self.vertex_values)  # fmt: skip
+        self.vertex_values = graph_backup(
+            self.edge_src, self.edge_dst, r, g, term, rrg.n, self.vertex_values
+        )
         self.row_targets = edge_targets(self.vertex_values, self.edge_dst, r, g, term)
         best = greedy_edges(self.vertex_values, self.edge_src, self.edge_dst, r, g, term, rrg.n)
         if self.config.shortcut_hops > 0:
-            actions = shortcut_actions(self.dynamics, rrg.vertices, self.vertex_values, best,
-                                       self.edge_dst, self.config.shortcut_hops)  # fmt: skip
+            actions = shortcut_actions(
+                self.dynamics,
+                rrg.vertices,
+                self.vertex_values,
+                best,
+                self.edge_dst,
+                self.config.shortcut_hops,
+            )
         else:
             actions = np.full((rrg.n, self.action_dim), np.nan, np.float32)
             actions[best >= 0] = t.action[best[best >= 0]]
@@ -105,16 +117,26 @@ class GraphGuide:
         weight, bc = self.config.behaviour_weight, None
         if weight > 0 and len(self.best_actions):
             v = self._target_src[safe]
-            bc = np.where((known & (v < len(self.best_actions)))[..., None],
-                          self.best_actions[np.minimum(v, len(self.best_actions) - 1)], np.nan)  # fmt: skip
+            bc = np.where(
+                (known & (v < len(self.best_actions)))[..., None],
+                self.best_actions[np.minimum(v, len(self.best_actions) - 1)],
+                np.nan,
+            )
         return GuideOutput(fixed, bc, weight)
 
     def greedy_edges(self) -> tuple[np.ndarray, np.ndarray]:
         """Each vertex's best out-edge under the last backup (−1: none; a stored row index),
         and the end vertex of every stored edge: the graph's own best paths."""
         t, n = self.replay.store.view(), len(self.edge_src)
-        best = greedy_edges(self.vertex_values, self.edge_src, self.edge_dst, t.reward[:n],
-                            t.discount[:n], t.terminal[:n], self.rrg.n)  # fmt: skip
+        best = greedy_edges(
+            self.vertex_values,
+            self.edge_src,
+            self.edge_dst,
+            t.reward[:n],
+            t.discount[:n],
+            t.terminal[:n],
+            self.rrg.n,
+        )
         return best, self.edge_dst
 
     def rows(self) -> Guidance:
@@ -131,9 +153,13 @@ class GraphGuide:
 
     # ------------------------------------------------------------ persistence
     def state_dict(self) -> dict[str, np.ndarray]:
-        return {"graph.edge_src": self.edge_src, "graph.edge_dst": self.edge_dst,
-                "graph.values": self.vertex_values, "graph.targets": self.row_targets,
-                "graph.best_actions": self.best_actions}  # fmt: skip
+        return {
+            "graph.edge_src": self.edge_src,
+            "graph.edge_dst": self.edge_dst,
+            "graph.values": self.vertex_values,
+            "graph.targets": self.row_targets,
+            "graph.best_actions": self.best_actions,
+        }
 
     def load_state_dict(self, g: Mapping[str, np.ndarray]) -> None:
         self._edges, self._edge_chunks = (g["graph.edge_src"], g["graph.edge_dst"]), []

@@ -29,9 +29,13 @@ class GraphLookahead:
     """``V_G(s)`` for batches of world states (NaN where no step into the graph stays free)."""
 
     def __init__(
-        self, scenario: Scenario, env: EnvConfig, common: Transitions, guidance: Guidance,
+        self,
+        scenario: Scenario,
+        env: EnvConfig,
+        common: Transitions,
+        guidance: Guidance,
         neighbours: int = 16,
-    ) -> None:  # fmt: skip
+    ) -> None:
         self.dynamics = Dynamics(scenario, env)
         self.neighbours = neighbours
         ok = np.isfinite(guidance.target)

@@ -48,7 +48,11 @@ def edge_transitions(
     )
     out = res.outcome
     stats = EdgeStats(
-        len(dist), keep, int((~keep).sum()), int((out == Outcome.COLLISION).sum()),
-        int((out == Outcome.OUT_OF_BOUNDS).sum()), int((out == Outcome.GOAL).sum()),
-    )  # fmt: skip
+        len(dist),
+        keep,
+        int((~keep).sum()),
+        int((out == Outcome.COLLISION).sum()),
+        int((out == Outcome.OUT_OF_BOUNDS).sum()),
+        int((out == Outcome.GOAL).sum()),
+    )
     return t, stats

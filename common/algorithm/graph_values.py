@@ -66,9 +66,14 @@ def greedy_edges(
 
 
 def shortcut_actions(
-    dynamics, verts: np.ndarray, v: np.ndarray, best: np.ndarray, dst: np.ndarray,
-    hops: int = 16, tol: float = 1e-3,
-) -> np.ndarray:  # fmt: skip
+    dynamics,
+    verts: np.ndarray,
+    v: np.ndarray,
+    best: np.ndarray,
+    dst: np.ndarray,
+    hops: int = 16,
+    tol: float = 1e-3,
+) -> np.ndarray:
     """Per vertex, the longest straight step along its greedy graph path that loses nothing.
 
     From ``u`` the greedy path visits ``w_1 = dst[best[u]], w_2, …``; the step ``u → w_h`` is

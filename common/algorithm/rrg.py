@@ -167,8 +167,25 @@ def _near(p, r, verts, n, head, nxt, low, h, ncell, strides, brute, out):
 
 
 @njit(cache=True)
-def _grow(verts, n, head, nxt, src, dst, n_edges, s_rand, steps, zeta, step_max, low, h, ncell,
-          strides, brute, rebuild_at):  # fmt: skip
+def _grow(
+    verts,
+    n,
+    head,
+    nxt,
+    src,
+    dst,
+    n_edges,
+    s_rand,
+    steps,
+    zeta,
+    step_max,
+    low,
+    h,
+    ncell,
+    strides,
+    brute,
+    rebuild_at,
+):
     """Run iterations until done (reason 0), the grid needs a rebuild (1) or edges are full (2)."""
     d = verts.shape[1]
     tmp = np.empty(verts.shape[0], np.int64)
@@ -217,8 +234,15 @@ class EdgeBatch(NamedTuple):
 class RRG:
     """The growing graph: vertices (n, d), directed edges, and the grid index."""
 
-    def __init__(self, scenario: Scenario, step_min: float, step_max: float, zeta: float,
-                 brute: bool = False, margin: float = 0.0) -> None:  # fmt: skip
+    def __init__(
+        self,
+        scenario: Scenario,
+        step_min: float,
+        step_max: float,
+        zeta: float,
+        brute: bool = False,
+        margin: float = 0.0,
+    ) -> None:
         self.scenario, self.step_min, self.step_max, self.zeta = scenario, step_min, step_max, zeta
         self.margin = margin  # s_rand from the box grown by this share of its extent on each side
         self.brute = brute
@@ -267,14 +291,39 @@ class RRG:
     def nearest(self, p: np.ndarray) -> int:
         """Index of the vertex nearest to p (ties: lowest index)."""
         tmp = np.empty(len(self.verts), np.int64)
-        return int(_nearest(np.asarray(p, float), self.verts, self.n, self.head, self.nxt,
-                            self.scenario.low, self.h, self.ncell, self.strides, self.brute, tmp))  # fmt: skip
+        return int(
+            _nearest(
+                np.asarray(p, float),
+                self.verts,
+                self.n,
+                self.head,
+                self.nxt,
+                self.scenario.low,
+                self.h,
+                self.ncell,
+                self.strides,
+                self.brute,
+                tmp,
+            )
+        )
 
     def near(self, p: np.ndarray, r: float) -> np.ndarray:
         """Sorted indices of the vertices within r of p."""
         out = np.empty(len(self.verts), np.int64)
-        m = _near(np.asarray(p, float), r, self.verts, self.n, self.head, self.nxt,
-                  self.scenario.low, self.h, self.ncell, self.strides, self.brute, out)  # fmt: skip
+        m = _near(
+            np.asarray(p, float),
+            r,
+            self.verts,
+            self.n,
+            self.head,
+            self.nxt,
+            self.scenario.low,
+            self.h,
+            self.ncell,
+            self.strides,
+            self.brute,
+            out,
+        )
         return out[:m].copy()
 
     # ----------------------------------------------------------------- grow
@@ -308,10 +357,24 @@ class RRG:
         self._reserve(self.n + len(steps))
         while done < len(steps):
             self.n, self.n_edges, it, reason = _grow(
-                self.verts, self.n, self.head, self.nxt, self.src, self.dst, self.n_edges,
-                s_rand[done:], steps[done:], self.zeta, self.step_max, self.scenario.low, self.h,
-                self.ncell, self.strides, self.brute, self._rebuild_at if not self.brute else 1 << 62,
-            )  # fmt: skip
+                self.verts,
+                self.n,
+                self.head,
+                self.nxt,
+                self.src,
+                self.dst,
+                self.n_edges,
+                s_rand[done:],
+                steps[done:],
+                self.zeta,
+                self.step_max,
+                self.scenario.low,
+                self.h,
+                self.ncell,
+                self.strides,
+                self.brute,
+                self._rebuild_at if not self.brute else 1 << 62,
+            )
             done += it
             if reason == 1:
                 self._build_grid()

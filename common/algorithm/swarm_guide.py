@@ -46,9 +46,13 @@ class SwarmGuide:
     columns = ("own_value", "own_action")
 
     def __init__(
-        self, scenario: Scenario, config: RunConfig, common: TransitionStore,
-        guidance: Guidance, replay: SwarmReplay | MixedReplay,
-    ) -> None:  # fmt: skip
+        self,
+        scenario: Scenario,
+        config: RunConfig,
+        common: TransitionStore,
+        guidance: Guidance,
+        replay: SwarmReplay | MixedReplay,
+    ) -> None:
         self.scenario, self.config, self.guidance, self.replay = scenario, config, guidance, replay
         g = config.guidance
         self.lookahead = (

@@ -46,7 +46,7 @@ def bf16_native(device: torch.device) -> bool:
 def _bf16_engages() -> bool:
     """Whether a product under ``bf16_products`` comes out other than fp32's. On an AMD Zen 4
     (AVX512-BF16, no AMX) torch reports bf16 support, yet its products stay fp32 bit for bit:
-    such a CPU has nothing to gain and is fp32 here."""
+    a bf16 run there would be an fp32 run under another name, so it counts as not native."""
     gen = torch.Generator().manual_seed(0)
     a, b = torch.randn(1, 64, 64, generator=gen), torch.randn(1, 64, 64, generator=gen)
     fp32 = torch.bmm(a, b)
@@ -60,9 +60,12 @@ PROBE_MARGIN = 1.2  # bf16 must be this much faster in the probe for auto to tak
 
 
 def resolve(
-    requested: Precision, device: torch.device, hidden: list[int],
-    measure: Callable[[], dict[str, float]] | None = None, native: bool | None = None,
-) -> tuple[Precision, dict[str, float] | None]:  # fmt: skip
+    requested: Precision,
+    device: torch.device,
+    hidden: list[int],
+    measure: Callable[[], dict[str, float]] | None = None,
+    native: bool | None = None,
+) -> tuple[Precision, dict[str, float] | None]:
     """``fp32`` or ``bf16`` for ``requested`` on ``device`` with hidden layers ``hidden``, and
     the probe's timings (None where nothing was timed). ``measure`` times one update of each
     precision (``{"fp32_ms": …, "bf16_ms": …}``); without it a wide network on a native device
@@ -100,11 +103,19 @@ def record(folder: Path, agent: Any) -> dict:
     timed = (
         f"; probe: fp32 {probe['fp32_ms']:.1f} ms, bf16 {probe['bf16_ms']:.1f} ms" if probe else ""
     )
-    log.info("agent precision: %s (requested %s; bf16 native here: %s%s)", info["precision"],
-             info["requested"], info["bf16_native"], timed)  # fmt: skip
+    log.info(
+        "agent precision: %s (requested %s; bf16 native here: %s%s)",
+        info["precision"],
+        info["requested"],
+        info["bf16_native"],
+        timed,
+    )
     if info["precision"] == Precision.BF16.value and not info["bf16_native"]:
-        log.warning("bf16 asked for on %s, which has no bf16 products (a CPU with AMX or"
-                    " AVX512-BF16): the products run in fp32", agent.device)  # fmt: skip
+        log.warning(
+            "bf16 asked for on %s, which has no bf16 products (a CPU with AMX or"
+            " AVX512-BF16): the products run in fp32",
+            agent.device,
+        )
     folder.mkdir(parents=True, exist_ok=True)
     (folder / RUNTIME_FILE).write_text(json.dumps(info, indent=1) + "\n")
     return info
@@ -127,10 +138,14 @@ PROBE_AGENTS = 100  # the probe's ensemble: at most this many agents (the ratio 
 def synthetic_batch(rng: np.random.Generator, k: int, b: int, obs_dim: int, act_dim: int) -> Batch:
     """Random transitions of the right shapes for timing updates (the probe, the benchmarks)."""
     f = np.float32
-    data = Transitions(rng.uniform(-1, 1, (k, b, obs_dim)).astype(f),
-                       rng.uniform(-1, 1, (k, b, act_dim)).astype(f), rng.normal(size=(k, b)).astype(f),
-                       rng.uniform(-1, 1, (k, b, obs_dim)).astype(f), np.full((k, b), 0.9, f),
-                       rng.random((k, b)) < 0.1)  # fmt: skip
+    data = Transitions(
+        rng.uniform(-1, 1, (k, b, obs_dim)).astype(f),
+        rng.uniform(-1, 1, (k, b, act_dim)).astype(f),
+        rng.normal(size=(k, b)).astype(f),
+        rng.uniform(-1, 1, (k, b, obs_dim)).astype(f),
+        np.full((k, b), 0.9, f),
+        rng.random((k, b)) < 0.1,
+    )
     return Batch(data, np.ones((k, b), f), np.zeros((k, b), np.int64))
 
 
@@ -140,8 +155,10 @@ def _probe(
 ) -> dict[str, float]:
     config = AgentConfig.model_validate_json(config_json)
     batch = synthetic_batch(np.random.default_rng(0), k, config.batch_size, obs_dim, act_dim)
-    agents = {p: make(k, obs_dim, act_dim, config.model_copy(update={"precision": p}))
-              for p in (Precision.FP32, Precision.BF16)}  # fmt: skip
+    agents = {
+        p: make(k, obs_dim, act_dim, config.model_copy(update={"precision": p}))
+        for p in (Precision.FP32, Precision.BF16)
+    }
     best = dict.fromkeys(agents, float("inf"))
     cuda = torch.device(config.device).type == "cuda"
     for rnd in range(4):  # interleaved; the first round warms up, the fastest of three counts

@@ -78,8 +78,9 @@ def rerank_agents(agents, order, n_sorted, prio, stale, fresh, n_fresh, size):
     """``rerank_ranks`` of several agents, in parallel; resets their fresh and stale counts."""
     for q in prange(len(agents)):
         a = agents[q]
-        n_sorted[a] = rerank_ranks(order[a], n_sorted[a], prio[a], stale[a], fresh[a], n_fresh[a],
-                              size[a])  # fmt: skip
+        n_sorted[a] = rerank_ranks(
+            order[a], n_sorted[a], prio[a], stale[a], fresh[a], n_fresh[a], size[a]
+        )
         n_fresh[a] = 0
 
 
@@ -87,8 +88,9 @@ GUIDE_CELLS = 1 << 16
 
 
 @njit(cache=True, parallel=True)
-def sample_ranks(cum, log_rank, guide, agents, size, n_fresh, fresh, order, own, n_common, u,
-                 alpha, beta):  # fmt: skip
+def sample_ranks(
+    cum, log_rank, guide, agents, size, n_fresh, fresh, order, own, n_common, u, alpha, beta
+):
     """Stratified eq. 10 sampling for the agents ``agents`` (row q of ``u`` and of the result
     is agent ``agents[q]``): (local indices, store rows, IS weights), each (len(agents), B).
 

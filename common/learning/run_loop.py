@@ -35,12 +35,19 @@ def trim_log(path: Path, key: str, upto: int) -> None:
 
 
 def run_resumable(
-    stage: Resumable, step: Callable[[], dict[str, Any]], folder: Path, log: Path, key: str,
-    total: int, every: int,
-    fresh: bool = False, on_step: Callable[[dict[str, Any]], None] | None = None,
-    should_stop: Callable[[], bool] | None = None, done: Callable[[], bool] | None = None,
+    stage: Resumable,
+    step: Callable[[], dict[str, Any]],
+    folder: Path,
+    log: Path,
+    key: str,
+    total: int,
+    every: int,
+    fresh: bool = False,
+    on_step: Callable[[dict[str, Any]], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+    done: Callable[[], bool] | None = None,
     on_start: Callable[[], None] | None = None,
-) -> None:  # fmt: skip
+) -> None:
     """Step ``stage`` until its ``progress`` reaches ``total``, ``done()`` says it has ended
     early (a stop rule of the stage's own), or a stop, resumably. ``on_start`` runs once the
     stage is restored, before its first step."""

@@ -58,8 +58,9 @@ def bf16_products(on: bool = True):
         _ONEDNN.fp32_precision = saved
 
 
-def _forward(x, weights, biases, inputs: list[torch.Tensor] | None = None,
-             bf16: bool = False) -> torch.Tensor:  # fmt: skip
+def _forward(
+    x, weights, biases, inputs: list[torch.Tensor] | None = None, bf16: bool = False
+) -> torch.Tensor:
     """All layers; ``inputs`` (if given) collects each layer's input for the backward pass.
     ``bf16``: the hidden h×h products in bf16 (``bf16_products``); the first layer (the
     observation keeps its fp32 resolution) and the output layer (Q) stay fp32."""

@@ -48,8 +48,11 @@ class Dynamics:
         fixed = cfg.step_mode is StepMode.FIXED
         return decode_actions(
             np.ascontiguousarray(actions, dtype=np.float64),
-            cfg.step_min, cfg.step_max, fixed, cfg.fixed_step,
-        )  # fmt: skip
+            cfg.step_min,
+            cfg.step_max,
+            fixed,
+            cfg.fixed_step,
+        )
 
     def encode(self, dirs: np.ndarray, lengths: np.ndarray) -> np.ndarray:
         """(directions, lengths) → actor space; the inverse of ``decode`` (eq. 7–8 for edges)."""
@@ -67,12 +70,21 @@ class Dynamics:
                 np.ascontiguousarray(states, dtype=np.float64),
                 np.ascontiguousarray(dirs, dtype=np.float64),
                 np.ascontiguousarray(lengths, dtype=np.float64),
-                sc.obstacle_centers, sc.obstacle_radii, sc.goal_center, float(sc.goal.radius),
-                sc.low, sc.high, rm.rho_scale, rm.decay, float(self.config.c_goal),
-                float(self.config.c_obs), rm.pointwise, rm.fixed_discount,
+                sc.obstacle_centers,
+                sc.obstacle_radii,
+                sc.goal_center,
+                float(sc.goal.radius),
+                sc.low,
+                sc.high,
+                rm.rho_scale,
+                rm.decay,
+                float(self.config.c_goal),
+                float(self.config.c_obs),
+                rm.pointwise,
+                rm.fixed_discount,
                 float(self.config.gamma_fixed),
             )
-        )  # fmt: skip
+        )
 
     def step(self, states: np.ndarray, actions: np.ndarray) -> StepResult:
         """One batched step from ``states`` (N, d) with actor-space ``actions`` (N, d+1)."""

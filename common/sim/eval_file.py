@@ -68,21 +68,32 @@ class EvalFile(BaseModel):
 
 
 def eval_file_from_rollout(
-    roll: Rollout, starts: np.ndarray, scenario: str, variant: str, ids: list[int] | None = None,
+    roll: Rollout,
+    starts: np.ndarray,
+    scenario: str,
+    variant: str,
+    ids: list[int] | None = None,
     reading: str | None = None,
-) -> EvalFile:  # fmt: skip
+) -> EvalFile:
     """Build the evaluation file of a greedy rollout (UAVs in the rollout's order)."""
     ids = list(range(len(roll.paths))) if ids is None else ids
     uavs = []
     for j, path in enumerate(roll.paths):
-        uavs.append(EvalUAV(
-            id=ids[j], start=[float(v) for v in starts[j]], outcome=Outcome(int(roll.outcome[j])).label,
-            path=path.tolist(), length=float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()),
-            **{"return": float(roll.returns[j])}, reward_sum=float(roll.reward_sums[j]),
-            steps=int(roll.steps[j]),
-        ))  # fmt: skip
-    return EvalFile(scenario=scenario, variant=variant, reading=reading, uavs=uavs,
-                    summary=summarize(uavs))  # fmt: skip
+        uavs.append(
+            EvalUAV(
+                id=ids[j],
+                start=[float(v) for v in starts[j]],
+                outcome=Outcome(int(roll.outcome[j])).label,
+                path=path.tolist(),
+                length=float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()),
+                **{"return": float(roll.returns[j])},
+                reward_sum=float(roll.reward_sums[j]),
+                steps=int(roll.steps[j]),
+            )
+        )
+    return EvalFile(
+        scenario=scenario, variant=variant, reading=reading, uavs=uavs, summary=summarize(uavs)
+    )
 
 
 def summarize(uavs: list[EvalUAV]) -> EvalSummary:

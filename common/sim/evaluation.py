@@ -61,8 +61,15 @@ def fly(
     stacked = np.stack(trace, axis=1)
     paths = [stacked[j, : env.steps[j] + 1] for j in range(env.n)]
     mean_step = env.lengths / np.maximum(env.steps, 1)
-    return Rollout(env.outcome.copy(), env.returns.copy(), env.reward_sums.copy(), env.lengths.copy(),
-                   env.steps.copy(), paths, mean_step)  # fmt: skip
+    return Rollout(
+        env.outcome.copy(),
+        env.returns.copy(),
+        env.reward_sums.copy(),
+        env.lengths.copy(),
+        env.steps.copy(),
+        paths,
+        mean_step,
+    )
 
 
 def step_transitions(
@@ -76,7 +83,10 @@ def step_transitions(
     res = step.result
     terminal = res.terminal | (step.truncated & env_config.timeout_terminal)
     return a, Transitions(
-        obs[a], act[a].astype(np.float32), res.reward[a].astype(np.float32),
+        obs[a],
+        act[a].astype(np.float32),
+        res.reward[a].astype(np.float32),
         normalize_states(scenario, res.next_state[a]).astype(np.float32),
-        res.discount[a].astype(np.float32), terminal[a],
-    )  # fmt: skip
+        res.discount[a].astype(np.float32),
+        terminal[a],
+    )

@@ -193,9 +193,23 @@ def step_reward(
 
 @njit(cache=True)
 def step_batch(
-    states, dirs, lengths, obs_c, obs_r, goal_c, goal_r, low, high,
-    rho_scale, decay, c_goal, c_obs, pointwise, fixed_discount, gamma_fixed,
-):  # fmt: skip
+    states,
+    dirs,
+    lengths,
+    obs_c,
+    obs_r,
+    goal_c,
+    goal_r,
+    low,
+    high,
+    rho_scale,
+    decay,
+    c_goal,
+    c_obs,
+    pointwise,
+    fixed_discount,
+    gamma_fixed,
+):
     """Sweep, cut, reward and discount N steps: the one loop every transition goes through."""
     n, dim = states.shape
     nxt = np.empty((n, dim))

@@ -117,12 +117,16 @@ def generate(spec: MapSpec) -> Scenario:
         clear &= np.linalg.norm(scan - c, axis=1) > r + 0.05
     clear &= np.linalg.norm(scan - goal[0], axis=1) > goal[1] + 0.05
     sc = Scenario(
-        name=spec.name, dim=spec.dim, bounds=[(0.0, spec.size)] * spec.dim,
-        obstacles=[{"center": [round(float(v), 4) for v in c], "radius": round(float(r), 4)}
-                   for c, r in obstacles],
+        name=spec.name,
+        dim=spec.dim,
+        bounds=[(0.0, spec.size)] * spec.dim,
+        obstacles=[
+            {"center": [round(float(v), 4) for v in c], "radius": round(float(r), 4)}
+            for c, r in obstacles
+        ],
         goal={"center": [round(float(v), 4) for v in goal[0]], "radius": goal[1]},
         starts=[scan[np.argmax(clear)].tolist()],
-    )  # fmt: skip
+    )
     return sc.model_copy(update={"starts": _starts(sc, spec, rng)})
 
 

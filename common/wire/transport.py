@@ -244,8 +244,13 @@ class Inbox:
             if not quiet:
                 self._last_log[reason] = now
         if not quiet:
-            log.warning("dropped a message on %s (%s, %d so far): %s", key[:200], reason.value,
-                        count, detail or reason.value)  # fmt: skip
+            log.warning(
+                "dropped a message on %s (%s, %d so far): %s",
+                key[:200],
+                reason.value,
+                count,
+                detail or reason.value,
+            )
 
     def handler(
         self, model: type[Message], deliver: Callable[[Received], None] | None = None
@@ -274,9 +279,12 @@ class Inbox:
         return on_sample
 
     def subscribe(
-        self, session: zenoh.Session, key: str, model: type[Message],
+        self,
+        session: zenoh.Session,
+        key: str,
+        model: type[Message],
         deliver: Callable[[Received], None] | None = None,
-    ):  # fmt: skip
+    ):
         return session.declare_subscriber(key, self.handler(model, deliver))
 
     def watch_liveliness(self, session: zenoh.Session, key: str):
@@ -335,15 +343,23 @@ def serve(
 
 
 def query(
-    session: zenoh.Session, selector: str, model: type[Message], run: str,
-    timeout: float = 5.0, inbox: Inbox | None = None,
+    session: zenoh.Session,
+    selector: str,
+    model: type[Message],
+    run: str,
+    timeout: float = 5.0,
+    inbox: Inbox | None = None,
     repliers: Callable[[str], bool] | None = None,
-) -> list[Reply]:  # fmt: skip
+) -> list[Reply]:
     """``get`` from every queryable and decode each reply; bad replies are dropped (and counted
     in ``inbox``), and so are those whose replier's session id fails ``repliers``."""
     out = []
-    replies = session.get(selector, timeout=timeout, target=zenoh.QueryTarget.ALL,
-                          consolidation=zenoh.ConsolidationMode.NONE)  # fmt: skip
+    replies = session.get(
+        selector,
+        timeout=timeout,
+        target=zenoh.QueryTarget.ALL,
+        consolidation=zenoh.ConsolidationMode.NONE,
+    )
     for reply in replies:
         if reply.ok is None:
             continue
@@ -367,16 +383,20 @@ def _drop(inbox: Inbox | None, key: str, reason: Drop, detail: str) -> None:
 
 
 def query_until(
-    session: zenoh.Session, selector: str, model: type[Message], run: str,
-    stop: StopFlag, deadline: float | None = None, inbox: Inbox | None = None,
+    session: zenoh.Session,
+    selector: str,
+    model: type[Message],
+    run: str,
+    stop: StopFlag,
+    deadline: float | None = None,
+    inbox: Inbox | None = None,
     accept: Callable[[Reply], bool] = lambda r: True,
     repliers: Callable[[str], bool] | None = None,
-) -> Reply | None:  # fmt: skip
+) -> Reply | None:
     """Repeat a query until an accepted reply arrives (None on stop or past ``deadline``)."""
 
     def attempt() -> Reply | None:
-        replies = query(session, selector, model, run, timeout=2.0, inbox=inbox,
-                        repliers=repliers)  # fmt: skip
+        replies = query(session, selector, model, run, timeout=2.0, inbox=inbox, repliers=repliers)
         return next((r for r in replies if accept(r)), None)
 
     return with_backoff(stop, attempt, deadline)
@@ -386,9 +406,12 @@ T = TypeVar("T")
 
 
 def with_backoff(
-    stop: StopFlag, attempt: Callable[[], T | None], deadline: float | None = None,
-    first_s: float = 0.05, most_s: float = 1.0,
-) -> T | None:  # fmt: skip
+    stop: StopFlag,
+    attempt: Callable[[], T | None],
+    deadline: float | None = None,
+    first_s: float = 0.05,
+    most_s: float = 1.0,
+) -> T | None:
     """``attempt()`` until it returns something, waiting between tries (from ``first_s``,
     doubling up to ``most_s``); None on a stop or past ``deadline`` (monotonic seconds)."""
     delay = first_s
