@@ -20,6 +20,7 @@ from common.cli.options import (
     get_scenario,
     get_variant_config,
     keys_for,
+    out_folder,
 )
 from rvsdrl import train_commands
 from rvsdrl.scenario_commands import scenario_app
@@ -29,6 +30,29 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
 )
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        from importlib.metadata import version
+
+        console.print(f"rvsdrl {version('rvsdrl')}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _options(
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version", callback=_print_version, is_eager=True, help="Print the version and exit."
+        ),
+    ] = False,
+) -> None:
+    """RVSDRL swarm planner: scenarios, training (common + decentralized stages), evaluation,
+    reports."""
+
+
 app.add_typer(scenario_app, name="scenario")
 app.command()(train_commands.rollout)
 app.command("train-common")(train_commands.train_common)
@@ -43,7 +67,10 @@ def report(
         typer.Argument(help="Run folders written by rvsdrl train (any variants, seeds)."),
     ],
     out: Annotated[
-        Path, typer.Option("--out", "-o", help="Folder for the PNG pictures and table.md.")
+        Path,
+        typer.Option(
+            "--out", "-o", callback=out_folder, help="Folder for the PNG pictures and table.md."
+        ),
     ] = Path("runs/report"),
     rrt_budget: Annotated[
         float, typer.Option(help="OMPL RRT* seconds per start for the path difference.")
@@ -124,7 +151,12 @@ def launch(
     scenario: ScenarioOpt = "default-2d",
     out: Annotated[
         Path,
-        typer.Option("--out", "-o", help="Folder: server/, nodes/, logs/, eval.json, report/."),
+        typer.Option(
+            "--out",
+            "-o",
+            callback=out_folder,
+            help="Folder: server/, nodes/, logs/, eval.json, report/.",
+        ),
     ] = Path("runs/launch"),
     uavs: Annotated[
         int | None,

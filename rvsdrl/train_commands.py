@@ -21,6 +21,7 @@ from common.cli.options import (
     get_config,
     get_scenario,
     get_variant_config,
+    out_folder,
     set_threads,
     stop_flag,
     stopped,
@@ -30,9 +31,9 @@ from common.memory import read_memory
 
 def rollout(
     scenario: ScenarioOpt = "default-2d",
-    out: Annotated[Path, typer.Option("--out", "-o", help="Folder for rollout.png.")] = Path(
-        "runs/rollout"
-    ),
+    out: Annotated[
+        Path, typer.Option("--out", "-o", callback=out_folder, help="Folder for rollout.png.")
+    ] = Path("runs/rollout"),
     policy: Annotated[
         str, typer.Option(help="random: uniform actions; straight: longest step towards the goal.")
     ] = "random",
@@ -74,7 +75,10 @@ def rollout(
 def train_common(
     scenario: ScenarioOpt = "default-2d",
     out: Annotated[
-        Path, typer.Option("--out", "-o", help="Run folder: checkpoint, common.jsonl.")
+        Path,
+        typer.Option(
+            "--out", "-o", callback=out_folder, help="Run folder: checkpoint, common.jsonl."
+        ),
     ] = Path("runs/common"),
     config: ConfigOpt = None,
     set_: SetOpt = None,
@@ -122,7 +126,10 @@ def train(
     variant: VariantOpt = "rvsddpg",
     scenario: ScenarioOpt = "default-2d",
     out: Annotated[
-        Path, typer.Option("--out", "-o", help="Run folder (checkpoints, logs, eval.json).")
+        Path,
+        typer.Option(
+            "--out", "-o", callback=out_folder, help="Run folder (checkpoints, logs, eval.json)."
+        ),
     ] = Path("runs/train"),
     seed: Annotated[
         int | None, typer.Option(help="Seed of the run (default: config's seed, 0).")

@@ -131,6 +131,18 @@ CASES: dict[str, Case] = {
         cli("monitor", "--once", "--zenoh-config", c.missing),
         c.missing,
     ),
+    "train --out a file": lambda c: (
+        cli("train", "--out", text_file(c, "a-file.txt", "x")),
+        "a-file.txt: that is a file",
+    ),
+    "train --out where nothing can be written": lambda c: (
+        cli("train", "--out", "/proc/rvsdrl-x"),
+        "/proc/rvsdrl-x: cannot write there",
+    ),
+    "train-common --out a file": lambda c: (
+        cli("train-common", "--out", text_file(c, "b-file.txt", "x")),
+        "b-file.txt: that is a file",
+    ),
     "monitor --zenoh-config bad": lambda c: (
         cli("monitor", "--once", "--zenoh-config", c.bad),
         c.bad,
@@ -289,3 +301,10 @@ def test_non_finite_scenario_numbers_name_the_field_and_the_value(data: dict, me
     with pytest.raises(ScenarioError) as info:
         scenario_from_dict(json.loads(json.dumps(data)), "s.json")  # through JSON's NaN
     assert str(info.value) == f"s.json: {message}"
+
+
+def test_version_is_the_package_version() -> None:
+    from importlib.metadata import version
+
+    res = subprocess.run(cli("--version"), capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0 and res.stdout.strip() == f"rvsdrl {version('rvsdrl')}"

@@ -146,6 +146,25 @@ def test_resume_with_another_config_is_refused_but_more_episodes_continue(tmp_pa
     assert episodes == list(range(1, 9))
 
 
+def folder_bytes(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+def test_a_refused_resume_leaves_a_finished_run_byte_identical(tmp_path: Path) -> None:
+    """Run again on a finished run folder with another config, ``rvsdrl train`` is refused
+    (the common stage's or the decentralized stage's checkpoint) and writes nothing: the run's
+    config.json and scenario.json stay those it ran with, and it still evaluates."""
+    sc = small_map()
+    run_training(sc, variant_config("rvsddpg", overrides=TINY), tmp_path)
+    before = folder_bytes(tmp_path)
+    for change in ("common.iterations=400", "decentralized.own_fraction=0.5"):
+        other = variant_config("rvsddpg", overrides=[*TINY, change])
+        with pytest.raises(CheckpointMismatch):
+            run_training(sc, other, tmp_path, fresh=False)
+        assert folder_bytes(tmp_path) == before, change
+    assert evaluate_run(tmp_path, sc).summary.completeness >= 0
+
+
 def test_timeout_terminal_option_marks_truncated_steps_terminal() -> None:
     from common.algorithm.decentralized import DecentralizedStage
     from common.learning.agent import EnsembleDDPG

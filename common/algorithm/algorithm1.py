@@ -86,9 +86,8 @@ def common_iteration(stage: CommonStage) -> Metrics:
         "new_transitions": stats.transitions,
     }
     if stage.replay.size[0] >= max(cs.warmup_transitions, 1):
-        done = train(
-            stage.agent, stage.replay, stage.guide, stage.rng, cs.updates_per_iteration
-        )  # 27
+        # line 27: Agent_com.train(B)
+        done = train(stage.agent, stage.replay, stage.guide, stage.rng, cs.updates_per_iteration)
         stage.updates += len(done)
         if done:
             m |= {
@@ -258,13 +257,21 @@ def run_decentralized_stage(
     checkpoint_every: int | None = None,
     stop_after: int | None = None,
     should_stop: ShouldStop = None,
+    on_start: Callable[[], None] | None = None,
 ) -> DecentralizedStage:
     """Lines 30–39, resumable from ``out/decentralized``, logging to ``out/train.jsonl``; ends
     early when every UAV has stopped learning (``decentralized.stop_patience``).
-    ``should_stop`` is asked after every episode; a stop checkpoints the episodes done so far."""
+    ``should_stop`` is asked after every episode; a stop checkpoints the episodes done so far.
+    ``on_start`` runs once the stage is restored (its checkpoint accepted), before an episode."""
     dc = stage.config.decentralized
     total = dc.episodes if stop_after is None else min(dc.episodes, stop_after)  # line 31
     folder = out / "decentralized"
+
+    def started() -> None:
+        precision.record(folder, stage.agent)
+        if on_start is not None:
+            on_start()
+
     run_resumable(
         stage,
         lambda: decentralized_episode(stage),
@@ -277,7 +284,7 @@ def run_decentralized_stage(
         on_episode,
         should_stop,
         done=lambda: stage.done,
-        on_start=lambda: precision.record(folder, stage.agent),
+        on_start=started,
     )
     return stage
 
@@ -320,16 +327,21 @@ def run_training(
 ) -> tuple[DecentralizedStage | None, EvalFile | None]:
     """Lines 1–39 (resumable), then the greedy evaluation written to ``out/eval.json``.
 
-    ``should_stop`` is asked after every iteration and episode: a stop checkpoints the stage in
-    progress and returns without an evaluation (and without a stage if in the common one)."""
+    ``config.json`` and ``scenario.json`` are written once both stages have accepted what
+    ``out`` holds: a refused resume leaves the run folder as it was. ``should_stop`` is asked
+    after every iteration and episode: a stop checkpoints the stage in progress and returns
+    without an evaluation (and without a stage if in the common one)."""
     out.mkdir(parents=True, exist_ok=True)
-    (out / "config.json").write_text(config.model_dump_json(indent=1))
-    save_scenario(scenario, out / "scenario.json")
     stage = build_swarm(scenario, config, out, fresh, on_iteration, should_stop)
     if stage is None:
         return None, None
+
+    def record_run() -> None:
+        (out / "config.json").write_text(config.model_dump_json(indent=1))
+        save_scenario(scenario, out / "scenario.json")
+
     run_decentralized_stage(
-        stage, out, fresh, on_episode, checkpoint_every, stop_after, should_stop
+        stage, out, fresh, on_episode, checkpoint_every, stop_after, should_stop, record_run
     )
     if not stage.complete:
         return stage, None

@@ -240,6 +240,23 @@ def get_variant_config(variant: str, path: Path | None, overrides: list[str] | N
         raise fail(str(err)) from None
 
 
+def out_folder(path: Path | None) -> Path | None:
+    """An ``--out`` folder (an option callback): made if missing; a file in its place, or a
+    place that cannot be written, is a one-line error and exit 2, before any work."""
+    if path is None:
+        return path
+    if path.exists() and not path.is_dir():
+        raise fail(f"--out {path}: that is a file, not a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / ".rvsdrl-write-check"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as err:
+        raise fail(f"--out {path}: cannot write there ({err.strerror or err})") from None
+    return path
+
+
 def stop_flag():
     """A ``StopFlag`` set by SIGINT / SIGTERM (a command checkpoints and ends when it is set)."""
     from common.wire.transport import StopFlag, stop_on_signals
