@@ -1,4 +1,24 @@
-"""The ``rvsdrl`` command: single-process stages, scenario tools, evaluation and reports.
+"""The ``rvsdrl`` command and the public Python API of the project.
 
-This package may import both ``ground_server`` and ``uav_node``; nothing else does (DESIGN.md §7).
+    from rvsdrl import Swarm
+    swarm = Swarm.load("runs/train")
+    paths = swarm.plan([[1.0, 2.0], [3.5, 0.5]])
+
+The command imports the algorithm package (``common.algorithm``), never a program package:
+it starts the ground server and the nodes as processes (DESIGN.md §7).
 """
+
+from __future__ import annotations
+
+from typing import Any
+
+__all__ = ["PlannedPath", "Swarm"]
+
+
+def __getattr__(name: str) -> Any:
+    """``Swarm`` and ``PlannedPath`` on first use (``import rvsdrl`` stays light for the CLI)."""
+    if name in __all__:
+        from common import swarm
+
+        return getattr(swarm, name)
+    raise AttributeError(f"module 'rvsdrl' has no attribute {name!r}")

@@ -22,7 +22,7 @@ from common.cli.options import (
     keys_for,
     out_folder,
 )
-from rvsdrl import train_commands
+from rvsdrl import plan_command, train_commands
 from rvsdrl.scenario_commands import scenario_app
 
 app = typer.Typer(
@@ -58,6 +58,7 @@ app.command()(train_commands.rollout)
 app.command("train-common")(train_commands.train_common)
 app.command()(train_commands.train)
 app.command()(train_commands.evaluate)
+app.command()(plan_command.plan)
 
 
 @app.command()

@@ -1,0 +1,137 @@
+"""``rvsdrl plan RUN``: paths of a trained swarm from any starts, as a table, JSON or a picture."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+from rich.table import Table
+
+from common.cli.options import console, fail
+
+SHOWN_ROWS = 20  # the table lists this many starts; the summary counts them all
+
+
+def parse_point(text: str) -> list[float]:
+    """``"1.5,2"`` → ``[1.5, 2.0]`` (a clear error otherwise)."""
+    try:
+        return [float(x) for x in text.split(",")]
+    except ValueError:
+        raise fail(
+            f"--start {text!r}: give the coordinates as numbers separated by commas"
+        ) from None
+
+
+def read_starts(path: Path) -> list[list[float]]:
+    """A JSON list of points, or a scenario-style file (JSON or TOML) with a ``starts`` list."""
+    from common.config_files import read_mapping
+
+    try:
+        data = json.loads(path.read_text()) if path.suffix.lower() == ".json" else None
+    except (OSError, json.JSONDecodeError) as err:
+        raise fail(f"--starts {path}: {err}") from None
+    if data is None or isinstance(data, dict):
+        try:
+            data = (data if isinstance(data, dict) else read_mapping(path)).get("starts")
+        except ValueError as err:
+            raise fail(f"--starts {path}: {err}") from None
+    if not isinstance(data, list) or not data:
+        raise fail(f"--starts {path}: expected a list of points or an object with 'starts'")
+    return data
+
+
+def random_free_starts(swarm, n: int, seed: int) -> np.ndarray:
+    """``n`` uniform starts in the box, outside obstacles and the goal."""
+    sc, rng, out = swarm.scenario, np.random.default_rng(seed), []
+    while sum(len(x) for x in out) < n:
+        pts = rng.uniform(sc.low, sc.high, (4 * n, sc.dim))
+        out.append(pts[~sc.in_obstacle(pts) & ~sc.in_goal(pts)])
+    return np.concatenate(out)[:n]
+
+
+def plan(
+    run: Annotated[
+        Path, typer.Argument(help="Run folder (train, train-common, launch, experiment).")
+    ],
+    start: Annotated[
+        list[str] | None, typer.Option("--start", help="A start X,Y[,Z] (repeatable).")
+    ] = None,
+    starts: Annotated[
+        Path | None,
+        typer.Option(help="JSON list of points, or a scenario-style file with a 'starts' list."),
+    ] = None,
+    random: Annotated[
+        int, typer.Option("--random", min=0, help="Also N random free starts of the map.")
+    ] = 0,
+    seed: Annotated[int, typer.Option(help="Seed of --random.")] = 0,
+    policy: Annotated[
+        str,
+        typer.Option(
+            help="best[:N] (the shortest reaching path of the N nearest UAVs' policies),"
+            " nearest, uav:J or common."
+        ),
+    ] = "best",
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="paths.json (every path) or paths.png.")
+    ] = None,
+) -> None:
+    """Plan paths with a trained swarm from any starts: a table, and optionally every path as
+    JSON or drawn over the map."""
+    from common.swarm import Swarm
+
+    try:
+        swarm = Swarm.load(run)
+    except (FileNotFoundError, ValueError) as err:
+        raise fail(str(err)) from None
+    pts = [parse_point(s) for s in start or []] + (read_starts(starts) if starts else [])
+    if random:
+        pts += random_free_starts(swarm, random, seed).tolist()
+    if not pts:
+        raise fail("no start: give --start X,Y, --starts FILE or --random N")
+    try:
+        paths = swarm.plan(pts, policy)
+    except ValueError as err:
+        raise fail(str(err)) from None
+    console.print(plan_table(paths))
+    if out is not None:
+        write_plans(swarm, paths, out)
+        console.print(f"wrote {out}")
+
+
+def plan_table(paths) -> Table:
+    reached = [p for p in paths if p.outcome == "goal"]
+    mean = np.mean([p.length for p in reached]) if reached else float("nan")
+    table = Table(title=f"{len(paths)} starts: {len(reached) / len(paths):.3f} reach the goal,"
+                        f" mean length of those {mean:.3f}")  # fmt: skip
+    for col in ("start", "outcome", "length", "return", "policy"):
+        table.add_column(col, justify="right")
+    for p in paths[:SHOWN_ROWS]:
+        table.add_row(", ".join(f"{x:.2f}" for x in p.start), p.outcome, f"{p.length:.3f}",
+                      f"{p.ret:.3f}", p.policy)  # fmt: skip
+    if len(paths) > SHOWN_ROWS:
+        table.add_row(f"… {len(paths) - SHOWN_ROWS} more", "", "", "", "")
+    return table
+
+
+def write_plans(swarm, paths, out: Path) -> None:
+    """``paths.json`` (one entry per start, in order) or a PNG of the paths over the map."""
+    if out.suffix.lower() == ".json":
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps([p.as_dict() for p in paths], indent=1))
+        return
+    if out.suffix.lower() != ".png":
+        raise fail(f"--out {out}: use a .json or a .png file")
+    from rvsdrl.drawing import draw_paths, draw_scenario, new_axes, save_figure
+
+    fig, ax = new_axes(swarm.scenario)
+    draw_scenario(ax, swarm.scenario, starts=False)
+    colors = ["tab:green" if p.outcome == "goal" else "tab:red" for p in paths]
+    draw_paths(ax, [np.array(p.path) for p in paths], colors)
+    ax.set_xlabel("x")
+    if swarm.scenario.dim > 1:
+        ax.set_ylabel("y")
+    ax.set_title(f"{len(paths)} planned paths: green reach the goal, red do not")
+    save_figure(fig, out)

@@ -1,0 +1,102 @@
+"""A trained swarm plans from starts it was not trained on: ``Swarm.load`` + ``plan``, in
+Python and on the command line; every path is re-scored by ``path_return``."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common.algorithm.algorithm1 import run_common_stage, run_training
+from common.config_files import variant_config
+from common.sim.path_score import path_return
+from rvsdrl import Swarm
+from tests.test_train import TINY, small_map
+
+NEW_STARTS = [[1.0, 2.5], [4.5, 1.0], [0.6, 5.0], [2.0, 0.4]]  # none is a training start
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("plan") / "run"
+    cfg = variant_config("rvsddpg", overrides=[*TINY, "env.max_steps=30"])
+    run_training(small_map(3), cfg, out)
+    return out
+
+
+def test_plans_from_new_starts_are_scored_as_they_were_flown(run: Path) -> None:
+    swarm = Swarm.load(run)
+    assert swarm.uavs is not None and swarm.uavs.k == 3 and swarm.common is not None
+    one = swarm.plan([1.0, 2.5])  # one point
+    batch = swarm.plan(np.array(NEW_STARTS))  # an array of points
+    assert len(one) == 1 and len(batch) == len(NEW_STARTS)
+    assert one[0].path == batch[0].path  # the same start, the same plan
+    for p, start in zip(batch, NEW_STARTS, strict=True):
+        assert p.start == start and p.path[0] == start
+        scored = path_return(np.array(p.path), swarm.scenario, swarm.config.env)
+        assert scored.ret == pytest.approx(p.ret, rel=1e-9, abs=1e-9)
+        assert p.ret == pytest.approx(p.flown_return, rel=1e-6, abs=1e-6)
+        assert p.policy.startswith("uav:")
+        if p.outcome == "goal":
+            assert scored.outcome.label == "goal"
+
+
+def test_best_of_n_is_never_worse_than_the_nearest_uav_alone(run: Path) -> None:
+    swarm = Swarm.load(run)
+    best, nearest = swarm.plan(NEW_STARTS, "best:3"), swarm.plan(NEW_STARTS, "nearest")
+    for b, n in zip(best, nearest, strict=True):
+        assert (b.outcome == "goal") >= (n.outcome == "goal")
+        if b.outcome == n.outcome == "goal":
+            assert b.length <= n.length + 1e-9
+    fixed = swarm.plan(NEW_STARTS, "uav:2")
+    assert {p.policy for p in fixed} == {"uav:2"}
+    assert {p.policy for p in swarm.plan(NEW_STARTS, "common")} == {"common"}
+    assert swarm.act(NEW_STARTS).shape == (len(NEW_STARTS), 3)
+
+
+@pytest.mark.parametrize(
+    ("starts", "policy", "message"),
+    [
+        ([1.0, 2.0, 3.0], "best", "the map is 2-D"),
+        ([3.0, 3.0], "best", "inside an obstacle"),
+        ([7.0, 1.0], "best", "outside the box"),
+        ([5.2, 5.2], "best", "inside the goal"),
+        ([1.0, 2.5], "uav:3", "UAVs 0–2"),
+        ([1.0, 2.5], "fastest", "use best"),
+    ],
+)
+def test_bad_starts_and_policies_are_named(run: Path, starts, policy, message) -> None:
+    with pytest.raises(ValueError, match=message):
+        Swarm.load(run).plan(starts, policy)
+
+
+def test_a_train_common_folder_plans_with_the_common_agent(tmp_path: Path) -> None:
+    cfg = variant_config("rvsddpg", overrides=TINY)
+    run_common_stage(small_map(3), cfg, tmp_path)
+    swarm = Swarm.load(tmp_path)
+    assert swarm.uavs is None and swarm.common is not None
+    assert swarm.config.common.iterations == cfg.common.iterations
+    assert [p.policy for p in swarm.plan(NEW_STARTS, "common")] == ["common"] * len(NEW_STARTS)
+    with pytest.raises(ValueError, match="common agent only"):
+        swarm.plan(NEW_STARTS)
+    with pytest.raises(FileNotFoundError, match="not a run folder"):
+        Swarm.load(tmp_path.parent)
+
+
+def test_rvsdrl_plan_writes_one_entry_per_start_in_order(run: Path, tmp_path: Path) -> None:
+    starts = tmp_path / "starts.json"
+    starts.write_text(json.dumps(NEW_STARTS[1:]))
+    out = tmp_path / "paths.json"
+    args = [sys.executable, "-m", "rvsdrl.cli", "plan", str(run), "--start", "1,2.5",
+            "--starts", str(starts), "--random", "5", "--out", str(out)]  # fmt: skip
+    res = subprocess.run(args, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr[-2000:]
+    entries = json.loads(out.read_text())
+    assert [e["start"] for e in entries[:4]] == NEW_STARTS and len(entries) == 9
+    assert set(entries[0]) == {"start", "path", "outcome", "length", "return", "policy"}
+    bad = subprocess.run([*args[:5], "--start", "3,3"], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "inside an obstacle" in bad.stderr
