@@ -78,6 +78,22 @@ def _variant(run: Path) -> str:
     return f"{variant} ({cfg['reading']})" if "reading" in cfg else variant
 
 
+def by_episode(logs: list[list[dict]], key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Episodes (the logs' own ``episode`` field, so a thinned log keeps its axis) and the mean
+    and std of ``key`` over the runs that logged it there: each curve runs to its longest
+    run's end."""
+    at: dict[int, list[float]] = defaultdict(list)
+    for log in logs:
+        for i, m in enumerate(log):
+            if m.get(key) is not None:
+                at[int(m.get("episode", i + 1))].append(float(m[key]))
+    ep = np.array(sorted(at))
+    vals = [np.array(at[e]) for e in ep]
+    mean = np.array([v.mean() for v in vals])
+    std = np.array([v.std() for v in vals])
+    return ep, mean, std
+
+
 def learning_curves(runs: list[Path], out: Path, labels: dict[Path, str] | None = None) -> Path:
     """Return and completeness per episode: one curve per variant (and map, when the runs span
     several), mean ± std over its runs."""
@@ -92,20 +108,15 @@ def learning_curves(runs: list[Path], out: Path, labels: dict[Path, str] | None 
         groups[name].append(read_jsonl(run / "train.jsonl"))
     fig, axes = plt.subplots(1, 2, figsize=(12, 6.5))
     for variant, logs in sorted(groups.items()):
-        n = min(len(x) for x in logs)
-        if n == 0:
+        if not any(logs):
             continue
         for ax, key in zip(axes, ("swarm_return", "swarm_completeness"), strict=True):
-            vals = np.array([[m[key] for m in log[:n]] for log in logs])
-            mean, std = vals.mean(0), vals.std(0)
-            ep = np.arange(1, n + 1)
+            ep, mean, std = by_episode(logs, key)
             (line,) = ax.plot(ep, mean, label=f"{variant} ({len(logs)} run{'s' * (len(logs) > 1)})")
             ax.fill_between(ep, mean - std, mean + std, color=line.get_color(), alpha=0.2)
-            greedy = f"greedy_{key}"  # the greedy evaluations during training, where logged
-            at = [i for i in range(n) if all(greedy in log[i] for log in logs)]
-            if at:
-                g = np.array([[log[i][greedy] for i in at] for log in logs]).mean(0)
-                ax.plot(np.array(at) + 1, g, "--o", ms=3, color=line.get_color())
+            at, g, _ = by_episode(logs, f"greedy_{key}")  # the greedy evaluations, where logged
+            if len(at):
+                ax.plot(at, g, "--o", ms=3, color=line.get_color())
     axes[0].set(
         xlabel="decentralized episode",
         ylabel="mean return of the swarm (eq. 16)\n(solid: exploring, dashed: greedy)",
