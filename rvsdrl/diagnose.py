@@ -196,7 +196,7 @@ def diagnose(
 def draw(sc: Scenario, failures: list[Failure], flown, graph, out: Path) -> Path:
     """Failing paths (red), the graph's paths from the same starts (dashed green) and, at each
     failure point, the actor's step (red arrow) against the graph's (green arrow)."""
-    from rvsdrl.drawing import draw_paths, draw_scenario, new_axes, save_figure
+    from common.sim.drawing import draw_paths, draw_scenario, new_axes, save_figure
 
     fig, ax = new_axes(sc)
     draw_scenario(ax, sc)

@@ -124,7 +124,7 @@ def write_plans(swarm, paths, out: Path) -> None:
         return
     if out.suffix.lower() != ".png":
         raise fail(f"--out {out}: use a .json or a .png file")
-    from rvsdrl.drawing import draw_paths, draw_scenario, new_axes, save_figure
+    from common.sim.drawing import draw_paths, draw_scenario, new_axes, save_figure
 
     fig, ax = new_axes(swarm.scenario)
     draw_scenario(ax, swarm.scenario, starts=False)

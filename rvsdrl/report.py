@@ -24,10 +24,10 @@ from pathlib import Path
 import numpy as np
 
 from common.sim.default_scenarios import load_scenario
+from common.sim.drawing import draw_paths, draw_scenario, new_axes, save_figure
 from common.sim.env import normalize_states
 from common.sim.eval_file import EvalFile, read_eval_file
 from common.sim.scenario import Scenario
-from rvsdrl.drawing import draw_paths, draw_scenario, new_axes, save_figure
 
 
 def read_jsonl(path: Path) -> list[dict]:

@@ -58,7 +58,7 @@ def scenario_show(
     ),
 ) -> None:
     """Draw a scenario (obstacles, goal, starts) to a PNG file."""
-    from rvsdrl.drawing import draw_scenario, new_axes, save_figure
+    from common.sim.drawing import draw_scenario, new_axes, save_figure
 
     sc = get_scenario(file)
     fig, ax = new_axes(sc)

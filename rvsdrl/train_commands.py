@@ -42,7 +42,7 @@ def rollout(
     set_: SetOpt = None,
 ) -> None:
     """Roll out a scripted policy from every start; print outcomes and draw the paths."""
-    from rvsdrl.drawing import draw_paths, draw_scenario, new_axes, save_figure
+    from common.sim.drawing import draw_paths, draw_scenario, new_axes, save_figure
     from rvsdrl.rollout import outcome_counts, random_policy, straight_policy
     from rvsdrl.rollout import rollout as run_rollout
 

@@ -102,3 +102,25 @@ def test_gymnasium_wrapper_passes_check_env(make) -> None:
     _, reward, terminated, truncated, info = env.step(env.action_space.sample())
     assert {"discount", "outcome", "length"} <= info.keys()
     assert 0 < info["discount"] < 1
+
+
+def test_gymnasium_make_registers_the_env_and_honours_a_given_start() -> None:
+    import gymnasium
+    from gymnasium.utils.env_checker import check_env
+
+    import rvsdrl  # noqa: F401  (registers rvsdrl/Uav-v0)
+
+    env = gymnasium.make("rvsdrl/Uav-v0", scenario="default-2d", render_mode="rgb_array")
+    check_env(env.unwrapped, skip_render_check=False)
+    obs, info = env.reset(seed=0, options={"start": [1.0, 9.0]})
+    assert info["start"] == [1.0, 9.0] and info["start_index"] is None
+    sc = env.unwrapped.scenario
+    assert np.allclose(obs, (np.array([1.0, 9.0]) - sc.low) / (sc.high - sc.low) * 2 - 1)
+    env.step(env.action_space.sample())
+    frame = env.render()
+    assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8
+    with pytest.raises(ValueError, match="inside an obstacle"):
+        env.reset(options={"start": sc.obstacles[0].center})
+    with pytest.raises(ValueError, match="2 finite coordinates"):
+        env.reset(options={"start": [1.0, 2.0, 3.0]})
+    env.close()

@@ -66,10 +66,12 @@ def test_no_import_circles() -> None:
 
 def test_the_algorithm_and_the_tools_never_import_a_program() -> None:
     """``common`` and ``rvsdrl`` import neither the ground server nor the node program (the
-    command starts them as processes); the programs do not import each other."""
+    command starts them as processes); the programs do not import each other; ``common``
+    imports nothing above it."""
     for name, deps in import_graph().items():
         top = name.split(".")[0]
-        bad = {d for d in deps if d.split(".")[0] in PROGRAMS and d.split(".")[0] != top}
+        above = (*PROGRAMS, "rvsdrl") if top == "common" else PROGRAMS
+        bad = {d for d in deps if d.split(".")[0] in above and d.split(".")[0] != top}
         assert not bad, f"{name} imports {sorted(bad)}"
 
 
