@@ -23,6 +23,8 @@ from common.cli.options import (
     out_folder,
 )
 from rvsdrl import plan_command, train_commands
+from rvsdrl.config_commands import config_app
+from rvsdrl.report import RRT_BUDGET_S
 from rvsdrl.scenario_commands import scenario_app
 
 app = typer.Typer(
@@ -59,6 +61,7 @@ app.command("train-common")(train_commands.train_common)
 app.command()(train_commands.train)
 app.command()(train_commands.evaluate)
 app.command()(plan_command.plan)
+app.add_typer(config_app, name="config")
 
 
 @app.command()
@@ -74,8 +77,9 @@ def report(
         ),
     ] = Path("runs/report"),
     rrt_budget: Annotated[
-        float, typer.Option(help="OMPL RRT* seconds per start for the path difference.")
-    ] = 1.0,
+        float,
+        typer.Option(min=0.01, help="OMPL RRT* seconds per start for the path difference."),
+    ] = RRT_BUDGET_S,
 ) -> None:
     """Learning curves, value maps with test paths, the RRG, and a Table II in Markdown."""
     from rvsdrl.report import make_report
@@ -203,7 +207,7 @@ def launch(
     ] = None,
     rrt_budget: Annotated[
         float, typer.Option(min=0.01, help="OMPL RRT* seconds per start for the report's table.")
-    ] = 0.2,
+    ] = RRT_BUDGET_S,
 ) -> None:
     """The main job: a ground server (embedded router) and UAV node processes on this machine.
 
@@ -253,7 +257,7 @@ def experiment(
     ] = False,
     rrt_budget: Annotated[
         float, typer.Option(min=0.01, help="OMPL RRT* seconds per start for the table.")
-    ] = 0.2,
+    ] = RRT_BUDGET_S,
 ) -> None:
     """Run a grid of trainings side by side (finished runs skipped, unfinished resumed), keep
     their small results and regenerate the tables, pictures and document block."""

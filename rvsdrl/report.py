@@ -29,6 +29,8 @@ from common.sim.env import normalize_states
 from common.sim.eval_file import EvalFile, read_eval_file
 from common.sim.scenario import Scenario
 
+RRT_BUDGET_S = 0.2  # OMPL RRT* seconds per start of the tables, in every command
+
 
 def read_jsonl(path: Path) -> list[dict]:
     if not path.exists():
@@ -233,7 +235,10 @@ def mean_std(values: list[float], fmt: str = "{:.3f}") -> str:
 
 
 def table(
-    runs: list[Path], out: Path, rrt_budget: float = 1.0, labels: dict[Path, str] | None = None
+    runs: list[Path],
+    out: Path,
+    rrt_budget: float = RRT_BUDGET_S,
+    labels: dict[Path, str] | None = None,
 ) -> Path:
     """Table II layout: per variant and map, mean ± std over its runs (seeds) of each run's
     swarm average."""

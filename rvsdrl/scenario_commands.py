@@ -137,6 +137,14 @@ def scenario_suite(
             _write(generate(spec), out / part / f"{spec.name}.json")
 
 
+@scenario_app.command("schema")
+def scenario_schema() -> None:
+    """The scenario file format (docs/FORMATS.md) as a JSON schema."""
+    import json
+
+    print(json.dumps(Scenario.model_json_schema(), indent=1))
+
+
 def _write(sc: Scenario, out: Path) -> None:
     try:
         save_scenario(sc, out)

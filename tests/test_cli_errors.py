@@ -308,3 +308,38 @@ def test_version_is_the_package_version() -> None:
 
     res = subprocess.run(cli("--version"), capture_output=True, text=True, timeout=120)
     assert res.returncode == 0 and res.stdout.strip() == f"rvsdrl {version('rvsdrl')}"
+
+
+def test_config_show_lists_every_field_with_its_value_and_description() -> None:
+    from common.config import RunConfig
+    from common.config_files import variant_config
+    from rvsdrl.config_commands import config_rows
+
+    cfg = variant_config("ddpg-fs-0.6", overrides=["reading=as_written"])
+    rows = config_rows(cfg)
+    sections = [
+        f for f, v in RunConfig.model_fields.items() if hasattr(v.annotation, "model_fields")
+    ]
+    n = sum(len(type(getattr(cfg, s)).model_fields) for s in sections)
+    assert len(rows) == n + len(RunConfig.model_fields) - len(sections)
+    assert all(desc for _, _, desc in rows), [f for f, _, d in rows if not d]
+    values = {f: v for f, v, _ in rows}
+    assert values["env.fixed_step"] == "0.6" and values["guidance.graph_targets"] == "false"
+    res = subprocess.run(cli("config", "show", "--variant", "ddpg-fs-0.6", "--json"),
+                         capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert res.returncode == 0 and json.loads(res.stdout)["variant"] == "ddpg-fs-0.6"
+
+
+def test_scenario_schema_is_the_scenario_models_json_schema() -> None:
+    from common.sim.scenario import Scenario
+
+    res = subprocess.run(cli("scenario", "schema"), capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0 and json.loads(res.stdout) == Scenario.model_json_schema()
+
+
+def test_a_backwards_id_range_says_so() -> None:
+    from uav_node.node import parse_ids
+
+    with pytest.raises(ValueError, match="runs backwards: write 2-5"):
+        parse_ids("5-2", 10)
+    assert parse_ids("2-5,7", 10) == [2, 3, 4, 5, 7]

@@ -91,7 +91,11 @@ def parse_ids(spec: str, n: int | None = None) -> list[int]:
             raise ValueError(
                 f"--uav-ids = {spec!r}: {part!r} is not an id or a range a-b"
             ) from None
-        if a > b or a < 0 or (n is not None and b >= n):
+        if a > b:
+            raise ValueError(
+                f"--uav-ids = {spec!r}: the range {part!r} runs backwards: write {b}-{a}"
+            )
+        if a < 0 or (n is not None and b >= n):
             bound = "" if n is None else f" 0-{n - 1}"
             raise ValueError(f"--uav-ids = {spec!r}: {part!r} is outside{bound or ' the ids'}")
         ids.update(range(a, b + 1))

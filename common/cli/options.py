@@ -31,7 +31,9 @@ ConfigOpt = Annotated[
     typer.Option(
         "--config",
         "-c",
-        help="Run config file (JSON or TOML) with sections env, agent, replay, common, decentralized.",
+        help="Run config file (JSON or TOML): the sections env, agent, replay, common,"
+        " decentralized and guidance, and the top-level fields variant, reading and seed"
+        " (rvsdrl config show lists them all).",
     ),
 ]
 SetOpt = Annotated[
