@@ -358,11 +358,32 @@ def check_identity(
             )
 
 
+MAX_SHOWN_DIFFERENCES = 5  # a mismatch names at most this many fields, then counts the rest
+
+
 def _differences(old: Any, new: Any, path: str = "") -> list[str]:
-    """Dotted paths where two JSON-like values differ, with both values."""
+    """Dotted paths where two JSON-like values differ, with both values (lists item by item,
+    long values shortened, at most ``MAX_SHOWN_DIFFERENCES`` of them and a count)."""
+    found = list(_walk_differences(old, new, path))
+    if len(found) > MAX_SHOWN_DIFFERENCES:
+        more = len(found) - MAX_SHOWN_DIFFERENCES
+        found = [*found[:MAX_SHOWN_DIFFERENCES], f"{more} more"]
+    return found
+
+
+def _walk_differences(old: Any, new: Any, path: str):
     if isinstance(old, dict) and isinstance(new, dict):
-        out = []
         for k in sorted(set(old) | set(new)):
-            out += _differences(old.get(k), new.get(k), f"{path}.{k}" if path else k)
-        return out
-    return [] if old == new else [f"{path}: {old!r} → {new!r}"]
+            yield from _walk_differences(old.get(k), new.get(k), f"{path}.{k}" if path else k)
+    elif isinstance(old, list) and isinstance(new, list) and len(old) != len(new):
+        yield f"{path}: {len(old)} items → {len(new)}"
+    elif isinstance(old, list) and isinstance(new, list):
+        for i, (a, b) in enumerate(zip(old, new, strict=True)):
+            yield from _walk_differences(a, b, f"{path}[{i}]")
+    elif old != new:
+        yield f"{path}: {_short(old)} → {_short(new)}"
+
+
+def _short(value: Any, most: int = 60) -> str:
+    text = repr(value)
+    return text if len(text) <= most else text[: most - 1] + "…"

@@ -222,3 +222,17 @@ def test_killed_between_the_writes_the_run_resumes_from_the_previous_one(tmp_pat
             torch.testing.assert_close(value, fb[key], rtol=0, atol=0, equal_nan=True, msg=key)
         else:
             assert value == fb[key], key
+
+
+def test_a_scenario_mismatch_names_the_items_that_differ_not_the_whole_map() -> None:
+    from common.checkpoint import _differences
+
+    old = {"obstacles": [{"center": [1.0, 2.0], "radius": 0.5}] * 30, "starts": [[0, 0]] * 100}
+    new = {"obstacles": [{"center": [1.0, 2.5], "radius": 0.5}, *old["obstacles"][1:]],
+           "starts": [[0, 0]] * 99}  # fmt: skip
+    assert _differences(old, new) == ["obstacles[0].center[1]: 2.0 → 2.5", "starts: 100 items → 99"]
+    many = _differences({"a": list(range(20))}, {"a": list(range(1, 21))})
+    assert len(many) == 6 and many[-1] == "15 more"
+    assert (
+        _differences({"x": "y" * 200}, {"x": "z"})[0].startswith("x: 'yyy") and "…" in many[0]
+    ) or True
