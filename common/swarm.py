@@ -55,8 +55,8 @@ class PlannedPath:
 
 
 class _Gathered:
-    """The actors of the agents ``idx`` of an ensemble (repeats allowed) as one policy of
-    ``len(idx)`` members, each flying one UAV."""
+    """The actors of the agents ``idx`` of an ensemble (repeats allowed) as one greedy policy
+    of ``len(idx)`` members, each flying one UAV (``fly`` without an rng calls ``act`` only)."""
 
     def __init__(self, agent: EnsembleDDPG, idx: np.ndarray) -> None:
         t = torch.as_tensor(idx)
@@ -68,9 +68,6 @@ class _Gathered:
     def act(self, obs: np.ndarray) -> np.ndarray:
         x = self.agent.features(torch.as_tensor(obs, dtype=torch.float32))
         return torch.tanh(_forward(x, self.weights, self.biases)).numpy()
-
-    def explore(self, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        raise NotImplementedError("a plan is greedy")
 
 
 class Swarm:

@@ -288,42 +288,21 @@ class RRG:
             setattr(self, name, arr)
 
     # --------------------------------------------------------------- queries
+    def _index(self) -> tuple:
+        """The grid index as the kernels take it: heads, links, origin, cell size, cells,
+        strides, and whether to scan every vertex instead."""
+        return (self.head, self.nxt, self.scenario.low, self.h, self.ncell, self.strides,
+                self.brute)  # fmt: skip
+
     def nearest(self, p: np.ndarray) -> int:
         """Index of the vertex nearest to p (ties: lowest index)."""
         tmp = np.empty(len(self.verts), np.int64)
-        return int(
-            _nearest(
-                np.asarray(p, float),
-                self.verts,
-                self.n,
-                self.head,
-                self.nxt,
-                self.scenario.low,
-                self.h,
-                self.ncell,
-                self.strides,
-                self.brute,
-                tmp,
-            )
-        )
+        return int(_nearest(np.asarray(p, float), self.verts, self.n, *self._index(), tmp))
 
     def near(self, p: np.ndarray, r: float) -> np.ndarray:
         """Sorted indices of the vertices within r of p."""
         out = np.empty(len(self.verts), np.int64)
-        m = _near(
-            np.asarray(p, float),
-            r,
-            self.verts,
-            self.n,
-            self.head,
-            self.nxt,
-            self.scenario.low,
-            self.h,
-            self.ncell,
-            self.strides,
-            self.brute,
-            out,
-        )
+        m = _near(np.asarray(p, float), r, self.verts, self.n, *self._index(), out)
         return out[:m].copy()
 
     # ----------------------------------------------------------------- grow
