@@ -117,6 +117,12 @@ class EnvConfig(StrictModel):
         description="Off the DESIGN reading: store the step that reaches max_steps as terminal"
         " (no bootstrap), so that the return sees the step budget (diagnostic option).",
     )
+    step_cost: float = Field(
+        0.0,
+        ge=0,
+        description="Outside the SCMDP (issue 27's additions): a cost subtracted from every"
+        " step's reward, so that the same path cut into more steps earns less. Paper: none (0).",
+    )
     reward_mode: RewardMode = Field(RewardMode.PATH, description="path (eq. 12) or pointwise.")
     discount_mode: DiscountMode = Field(DiscountMode.STEP, description="step (eq. 15) or fixed.")
     step_mode: StepMode = Field(StepMode.VARIABLE, description="variable or fixed step length.")
@@ -374,6 +380,12 @@ class RunConfig(StrictModel):
         " actor loss, one buffer B ∪ own: the fields of presets.READINGS); 'guided': with the"
         " project's graph guidance and actor terms (the defaults of those fields).",
     )  # fmt: skip
+    additions: list[str] = Field(
+        [],
+        description="With reading = 'as_written': the fields of presets.READINGS this run changes"
+        " on purpose ('guidance.length_bonus', ...), so that 'as_written + an addition' is named"
+        " as such instead of refused; every other field of the reading stays literal.",
+    )
     seed: int = Field(0, description="Seed of every random generator of the run.")
     env: EnvConfig = Field(default_factory=EnvConfig, description="The SCMDP task.")
     agent: AgentConfig = Field(default_factory=AgentConfig, description="DDPG of every agent.")
@@ -419,14 +431,27 @@ class RunConfig(StrictModel):
 
     @model_validator(mode="after")
     def _check(self) -> RunConfig:
+        written = READINGS[Reading.AS_WRITTEN.value]
+        fields_of_reading = [f"{sec}.{name}" for sec, fields in written.items() for name in fields]
+        unknown = [a for a in self.additions if a not in fields_of_reading]
+        if unknown:
+            raise ValueError(
+                f"additions = {unknown}: not fields of the as_written reading; use some of"
+                f" {', '.join(fields_of_reading)}"
+            )
+        if self.additions and self.reading is not Reading.AS_WRITTEN:
+            raise ValueError(f"additions = {self.additions} needs reading = 'as_written'")
         if self.reading is Reading.AS_WRITTEN:
-            for section, fields in READINGS[Reading.AS_WRITTEN.value].items():
+            for section, fields in written.items():
                 for name, value in fields.items():
                     got = getattr(getattr(self, section), name)
+                    if f"{section}.{name}" in self.additions:
+                        continue
                     if got != value and not (value is None and got is None):
                         raise ValueError(
                             f"reading = 'as_written' has {section}.{name} = {value!r}, this"
-                            f" config sets {got!r}: drop that setting or use reading = 'guided'"
+                            f" config sets {got!r}: drop that setting, name it in additions,"
+                            " or use reading = 'guided'"
                         )
         if (
             self.agent.critic_input is CriticInput.DISPLACEMENT

@@ -115,6 +115,36 @@ def test_reading_as_written_sets_the_preset_fields_and_refuses_contradictions() 
         build_config(RunConfig, overrides=["reading=literally"])
 
 
+def test_as_written_with_named_additions_changes_only_those_fields() -> None:
+    from common.config import Reading, RunConfig
+
+    cfg = build_config(
+        RunConfig,
+        overrides=[
+            "reading=as_written",
+            'additions=["guidance.length_bonus"]',
+            "guidance.length_bonus=0.5",
+        ],
+    )
+    assert cfg.reading is Reading.AS_WRITTEN and cfg.guidance.length_bonus == 0.5
+    assert not cfg.guidance.graph_targets and cfg.guidance.action_reg == 0.0
+    assert RunConfig.model_validate(cfg.model_dump(mode="json")) == cfg
+    # a field not named stays refused, an unknown name is named, and guided has no additions
+    with pytest.raises(ConfigError, match=r"guidance\.action_reg = 0\.0"):
+        build_config(
+            RunConfig,
+            overrides=[
+                "reading=as_written",
+                'additions=["guidance.length_bonus"]',
+                "guidance.action_reg=0.1",
+            ],
+        )
+    with pytest.raises(ConfigError, match=r"additions = \['env\.step_min'\]: not fields"):
+        build_config(RunConfig, overrides=["reading=as_written", 'additions=["env.step_min"]'])
+    with pytest.raises(ConfigError, match="needs reading = 'as_written'"):
+        build_config(RunConfig, overrides=['additions=["guidance.length_bonus"]'])
+
+
 def test_one_preset_table_sets_each_field_once_and_follows_the_variant() -> None:
     """Variants and readings set disjoint fields, every one a real field; a config validated
     from its variant's name alone has its preset's fields (file, pairs or Python alike)."""

@@ -85,6 +85,26 @@ def test_pointwise_reward_breaks_step_consistency(dim: int) -> None:
     assert np.median(rel_diffs) > 1e-2
 
 
+@pytest.mark.parametrize("dim", [2, 3])
+def test_a_step_cost_charges_every_step_so_finer_cuts_earn_less(dim: int) -> None:
+    """env.step_cost (outside the SCMDP): the reward sum drops by the cost per step, and the same
+    path cut into more steps earns less, where without it it earns the same."""
+    rng = np.random.default_rng(31 + dim)
+    cost = 0.5
+    plain, costly = EnvConfig(), EnvConfig(step_cost=cost)
+    for trial in range(20):
+        sc = random_scenario(rng, dim)
+        path = random_path(sc, rng, "goal")
+        fine = subdivide(path, rng)
+        a, b = path_return(path, sc, costly), path_return(fine, sc, costly)
+        a0, b0 = path_return(path, sc, plain), path_return(fine, sc, plain)
+        assert a.reward_sum == pytest.approx(a0.reward_sum - cost * a.steps, abs=1e-9), trial
+        assert b.reward_sum == pytest.approx(b0.reward_sum - cost * b.steps, abs=1e-9), trial
+        if b.steps > a.steps:
+            assert b.ret < a.ret - 1e-6, trial
+            assert b0.ret == pytest.approx(a0.ret, rel=1e-9, abs=1e-12)
+
+
 def trapezoid_integral(model: RewardModel, s, d, length, n=100_001) -> float:
     """The reference: ρ(s) = −C_ρ‖s − g‖/D_ref (eq. 13 as read here) times γ0^(u/κ), densely."""
     u = np.linspace(0.0, length, n)

@@ -65,7 +65,7 @@ class Dynamics:
     def move(self, states: np.ndarray, dirs: np.ndarray, lengths: np.ndarray) -> StepResult:
         """Sweep, cut and reward steps given in world terms (unit dirs, lengths)."""
         sc, rm = self.scenario, self.reward
-        return StepResult(
+        res = StepResult(
             *step_batch(
                 np.ascontiguousarray(states, dtype=np.float64),
                 np.ascontiguousarray(dirs, dtype=np.float64),
@@ -85,6 +85,9 @@ class Dynamics:
                 float(self.config.gamma_fixed),
             )
         )
+        if self.config.step_cost:  # outside the SCMDP: every step costs the same
+            res.reward[:] -= self.config.step_cost
+        return res
 
     def step(self, states: np.ndarray, actions: np.ndarray) -> StepResult:
         """One batched step from ``states`` (N, d) with actor-space ``actions`` (N, d+1)."""
