@@ -6,8 +6,9 @@ A plan flies a policy greedily from each start, through the same environment as 
 re-scores every path with ``path_score.path_return``. Policies (``policy=``):
 
 - ``best`` / ``best:N`` (default N = 4): the policies of the N UAVs whose training starts are
-  nearest, all flown (one batched call); the shortest path that reaches the goal is kept, else
-  the one with the highest return (as flown; equal to the re-scored one);
+  nearest, all flown (one batched call); the shortest path that reaches the goal is kept. Where
+  none of them reaches it, the next N nearest fly, and so on until one does or every UAV has
+  flown; then the path with the highest return is kept (as flown; equal to the re-scored one);
 - ``nearest``: the nearest UAV's policy alone; ``uav:J``: UAV J's; ``common``: the common agent.
 """
 
@@ -29,34 +30,17 @@ from common.run_folder import load_run_config, load_swarm
 from common.sim.default_scenarios import load_scenario
 from common.sim.env import normalize_states
 from common.sim.evaluation import fly
-from common.sim.path_score import path_return
+from common.sim.path_score import path_returns
 from common.sim.scenario import Scenario
-from common.types import Outcome
+from common.types import Outcome, PlannedPath
 
 DEFAULT_BEST = 4
-CHUNK = 4096  # flights per batched call: bounds the gathered actors' memory
-
-
-@dataclass
-class PlannedPath:
-    """One start's plan: the visited points, how it ended, and who flew it."""
-
-    start: list[float]
-    path: list[list[float]]
-    outcome: str
-    length: float
-    ret: float  # eq. 16, re-scored by path_return
-    flown_return: float  # the return the environment paid while it was flown
-    policy: str  # "uav:J" or "common"
-
-    def as_dict(self) -> dict:
-        return {"start": self.start, "path": self.path, "outcome": self.outcome,
-                "length": self.length, "return": self.ret, "policy": self.policy}  # fmt: skip
+CHUNK = 16384  # flights per batched call: bounds the trace's memory (max_steps + 1 points each)
 
 
 class _Gathered:
     """The actors of the agents ``idx`` of an ensemble (repeats allowed) as one greedy policy
-    of ``len(idx)`` members, each flying one UAV (``fly`` without an rng calls ``act`` only)."""
+    of ``len(idx)`` members (``fly`` without an rng calls ``act`` only)."""
 
     def __init__(self, agent: EnsembleDDPG, idx: np.ndarray) -> None:
         t = torch.as_tensor(idx)
@@ -129,22 +113,51 @@ class Swarm:
                 raise ValueError(f"start {i} {pts[i].round(4).tolist()} is {what}")
         return pts
 
-    def plan(self, starts, policy: str = "best") -> list[PlannedPath]:
-        """A path from each start (one point, a list, an array), flown by ``policy``."""
+    def plan(
+        self, starts, policy: str = "best", max_flights: int | None = None
+    ) -> list[PlannedPath]:
+        """A path from each start (one point, a list, an array), flown by ``policy``;
+        ``max_flights`` bounds the flights of ``best:N``'s later rounds (a served query)."""
         pts = self.check_starts(starts)
         kind, arg = _parse_policy(policy, self.uavs.k if self.uavs is not None else 0)
         if kind == "common":
             if self.common is None:
                 raise ValueError("this run has no common agent: use policy 'best' or 'uav:J'")
-            return self._fly(pts, self.common, np.zeros((len(pts), 1), np.int64), "common")
+            best = _Best(len(pts))
+            best.merge(
+                np.arange(len(pts)),
+                _flights(self, self.common, pts, np.zeros((len(pts), 1), np.int64)),
+            )
+            return self._planned(pts, best, "common")
         if self.uavs is None:
             raise ValueError("this run holds the common agent only: use policy 'common'")
+        k = self.uavs.k
         if kind == "uav":
-            who = np.full((len(pts), 1), arg, np.int64)
-        else:
-            n = 1 if kind == "nearest" else min(arg, self.uavs.k)
-            who = self._tree.query(pts, k=n)[1].reshape(len(pts), n).astype(np.int64)
-        return self._fly(pts, self.uavs, who, "uav")
+            order, n = np.full((len(pts), 1), arg, np.int64), 1
+        elif kind == "nearest":
+            order, n = self._tree.query(pts, k=1)[1].reshape(-1, 1).astype(np.int64), 1
+        else:  # best:N, then the next N nearest for the starts none of them brought home
+            n = min(arg, k)
+            order = self._tree.query(pts, k=k)[1].reshape(len(pts), k).astype(np.int64)
+        best, pending = _Best(len(pts)), np.arange(len(pts))
+        for lo in range(0, order.shape[1], n):
+            best.merge(
+                pending, _flights(self, self.uavs, pts[pending], order[pending, lo : lo + n])
+            )
+            pending = pending[~best.reached[pending]]
+            if not len(pending):
+                break
+        return self._planned(pts, best, "uav")
+
+    def _planned(self, pts: np.ndarray, best: _Best, label: str) -> list[PlannedPath]:
+        """The kept flight of each start, re-scored by ``path_returns``."""
+        scores = path_returns(best.paths, self.scenario, self.config.env)
+        out = []
+        for i, sc in enumerate(scores):
+            name = "common" if label == "common" else f"uav:{int(best.who[i])}"
+            out.append(PlannedPath(pts[i].tolist(), sc.path.tolist(), Outcome(best.outcome[i]).label,
+                                   float(sc.length), float(sc.ret), float(best.flown[i]), name))  # fmt: skip
+        return out
 
     def act(self, positions, policy: str = "nearest") -> np.ndarray:
         """One greedy step's action (N, d+1) at each position (``nearest``, ``uav:J`` or
@@ -161,37 +174,84 @@ class Swarm:
         obs = _normalized(self.scenario, pts)[:, None, :]
         return _Gathered(agent, who).act(obs)[:, 0]
 
-    def _fly(
-        self, pts: np.ndarray, agent: EnsembleDDPG, who: np.ndarray, label: str
-    ) -> list[PlannedPath]:
-        """Fly agent ``who[i, j]`` from start i for every j; keep each start's best flight."""
-        s, n = who.shape
-        flat_who, flat_start = who.ravel(), np.repeat(np.arange(s), n)
-        outcomes, lengths, returns, paths = [], [], [], []
-        for lo in range(0, len(flat_who), CHUNK):
-            idx = slice(lo, lo + CHUNK)
-            roll = fly(self.scenario, self.config.env, _Gathered(agent, flat_who[idx]),
-                       pts[flat_start[idx]][:, None, :])  # fmt: skip
-            outcomes.append(roll.outcome)
-            lengths.append(roll.lengths)
-            returns.append(roll.returns)
-            paths += roll.paths
-        outcome = np.concatenate(outcomes).reshape(s, n)
-        length = np.concatenate(lengths).reshape(s, n)
-        flown = np.concatenate(returns).reshape(s, n)
-        reached = outcome == Outcome.GOAL
-        score = np.where(reached, -length, -np.inf)
-        best = np.where(reached.any(1), score.argmax(1), 0)
-        out = []
-        for i in range(s):
-            j = int(best[i]) if reached[i].any() else int(flown[i].argmax())
-            path = paths[i * n + j]
-            scored = path_return(path, self.scenario, self.config.env)
-            name = "common" if label == "common" else f"uav:{int(who[i, j])}"
-            out.append(PlannedPath(pts[i].tolist(), path.tolist(), Outcome(outcome[i, j]).label,
-                                   float(scored.length), float(scored.ret),
-                                   float(flown[i, j]), name))  # fmt: skip
-        return out
+
+class _Best:
+    """Each start's best flight so far: the shortest that reached the goal, else the one with
+    the highest return."""
+
+    def __init__(self, s: int) -> None:
+        self.reached = np.zeros(s, bool)
+        self.length = np.full(s, np.inf)
+        self.flown = np.full(s, -np.inf)
+        self.outcome = np.zeros(s, np.int8)
+        self.who = np.zeros(s, np.int64)
+        self.paths: list[np.ndarray] = [np.empty(0)] * s
+
+    def merge(self, rows: np.ndarray, flights: _Flights) -> None:
+        reached = flights.outcome == Outcome.GOAL
+        score = np.where(reached, -flights.length, -np.inf)
+        j = np.where(reached.any(1), score.argmax(1), flights.flown.argmax(1))
+        r = np.arange(len(rows))
+        got_goal, length, flown = reached[r, j], flights.length[r, j], flights.flown[r, j]
+        better = np.where(
+            got_goal,
+            ~self.reached[rows] | (length < self.length[rows]),
+            ~self.reached[rows] & (flown > self.flown[rows]),
+        )
+        n = flights.outcome.shape[1]
+        for i in np.flatnonzero(better):
+            row = rows[i]
+            self.reached[row], self.length[row], self.flown[row] = got_goal[i], length[i], flown[i]
+            self.outcome[row], self.who[row] = flights.outcome[i, j[i]], flights.who[i, j[i]]
+            self.paths[row] = flights.paths[i * n + j[i]]
+
+
+@dataclass
+class _Flights:
+    """Flight (i, j): start i flown by agent ``who[i, j]``; ``paths`` in row-major order."""
+
+    who: np.ndarray
+    outcome: np.ndarray
+    length: np.ndarray
+    flown: np.ndarray
+    paths: list[np.ndarray]
+
+
+def _flights(swarm: Swarm, agent: EnsembleDDPG, pts: np.ndarray, who: np.ndarray) -> _Flights:
+    """Fly agent ``who[i, j]`` from start i for every (i, j), in batched calls: the flights
+    sorted by agent, each agent's cut into rows of about the mean count (so that few rows are
+    padding), every row one member of a gathered ensemble."""
+    s, n = who.shape
+    flat_who, flat_start = who.ravel(), np.repeat(np.arange(s), n)
+    outcome, length, flown = (np.empty(s * n, t) for t in (np.int8, float, float))
+    paths: list[np.ndarray] = [np.empty(0)] * (s * n)
+    for lo in range(0, s * n, CHUNK):
+        flight = np.arange(lo, min(lo + CHUNK, s * n))
+        flight = flight[np.argsort(flat_who[flight], kind="stable")]
+        agents, first, count = np.unique(flat_who[flight], return_index=True, return_counts=True)
+        width = max(1, -(-len(flight) // len(agents)))
+        rows = -(-count // width)  # rows of each agent
+        member = np.repeat(agents, rows)
+        # slot of each flight: its agent's first row, plus its place among the agent's flights
+        place = np.arange(len(flight)) - np.repeat(first, count)
+        row = np.repeat(np.cumsum(rows) - rows, count) + place // width
+        col = place % width
+        grid = np.full((len(member), width), -1)
+        grid[row, col] = flight
+        fill = np.where(grid >= 0, grid, grid.max(1, keepdims=True))  # padding: a real flight
+        roll = fly(swarm.scenario, swarm.config.env, _Gathered(agent, member),
+                   pts[flat_start[fill]])  # fmt: skip
+        real = (grid >= 0).ravel()
+        ids = grid.ravel()[real]
+        outcome[ids] = roll.outcome[real]
+        length[ids] = roll.lengths[real]
+        flown[ids] = roll.returns[real]
+        for f, p in zip(
+            ids, (p for p, ok in zip(roll.paths, real, strict=True) if ok), strict=True
+        ):
+            paths[f] = p
+    shape = (s, n)
+    return _Flights(who, outcome.reshape(shape), length.reshape(shape), flown.reshape(shape), paths)
 
 
 def _parse_policy(policy: str, k: int) -> tuple[str, int]:

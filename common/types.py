@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from enum import IntEnum
 from typing import NamedTuple
 
@@ -115,3 +116,20 @@ class ActorTerms(NamedTuple):
 
 
 NO_TERMS = ActorTerms()  # the plain DDPG actor loss
+
+
+@dataclass
+class PlannedPath:
+    """One start's plan: the visited points, how it ended, and who flew it."""
+
+    start: list[float]
+    path: list[list[float]]
+    outcome: str
+    length: float
+    ret: float  # eq. 16, re-scored by path_return
+    flown_return: float  # the return the environment paid while it was flown
+    policy: str  # "uav:J" or "common"
+
+    def as_dict(self) -> dict:
+        return {"start": self.start, "path": self.path, "outcome": self.outcome,
+                "length": self.length, "return": self.ret, "policy": self.policy}  # fmt: skip

@@ -22,7 +22,7 @@ from common.cli.options import (
     keys_for,
     out_folder,
 )
-from rvsdrl import plan_command, train_commands
+from rvsdrl import plan_command, serve_command, train_commands
 from rvsdrl.config_commands import config_app
 from rvsdrl.report import RRT_BUDGET_S
 from rvsdrl.scenario_commands import scenario_app
@@ -61,6 +61,7 @@ app.command("train-common")(train_commands.train_common)
 app.command()(train_commands.train)
 app.command()(train_commands.evaluate)
 app.command()(plan_command.plan)
+app.command()(serve_command.serve)
 app.add_typer(config_app, name="config")
 
 

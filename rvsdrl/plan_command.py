@@ -43,9 +43,9 @@ def read_starts(path: Path) -> list[list[float]]:
     return data
 
 
-def random_free_starts(swarm, n: int, seed: int) -> np.ndarray:
+def random_free_starts(scenario, n: int, seed: int) -> np.ndarray:
     """``n`` uniform starts in the box, outside obstacles and the goal."""
-    sc, rng, out = swarm.scenario, np.random.default_rng(seed), []
+    sc, rng, out = scenario, np.random.default_rng(seed), []
     while sum(len(x) for x in out) < n:
         pts = rng.uniform(sc.low, sc.high, (4 * n, sc.dim))
         out.append(pts[~sc.in_obstacle(pts) & ~sc.in_goal(pts)])
@@ -54,8 +54,11 @@ def random_free_starts(swarm, n: int, seed: int) -> np.ndarray:
 
 def plan(
     run: Annotated[
-        Path, typer.Argument(help="Run folder (train, train-common, launch, experiment).")
-    ],
+        Path | None,
+        typer.Argument(
+            help="Run folder (train, train-common, launch, experiment); not with --connect."
+        ),
+    ] = None,
     start: Annotated[
         list[str] | None, typer.Option("--start", help="A start X,Y[,Z] (repeatable).")
     ] = None,
@@ -70,35 +73,94 @@ def plan(
     policy: Annotated[
         str,
         typer.Option(
-            help="best[:N] (the shortest reaching path of the N nearest UAVs' policies),"
-            " nearest, uav:J or common."
+            help="best[:N] (the shortest reaching path of the N nearest UAVs' policies; where"
+            " none reaches the goal, the next N, ...), nearest, uav:J or common."
         ),
     ] = "best",
     out: Annotated[
         Path | None, typer.Option("--out", "-o", help="paths.json (every path) or paths.png.")
     ] = None,
+    connect: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--connect",
+            help="Ask a served swarm over Zenoh instead (rvsdrl serve, ground-server or"
+            " uav-node --serve-plans), through the router at this endpoint.",
+        ),
+    ] = None,
+    run_id: Annotated[
+        str, typer.Option("--run-id", help="With --connect: the run's id.")
+    ] = "default",
+    node: Annotated[
+        str | None, typer.Option(help="With --connect: ask this node's plans, not the server's.")
+    ] = None,
+    timeout: Annotated[
+        float, typer.Option(min=0.1, help="With --connect: seconds to wait.")
+    ] = 60.0,
 ) -> None:
     """Plan paths with a trained swarm from any starts: a table, and optionally every path as
-    JSON or drawn over the map."""
+    JSON or drawn over the map. Locally from a run folder, or over Zenoh with --connect."""
+    if (run is None) == (not connect):
+        raise fail("give a run folder, or --connect ENDPOINT --run-id ID (not both)")
+    if connect:
+        _plan_remote(connect, run_id, node, timeout, start, starts, random, seed, policy, out)
+        return
     from common.swarm import Swarm
 
     try:
         swarm = Swarm.load(run)
     except (FileNotFoundError, ValueError) as err:
         raise fail(str(err)) from None
-    pts = [parse_point(s) for s in start or []] + (read_starts(starts) if starts else [])
-    if random:
-        pts += random_free_starts(swarm, random, seed).tolist()
-    if not pts:
-        raise fail("no start: give --start X,Y, --starts FILE or --random N")
+    pts = _starts(start, starts, random, seed, swarm.scenario)
     try:
         paths = swarm.plan(pts, policy)
     except ValueError as err:
         raise fail(str(err)) from None
+    _show(swarm.scenario, paths, out)
+
+
+def _starts(start, starts, random, seed, scenario) -> list[list[float]]:
+    pts = [parse_point(s) for s in start or []] + (read_starts(starts) if starts else [])
+    if random:
+        if scenario is None:
+            raise fail("--random needs the map: the served run answers no map query")
+        pts += random_free_starts(scenario, random, seed).tolist()
+    if not pts:
+        raise fail("no start: give --start X,Y, --starts FILE or --random N")
+    return pts
+
+
+def _show(scenario, paths, out: Path | None) -> None:
     console.print(plan_table(paths))
     if out is not None:
-        write_plans(swarm, paths, out)
+        write_plans(scenario, paths, out)
         console.print(f"wrote {out}")
+
+
+def _plan_remote(connect, run_id, node, timeout, start, starts, random, seed, policy, out) -> None:
+    """``plan --connect``: the map (for --random and pictures) and the plans, over Zenoh."""
+    from common.cli.options import check_endpoints, keys_for
+    from common.plan_service import PlanError, ask_plan
+    from common.sim.scenario import Scenario
+    from common.wire.messages import MapMsg
+    from common.wire.transport import ZenohOpenError, ZenohOptions, open_session, query
+
+    keys = keys_for(run_id)
+    check_endpoints("--connect", connect)
+    key = keys.plan if node is None else keys.node_plan(node)
+    try:
+        with open_session(
+            ZenohOptions(mode="client", connect=connect, connect_timeout_s=timeout)
+        ) as session:
+            maps = query(session, keys.map, MapMsg, keys.prefix, timeout=min(timeout, 5.0))
+            scenario = Scenario.model_validate(maps[0].msg.scenario) if maps else None
+            pts = _starts(start, starts, random, seed, scenario)
+            paths = ask_plan(session, key, keys.prefix, pts, policy, timeout)
+    except (ZenohOpenError, PlanError, ValueError) as err:
+        raise fail(str(err)) from None
+    if out is not None and out.suffix.lower() == ".png" and scenario is None:
+        raise fail(f"--out {out}: a picture needs the map, and the served run answers no map query")
+    _show(scenario, paths, out)
 
 
 def plan_table(paths) -> Table:
@@ -116,7 +178,7 @@ def plan_table(paths) -> Table:
     return table
 
 
-def write_plans(swarm, paths, out: Path) -> None:
+def write_plans(scenario, paths, out: Path) -> None:
     """``paths.json`` (one entry per start, in order) or a PNG of the paths over the map."""
     if out.suffix.lower() == ".json":
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -126,12 +188,12 @@ def write_plans(swarm, paths, out: Path) -> None:
         raise fail(f"--out {out}: use a .json or a .png file")
     from common.sim.drawing import draw_paths, draw_scenario, new_axes, save_figure
 
-    fig, ax = new_axes(swarm.scenario)
-    draw_scenario(ax, swarm.scenario, starts=False)
+    fig, ax = new_axes(scenario)
+    draw_scenario(ax, scenario, starts=False)
     colors = ["tab:green" if p.outcome == "goal" else "tab:red" for p in paths]
     draw_paths(ax, [np.array(p.path) for p in paths], colors)
     ax.set_xlabel("x")
-    if swarm.scenario.dim > 1:
+    if scenario.dim > 1:
         ax.set_ylabel("y")
     ax.set_title(f"{len(paths)} planned paths: green reach the goal, red do not")
     save_figure(fig, out)

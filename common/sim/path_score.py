@@ -62,3 +62,58 @@ def path_return(points: np.ndarray, scenario: Scenario, config: EnvConfig) -> Pa
         length=float(res.length[:n].sum()),
         steps=n,
     )
+
+
+def path_returns(paths: list[np.ndarray], scenario: Scenario, config: EnvConfig) -> list[PathScore]:
+    """``path_return`` of many polylines through one batched step: the same scores, for the
+    planner's thousands of paths at once."""
+    pts = [np.asarray(p, dtype=np.float64) for p in paths]
+    if not pts:
+        return []
+    sizes = np.array([len(p) if p.ndim == 2 else 0 for p in pts])
+    if (sizes < 1).any() or any(p.shape[1] != scenario.dim for p in pts):
+        return [path_return(p, scenario, config) for p in pts]  # names the bad one
+    flat = np.concatenate(pts)
+    head = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    firsts = flat[head]
+    bad = ~scenario.in_bounds(firsts) | scenario.in_obstacle(firsts) | scenario.in_goal(firsts)
+    if not np.isfinite(flat).all() or bad.any():
+        return [path_return(p, scenario, config) for p in pts]  # names the bad one
+    # segments: consecutive points of one path, zero-length ones skipped
+    owner_pt = np.repeat(np.arange(len(pts)), sizes)
+    inner = np.flatnonzero(owner_pt[1:] == owner_pt[:-1])
+    seg = flat[inner + 1] - flat[inner]
+    seg_len = np.linalg.norm(seg, axis=1)
+    moving = seg_len > 0
+    inner, seg, seg_len = inner[moving], seg[moving], seg_len[moving]
+    owner = owner_pt[inner]
+    count = np.bincount(owner, minlength=len(pts))
+    empty = PathScore(0.0, 0.0, Outcome.MOVED, np.empty((0, scenario.dim)), 0.0, 0)
+    if not len(seg):
+        return [empty._replace(path=p[:1].copy()) for p in pts]
+    res = Dynamics(scenario, config).move(flat[inner], seg / seg_len[:, None], seg_len)
+    offset = np.concatenate([[0], np.cumsum(count)[:-1]])
+    first_end = np.full(len(pts), np.iinfo(np.int64).max)
+    ends = np.flatnonzero(res.terminal)
+    np.minimum.at(first_end, owner[ends], ends)
+    n = np.minimum(first_end - offset + 1, count)  # steps kept of each path
+    # the discount before each step: the product of its own path's earlier steps' discounts
+    log_d = np.log(res.discount)
+    before = np.cumsum(log_d) - log_d
+    weight = np.exp(before - np.repeat(before[offset.clip(max=len(seg) - 1)], count))
+    kept = np.arange(len(seg)) < np.repeat(offset + n, count)
+
+    def total(x: np.ndarray) -> np.ndarray:
+        return np.bincount(owner, weights=np.where(kept, x, 0.0), minlength=len(pts))
+
+    ret, rsum, length = total(weight * res.reward), total(res.reward), total(res.length)
+    out = []
+    for i in range(len(pts)):
+        if count[i] == 0:
+            out.append(empty._replace(path=pts[i][:1].copy()))
+            continue
+        a, last = offset[i], offset[i] + n[i] - 1
+        path = np.concatenate([flat[inner[a : last + 1]], res.next_state[last : last + 1]])
+        out.append(PathScore(float(ret[i]), float(rsum[i]), Outcome(int(res.outcome[last])),
+                             path, float(length[i]), int(n[i])))  # fmt: skip
+    return out

@@ -90,6 +90,12 @@ class Keys:
         return int(parameters.get(CHUNK_PARAMETER) or "")  # type: ignore[attr-defined]
 
     @property
+    def plan(self) -> str:
+        """Queryable with a PlanRequestMsg payload: plans of the served swarm (PlanReplyMsg), by
+        ``rvsdrl serve`` or the ground server."""
+        return f"{self.prefix}/server/plan"
+
+    @property
     def control(self) -> str:
         """Published: a command to every node (ControlMsg, e.g. stop)."""
         return f"{self.prefix}/server/control"
@@ -110,6 +116,10 @@ class Keys:
     def final_weights(self, node: str = "*") -> str:
         """Published at the end and queryable: the node's trained actors (FinalWeightsMsg)."""
         return self._node(node, "weights")
+
+    def node_plan(self, node: str) -> str:
+        """Queryable: plans of the node's own UAVs once they are trained (as ``plan``)."""
+        return self._node(node, "plan")
 
     def _node(self, node: str, topic: str) -> str:
         chunk = node if node == "*" else check_chunk(node, "node id")

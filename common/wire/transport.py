@@ -350,12 +350,15 @@ def query(
     timeout: float = 5.0,
     inbox: Inbox | None = None,
     repliers: Callable[[str], bool] | None = None,
+    payload: bytes | None = None,
 ) -> list[Reply]:
-    """``get`` from every queryable and decode each reply; bad replies are dropped (and counted
-    in ``inbox``), and so are those whose replier's session id fails ``repliers``."""
+    """``get`` from every queryable (with ``payload``, if given) and decode each reply; bad
+    replies are dropped (and counted in ``inbox``), and so are those whose replier's session id
+    fails ``repliers``."""
     out = []
     replies = session.get(
         selector,
+        payload=payload,
         timeout=timeout,
         target=zenoh.QueryTarget.ALL,
         consolidation=zenoh.ConsolidationMode.NONE,

@@ -1,0 +1,100 @@
+"""``rvsdrl serve RUN``: a finished run folder answers plan queries over Zenoh until stopped."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from common.cli.options import (
+    ConnectOpt,
+    LogLevelOpt,
+    ZenohConfigOpt,
+    check_endpoints,
+    check_listen_free,
+    check_zenoh_config,
+    console,
+    fail,
+    keys_for,
+    setup_logging,
+    stop_flag,
+)
+
+log = logging.getLogger(__name__)
+DEFAULT_SERVE_LISTEN = "tcp/127.0.0.1:7448"
+
+
+def serve(
+    run: Annotated[
+        Path, typer.Argument(help="Run folder (train, train-common, launch, experiment).")
+    ],
+    run_id: Annotated[
+        str | None,
+        typer.Option(
+            "--run-id",
+            help="Serve under rvsdrl/<run-id>/ (default: the run folder's name; for a launch"
+            " run, the --run-id it trained under is the natural choice).",
+        ),
+    ] = None,
+    listen: Annotated[
+        list[str] | None,
+        typer.Option(
+            help=f"Endpoint of the embedded Zenoh router (repeatable; default"
+            f" {DEFAULT_SERVE_LISTEN})."
+        ),
+    ] = None,
+    connect: ConnectOpt = None,
+    zenoh_config: ZenohConfigOpt = None,
+    log_level: LogLevelOpt = "info",
+) -> None:
+    """Answer plan queries (``rvsdrl plan --connect``) from a trained run folder, and its map,
+    until SIGINT or SIGTERM. Embeds a router on --listen, or joins one with --connect."""
+    from common.plan_service import PlanService
+    from common.swarm import Swarm
+    from common.wire.messages import MapMsg, encode
+    from common.wire.transport import ConnectStopped, ZenohOpenError, ZenohOptions, open_session
+    from common.wire.transport import serve as serve_key
+
+    setup_logging(log_level)
+    keys = keys_for(run_id if run_id is not None else run.resolve().name)
+    check_endpoints("--listen", listen)
+    check_endpoints("--connect", connect)
+    if not connect:
+        check_listen_free("--listen", listen or [DEFAULT_SERVE_LISTEN])
+    zconf = check_zenoh_config(zenoh_config)
+    try:
+        swarm = Swarm.load(run)
+    except (FileNotFoundError, ValueError) as err:
+        raise fail(str(err)) from None
+    zopts = (
+        ZenohOptions(mode="client", connect=connect, config_file=zconf)
+        if connect
+        else ZenohOptions(mode="router", listen=listen or [DEFAULT_SERVE_LISTEN], config_file=zconf)
+    )
+    map_msg = encode(MapMsg(run=keys.prefix, sender="serve",
+                            scenario=swarm.scenario.model_dump(mode="json"),
+                            config=swarm.config.model_dump(mode="json")))  # fmt: skip
+    stop = stop_flag()
+    try:
+        with open_session(zopts, stop) as session:
+            service = PlanService(session, keys.plan, keys.prefix, "server")
+            service.use(swarm)
+            map_queryable = serve_key(session, keys.map, lambda q: map_msg)
+            where = ", ".join(connect or listen or [DEFAULT_SERVE_LISTEN])
+            uavs = f"{swarm.uavs.k} UAVs" if swarm.uavs is not None else "the common agent"
+            console.print(f"serving plans of {run} ({uavs}) on {keys.plan} at {where}")
+            console.print(
+                f"  ask: rvsdrl plan --connect {where.split(',')[0]} --run-id"
+                f" {keys.prefix.split('/', 1)[1]} --start X,Y"
+            )
+            while not stop.wait(1.0):
+                pass
+            map_queryable.undeclare()
+            service.close()
+            console.print(f"stopped by {stop.reason}: {service.answered} plan queries answered")
+    except ConnectStopped:
+        console.print(f"stopped by {stop.reason} while waiting for the router")
+    except ZenohOpenError as err:
+        raise fail(str(err)) from None
