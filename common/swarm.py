@@ -59,12 +59,18 @@ class Swarm:
 
     def __init__(
         self, scenario: Scenario, config: RunConfig, uavs: EnsembleDDPG | None,
-        common: EnsembleDDPG | None,
+        common: EnsembleDDPG | None, uav_ids: list[int] | None = None,
     ) -> None:  # fmt: skip
+        """``uav_ids``: the scenario's UAV of each member of ``uavs`` (default: all, in order;
+        a node passes its own)."""
         if uavs is None and common is None:
             raise ValueError("a swarm needs trained UAV agents or a common agent")
         self.scenario, self.config, self.uavs, self.common = scenario, config, uavs, common
-        self.uav_starts = scenario.start_points
+        k = uavs.k if uavs is not None else 0
+        self.uav_ids = np.arange(k) if uav_ids is None else np.asarray(uav_ids, np.int64)
+        if len(self.uav_ids) != k:
+            raise ValueError(f"{len(self.uav_ids)} UAV ids for {k} trained agents")
+        self.uav_starts = scenario.start_points[self.uav_ids]
         self._tree = cKDTree(self.uav_starts) if uavs is not None else None
 
     # ---------------------------------------------------------------- loading
@@ -119,7 +125,7 @@ class Swarm:
         """A path from each start (one point, a list, an array), flown by ``policy``;
         ``max_flights`` bounds the flights of ``best:N``'s later rounds (a served query)."""
         pts = self.check_starts(starts)
-        kind, arg = _parse_policy(policy, self.uavs.k if self.uavs is not None else 0)
+        kind, arg = _parse_policy(policy, self.uav_ids)
         if kind == "common":
             if self.common is None:
                 raise ValueError("this run has no common agent: use policy 'best' or 'uav:J'")
@@ -154,7 +160,7 @@ class Swarm:
         scores = path_returns(best.paths, self.scenario, self.config.env)
         out = []
         for i, sc in enumerate(scores):
-            name = "common" if label == "common" else f"uav:{int(best.who[i])}"
+            name = "common" if label == "common" else f"uav:{int(self.uav_ids[best.who[i]])}"
             out.append(PlannedPath(pts[i].tolist(), sc.path.tolist(), Outcome(best.outcome[i]).label,
                                    float(sc.length), float(sc.ret), float(best.flown[i]), name))  # fmt: skip
         return out
@@ -163,7 +169,7 @@ class Swarm:
         """One greedy step's action (N, d+1) at each position (``nearest``, ``uav:J`` or
         ``common``)."""
         pts = self.check_starts(positions)
-        kind, arg = _parse_policy(policy, self.uavs.k if self.uavs is not None else 0)
+        kind, arg = _parse_policy(policy, self.uav_ids)
         if kind == "best":
             raise ValueError("act takes one policy: 'nearest', 'uav:J' or 'common'")
         agent = self.common if kind == "common" else self.uavs
@@ -254,7 +260,8 @@ def _flights(swarm: Swarm, agent: EnsembleDDPG, pts: np.ndarray, who: np.ndarray
     return _Flights(who, outcome.reshape(shape), length.reshape(shape), flown.reshape(shape), paths)
 
 
-def _parse_policy(policy: str, k: int) -> tuple[str, int]:
+def _parse_policy(policy: str, uav_ids: np.ndarray) -> tuple[str, int]:
+    """The policy's kind and argument: N of best:N, the member flying uav:J."""
     m = re.fullmatch(r"(best)(?::(\d+))?|(nearest)|(common)|uav:(\d+)", policy.strip())
     if m is None:
         raise ValueError(f"policy {policy!r}: use best[:N], nearest, uav:J or common")
@@ -265,10 +272,13 @@ def _parse_policy(policy: str, k: int) -> tuple[str, int]:
         return "best", n
     if m[3] or m[4]:
         return (m[3] or m[4]), 0
-    j = int(m[5])
-    if j >= k:
-        raise ValueError(f"policy {policy!r}: the swarm has UAVs 0–{k - 1}")
-    return "uav", j
+    j = np.flatnonzero(uav_ids == int(m[5]))
+    if not len(j):
+        contiguous = len(uav_ids) and uav_ids[-1] - uav_ids[0] == len(uav_ids) - 1
+        held = (f"{uav_ids[0]}–{uav_ids[-1]}" if contiguous else
+                ", ".join(map(str, uav_ids[:10])) + (" …" if len(uav_ids) > 10 else ""))  # fmt: skip
+        raise ValueError(f"policy {policy!r}: the swarm has UAVs {held or 'none'}")
+    return "uav", int(j[0])
 
 
 def _normalized(scenario: Scenario, pts: np.ndarray) -> np.ndarray:

@@ -71,6 +71,14 @@ def main(
     linger: Annotated[
         float, typer.Option(min=0, help="Seconds to keep serving after the last evaluation.")
     ] = 2.0,
+    serve_plans: Annotated[
+        bool,
+        typer.Option(
+            help="Answer plan queries (rvsdrl plan --connect): from the common agent once it"
+            " is trained, from the swarm once every evaluation is in; then keep serving until"
+            " SIGINT/SIGTERM instead of exiting.",
+        ),
+    ] = False,
     fresh: Annotated[
         bool, typer.Option(help="Ignore the common-stage checkpoint in --out and start over.")
     ] = False,
@@ -110,6 +118,7 @@ def main(
         fresh=fresh,
         stop_nodes_on_exit=stop_nodes,
         linger_s=linger,
+        serve_plans=serve_plans,
     )
     stop = StopFlag()
     stop_on_signals(stop)

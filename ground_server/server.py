@@ -30,8 +30,10 @@ from common.checkpoint import save_checkpoint
 from common.config import RunConfig
 from common.learning.agent import EnsembleDDPG
 from common.learning.transition_store import TransitionStore
+from common.plan_service import PlanService
 from common.sim.eval_file import EvalFile, EvalUAV, summarize, write_eval_file
 from common.sim.scenario import Scenario, save_scenario
+from common.swarm import Swarm
 from common.types import Guidance
 from common.wire.keys import Keys
 from common.wire.messages import (
@@ -88,6 +90,7 @@ class ServerOptions:
     status_every_s: float = 1.0
     linger_s: float = 2.0  # after the last evaluation, keep answering for this long
     stop_grace_s: float = 1.0  # after a stop command, answer the nodes' confirming queries
+    serve_plans: bool = False  # answer plan queries (common agent, then the swarm) until stopped
 
 
 class GroundServer:
@@ -116,6 +119,7 @@ class GroundServer:
         self.session: zenoh.Session | None = None
         self._stage_pub: zenoh.Publisher | None = None  # declared once the session is open
         self._weights_pub: zenoh.Publisher | None = None
+        self.plans: PlanService | None = None
 
     # ---------------------------------------------------------------- messages
     def _msg(self, cls, **fields) -> bytes:
@@ -249,6 +253,15 @@ class GroundServer:
         elif isinstance(msg, FinalWeightsMsg):
             save_checkpoint(self.opt.out / "final" / msg.node, {"agent": msg.state_arrays()},
                             {"node": msg.node, "uav_ids": msg.uav_ids, "epoch": msg.epoch})  # fmt: skip
+            if self.plans is not None and len(self.evals) == self.n_uavs:
+                self._serve_swarm_plans()
+
+    def _serve_swarm_plans(self) -> None:
+        """Plans from the swarm once every UAV's final networks are in (else still the common
+        agent's)."""
+        if assemble_swarm(self.opt.out, self.n_uavs) is not None:
+            self.plans.use(Swarm.load(self.opt.out))
+            log.info("serving plans of the swarm on %s", self.keys.plan)
 
     def _trusted(self, key: str, msg: Message) -> bool:
         """A node message from a joined node, about itself and UAV ids it holds (claimed here
@@ -350,8 +363,13 @@ class GroundServer:
             self._weights_pub = session.declare_publisher(self.keys.weights,
                                                           congestion_control=BLOCK)  # fmt: skip
             handles += [self._stage_pub, self._weights_pub]
+            if self.opt.serve_plans:
+                self.plans = PlanService(session, self.keys.plan, self.run_id, "server")
             try:
-                self.serve(*self.common_stage(stop))
+                agent, store, guidance = self.common_stage(stop)
+                if self.plans is not None:  # the common agent plans until the swarm is in
+                    self.plans.use(Swarm(self.scenario, self.config, None, agent))
+                self.serve(agent, store, guidance)
                 self._serve_swarm(stop, mf)
             except Stopped:
                 pass
@@ -361,6 +379,8 @@ class GroundServer:
                 self.pump()
                 mf.flush()
                 self._stage_pub = None
+                if self.plans is not None:
+                    self.plans.close()
                 for h in handles:
                     h.undeclare()
             return self.write_results()
@@ -388,7 +408,9 @@ class GroundServer:
                     self.stage = "done"
                     self.publish_stage()
                     done_at = now
-                elif now - done_at > self.opt.linger_s:
+                    if self.plans is not None:
+                        self._serve_swarm_plans()
+                elif now - done_at > self.opt.linger_s and self.plans is None:
                     return
 
     def _stopping(self, session: zenoh.Session, stop: StopFlag) -> None:

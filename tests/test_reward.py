@@ -11,7 +11,7 @@ import pytest
 from common.config import DiscountMode, EnvConfig, RewardMode
 from common.sim.env import Dynamics
 from common.sim.kernels import path_integral, step_reward
-from common.sim.path_score import path_return
+from common.sim.path_score import path_return, path_returns
 from common.sim.reward import RewardModel
 from common.sim.scenario import Scenario
 from common.types import Outcome
@@ -103,6 +103,27 @@ def test_a_step_cost_charges_every_step_so_finer_cuts_earn_less(dim: int) -> Non
         if b.steps > a.steps:
             assert b.ret < a.ret - 1e-6, trial
             assert b0.ret == pytest.approx(a0.ret, rel=1e-9, abs=1e-12)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_batched_scores_equal_one_by_one_scores(dim: int) -> None:
+    """``path_returns`` (the planner's) gives ``path_return``'s score of every path: every
+    ending, a path that stands still, with and without a step cost."""
+    rng = np.random.default_rng(5 + dim)
+    for cfg in (EnvConfig(), EnvConfig(step_cost=0.2)):
+        sc = random_scenario(rng, dim)
+        paths = [subdivide(random_path(sc, rng, e), rng) for e in ("goal", "obstacle", "out",
+                 "free") for _ in range(10)]  # fmt: skip
+        paths.append(np.repeat(sc.start_points[:1], 3, axis=0))
+        for a, b in zip(map(lambda p: path_return(p, sc, cfg), paths),
+                        path_returns(paths, sc, cfg), strict=True):  # fmt: skip
+            assert (a.outcome, a.steps) == (b.outcome, b.steps)
+            assert b.ret == pytest.approx(a.ret, rel=1e-9, abs=1e-12)
+            assert b.reward_sum == pytest.approx(a.reward_sum, rel=1e-9, abs=1e-12)
+            assert b.length == pytest.approx(a.length, rel=1e-12)
+            np.testing.assert_allclose(b.path, a.path, rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="free space"):
+        path_returns([paths[0], np.array([sc.goal_center, sc.goal_center])], sc, EnvConfig())
 
 
 def trapezoid_integral(model: RewardModel, s, d, length, n=100_001) -> float:

@@ -97,6 +97,14 @@ def main(
             help="Episodes between local checkpoints (default: decentralized.checkpoint_every).",
         ),
     ] = None,
+    serve_plans: Annotated[
+        bool,
+        typer.Option(
+            help="Once trained, answer plan queries from this node's UAVs (rvsdrl plan --connect"
+            " --node ID) until SIGINT/SIGTERM, instead of exiting when the server has the"
+            " evaluation.",
+        ),
+    ] = False,
     lease_ms: Annotated[
         int, typer.Option(min=500, help="Zenoh lease: how soon a frozen node is declared gone.")
     ] = 10_000,
@@ -139,6 +147,7 @@ def main(
         overrides=set_,
         linger_s=linger,
         checkpoint_every=checkpoint_every,
+        serve_plans=serve_plans,
     )
     stop = StopFlag()
     stop_on_signals(stop)

@@ -34,8 +34,10 @@ from common.config_files import build_config
 from common.learning.agent_state import torch_tree
 from common.learning.transition_store import TransitionStore
 from common.memory import rss_bytes, write_memory
+from common.plan_service import PlanService
 from common.sim.eval_file import write_eval_file
 from common.sim.scenario import Scenario
+from common.swarm import Swarm
 from common.types import Guidance
 from common.wire.keys import Keys, check_chunk
 from common.wire.messages import (
@@ -115,6 +117,7 @@ class NodeOptions:
     status_every_s: float = 1.0
     linger_s: float = 600.0
     checkpoint_every: int | None = None  # None: the config's decentralized.checkpoint_every
+    serve_plans: bool = False  # once trained, answer plan queries until stopped
 
 
 @dataclass
@@ -332,6 +335,15 @@ class UavNode:
                          congestion_control=BLOCK)  # fmt: skip
         self.state = "done"
 
+    def serve_plans(self, session: zenoh.Session) -> PlanService:
+        """Answer plan queries from this node's trained UAVs (``Keys.node_plan``)."""
+        st, node = self.stage, self.opt.node_id
+        service = PlanService(session, self.keys.node_plan(node), self.run_id, node)
+        service.use(Swarm(st.scenario, st.config, st.agent, None, self.opt.uav_ids))
+        log.info("serving plans of UAVs %s on %s", _ids_text(self.opt.uav_ids),
+                 self.keys.node_plan(node))  # fmt: skip
+        return service
+
     def acknowledged(self) -> bool:
         st = self.server_stage
         return st is not None and set(self.opt.uav_ids) <= set(st.evaluated)
@@ -371,8 +383,11 @@ class UavNode:
             self.train(stop)
             if not stop:
                 self.evaluate()
+                if self.opt.serve_plans:
+                    handles.append(self.serve_plans(session))
             deadline = time.monotonic() + self.opt.linger_s
-            while not stop and not self.acknowledged() and time.monotonic() < deadline:
+            while not stop and (self.opt.serve_plans or (
+                    not self.acknowledged() and time.monotonic() < deadline)):  # fmt: skip
                 self.poll(stop)
                 got = self.server_stages()  # published stages are hints: ask the server
                 if got:
@@ -390,4 +405,8 @@ class UavNode:
                              **self.stage.bytes_per_uav())  # fmt: skip
             session.put(k.status(node), self.status_msg())
             for h in handles:
-                h.undeclare()
+                h.close() if isinstance(h, PlanService) else h.undeclare()
+
+
+def _ids_text(ids: list[int]) -> str:
+    return f"{ids[0]}-{ids[-1]}" if ids == list(range(ids[0], ids[-1] + 1)) else str(ids)
