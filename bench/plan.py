@@ -1,5 +1,7 @@
-"""Plans per second of a trained swarm (``Swarm.plan``) for 1, 100 and 10,000 random free starts,
-with the default policy (best of the 4 nearest UAVs' policies, all flown) and the nearest UAV's.
+"""Plans per second of a trained swarm for 1, 100 and 10,000 random free starts: locally
+(``Swarm.plan``, the default policy and the nearest UAV's) and over Zenoh on loopback (a plan
+query to a ``PlanService`` in this process, through a router session and a client session),
+each the best of ``--repeat`` calls.
 
     python bench/plan.py RUN [--sizes 1 100 10000] [--repeat 3]
 """
@@ -9,8 +11,27 @@ from __future__ import annotations
 import argparse
 import time
 
+from common.plan_service import PlanService, ask_plan
+from common.wire.keys import Keys
+from common.wire.transport import ZenohOptions, open_session
 from rvsdrl import Swarm
+from rvsdrl.launch import free_port
 from rvsdrl.plan_command import random_free_starts
+
+
+def best_of(repeat: int, call) -> tuple[float, list]:
+    best, got = float("inf"), []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        got = call()
+        best = min(best, time.perf_counter() - t0)
+    return best, got
+
+
+def show(where: str, policy: str, n: int, seconds: float, paths: list) -> None:
+    reached = sum(p.outcome == "goal" for p in paths) / n
+    print(f"  {where:6s} {policy:8s} {n:6d} starts: {seconds * 1e3:9.1f} ms,"
+          f" {n / seconds:9.0f} starts/s, completeness {reached:.3f}")  # fmt: skip
 
 
 def main() -> None:
@@ -21,19 +42,30 @@ def main() -> None:
     args = ap.parse_args()
     swarm = Swarm.load(args.run)
     print(f"{args.run}: {swarm.uavs.k} UAVs, {swarm.scenario.dim}-D")
+    starts = {n: random_free_starts(swarm.scenario, n, seed=n) for n in args.sizes}
     for policy in ("best", "nearest"):
         for n in args.sizes:
-            starts = random_free_starts(swarm, n, seed=n)
-            best = float("inf")
-            for _ in range(args.repeat):
-                t0 = time.perf_counter()
-                paths = swarm.plan(starts, policy)
-                best = min(best, time.perf_counter() - t0)
-            reached = sum(p.outcome == "goal" for p in paths) / n
-            print(
-                f"  {policy:8s} {n:6d} starts: {best * 1e3:9.1f} ms, {n / best:9.0f} starts/s,"
-                f" completeness {reached:.3f}"
-            )
+
+            def local(pts=starts[n], policy=policy):
+                return swarm.plan(pts, policy)
+
+            show("local", policy, n, *best_of(args.repeat, local))
+    keys, endpoint = Keys.of_run("bench"), f"tcp/127.0.0.1:{free_port()}"
+    with (
+        open_session(ZenohOptions(mode="router", listen=[endpoint])) as served,
+        open_session(ZenohOptions(mode="client", connect=[endpoint])) as client,
+    ):
+        service = PlanService(served, keys.plan, keys.prefix, "server")
+        service.use(swarm)
+        for policy in ("best", "nearest"):
+            for n in args.sizes:
+
+                def call(pts=starts[n], policy=policy):
+                    return ask_plan(client, keys.plan, keys.prefix, pts, policy)
+
+                call()  # the first query also waits for the queryable's declaration
+                show("zenoh", policy, n, *best_of(args.repeat, call))
+        service.close()
 
 
 if __name__ == "__main__":

@@ -7,8 +7,9 @@ re-scores every path with ``path_score.path_return``. Policies (``policy=``):
 
 - ``best`` / ``best:N`` (default N = 4): the policies of the N UAVs whose training starts are
   nearest, all flown (one batched call); the shortest path that reaches the goal is kept. Where
-  none of them reaches it, the next N nearest fly, and so on until one does or every UAV has
-  flown; then the path with the highest return is kept (as flown; equal to the re-scored one);
+  none of them reaches it, the next 2N nearest fly, then the next 4N, ..., until one does or
+  every UAV has flown; then the path with the highest return is kept (as flown; equal to the
+  re-scored one);
 - ``nearest``: the nearest UAV's policy alone; ``uav:J``: UAV J's; ``common``: the common agent.
 """
 
@@ -142,16 +143,17 @@ class Swarm:
             order, n = np.full((len(pts), 1), arg, np.int64), 1
         elif kind == "nearest":
             order, n = self._tree.query(pts, k=1)[1].reshape(-1, 1).astype(np.int64), 1
-        else:  # best:N, then the next N nearest for the starts none of them brought home
+        else:  # best:N, then the next 2N, 4N, ... nearest where none brought it home
             n = min(arg, k)
             order = self._tree.query(pts, k=k)[1].reshape(len(pts), k).astype(np.int64)
         best, pending = _Best(len(pts)), np.arange(len(pts))
-        for lo in range(0, order.shape[1], n):
-            best.merge(
-                pending, _flights(self, self.uavs, pts[pending], order[pending, lo : lo + n])
-            )
+        flown, lo = 0, 0
+        while lo < order.shape[1]:  # rounds of N, 2N, 4N, ... more: few rounds, each batched
+            cols = order[pending, lo : lo + n]
+            best.merge(pending, _flights(self, self.uavs, pts[pending], cols))
+            flown, lo, n = flown + cols.size, lo + n, 2 * n
             pending = pending[~best.reached[pending]]
-            if not len(pending):
+            if not len(pending) or (max_flights is not None and flown >= max_flights):
                 break
         return self._planned(pts, best, "uav")
 

@@ -100,3 +100,20 @@ def test_rvsdrl_plan_writes_one_entry_per_start_in_order(run: Path, tmp_path: Pa
     assert set(entries[0]) == {"start", "path", "outcome", "length", "return", "policy"}
     bad = subprocess.run([*args[:5], "--start", "3,3"], capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "inside an obstacle" in bad.stderr
+
+
+def test_best_falls_back_to_further_uavs_and_its_work_is_bounded(run: Path) -> None:
+    """best:1 flies the nearest UAV first and, where it fails, the next 2, then 4, ...: it
+    reaches the goal wherever the nearest does and with max_flights = one round it is the
+    nearest UAV's plan."""
+    swarm = Swarm.load(run)
+    starts = np.array([[x, y] for x in (0.4, 1.5, 2.6, 4.4) for y in (0.3, 1.8, 4.2)])
+    starts = starts[~swarm.scenario.in_obstacle(starts) & ~swarm.scenario.in_goal(starts)]
+    nearest = swarm.plan(starts, "nearest")
+    one_round = swarm.plan(starts, "best:1", max_flights=len(starts))
+    assert [p.as_dict() for p in one_round] == [p.as_dict() for p in nearest]
+    cascade = swarm.plan(starts, "best:1")
+    every = swarm.plan(starts, "best:3")  # all three UAVs at once
+    for c, n, e in zip(cascade, nearest, every, strict=True):
+        assert (c.outcome == "goal") >= (n.outcome == "goal")
+        assert (c.outcome == "goal") == (e.outcome == "goal")  # all tried where needed
