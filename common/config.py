@@ -387,6 +387,12 @@ class RunConfig(StrictModel):
         " as such instead of refused; every other field of the reading stays literal.",
     )
     seed: int = Field(0, description="Seed of every random generator of the run.")
+    tensorboard: bool = Field(
+        False,
+        description="Also write every stage's metrics (losses, Q, returns, exploring and greedy"
+        " completeness) as TensorBoard scalars beside the JSONL logs (tensorboard --logdir OUT)"
+        " (needs the 'tensorboard' extra: pip install 'rvsdrl[tensorboard]').",
+    )
     env: EnvConfig = Field(default_factory=EnvConfig, description="The SCMDP task.")
     agent: AgentConfig = Field(default_factory=AgentConfig, description="DDPG of every agent.")
     replay: ReplayConfig = Field(default_factory=ReplayConfig, description="Replay and PER.")

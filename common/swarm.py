@@ -36,6 +36,7 @@ from common.sim.scenario import Scenario
 from common.types import Outcome, PlannedPath
 
 DEFAULT_BEST = 4
+_LABELS = {int(o): o.label for o in Outcome}
 CHUNK = 16384  # flights per batched call: bounds the trace's memory (max_steps + 1 points each)
 
 
@@ -163,7 +164,7 @@ class Swarm:
         out = []
         for i, sc in enumerate(scores):
             name = "common" if label == "common" else f"uav:{int(self.uav_ids[best.who[i]])}"
-            out.append(PlannedPath(pts[i].tolist(), sc.path.tolist(), Outcome(best.outcome[i]).label,
+            out.append(PlannedPath(pts[i].tolist(), sc.path.tolist(), _LABELS[best.outcome[i]],
                                    float(sc.length), float(sc.ret), float(best.flown[i]), name))  # fmt: skip
         return out
 

@@ -172,6 +172,7 @@ def run_common_stage(
         on_iteration,
         should_stop,
         on_start=lambda: precision.record(out, stage.agent),
+        tensorboard=out / "tensorboard" if config.tensorboard else None,
     )
     return stage
 
@@ -285,6 +286,7 @@ def run_decentralized_stage(
         should_stop,
         done=lambda: stage.done,
         on_start=started,
+        tensorboard=out / "tensorboard" if stage.config.tensorboard else None,
     )
     return stage
 

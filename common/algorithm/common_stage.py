@@ -31,6 +31,7 @@ METRICS_FILE = "common.jsonl"
 # (guidance.swarm stays: with it the stage keeps the graph's edges even without graph targets)
 COMMON_DROP = (
     "decentralized",
+    "tensorboard",
     "agent.device",
     "agent.precision",
     "common.checkpoint_every",

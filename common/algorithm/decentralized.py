@@ -38,6 +38,7 @@ DECENTRALIZED_DROP = (
     "decentralized.stop_tol",
     "agent.device",
     "agent.precision",
+    "tensorboard",
 )
 KEPT = ("best_completeness", "best_return", "kept_at", "calm", "stopped_at")  # per-UAV arrays
 TRAIN_LOG = "train.jsonl"

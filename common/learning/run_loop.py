@@ -9,6 +9,7 @@ early one, when ``done()`` says so) and when ``should_stop()`` says so.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from collections.abc import Callable
@@ -16,6 +17,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from common.checkpoint import drop_previous
+from common.learning.scalars import Scalars
 
 
 class Resumable(Protocol):
@@ -47,10 +49,12 @@ def run_resumable(
     should_stop: Callable[[], bool] | None = None,
     done: Callable[[], bool] | None = None,
     on_start: Callable[[], None] | None = None,
+    tensorboard: Path | None = None,
 ) -> None:
     """Step ``stage`` until its ``progress`` reaches ``total``, ``done()`` says it has ended
     early (a stop rule of the stage's own), or a stop, resumably. ``on_start`` runs once the
-    stage is restored, before its first step."""
+    stage is restored, before its first step. Every step's metrics go to ``log`` (JSONL) and,
+    with ``tensorboard`` (a folder), its numbers to TensorBoard scalars ``<log stem>/<name>``."""
     folder.mkdir(parents=True, exist_ok=True)
     if not fresh:
         stage.restore(folder)
@@ -59,20 +63,30 @@ def run_resumable(
     if fresh and log.exists():
         log.unlink()
     trim_log(log, key, stage.progress)
+    board = None if tensorboard is None else Scalars(tensorboard, log.stem, key, stage.progress)
     t0 = time.perf_counter()
-    with log.open("a") as f:
+    with log.open("a") as f, contextlib.closing(board or _Nothing()):
         while stage.progress < total and not (done is not None and done()):
             m = step()
             m["wall_s"] = round(time.perf_counter() - t0, 4)
             f.write(json.dumps(m) + "\n")
+            if board is not None:
+                board.write(m)
             if on_step:
                 on_step(m)
             stopping = should_stop is not None and should_stop()
             ended = stage.progress == total or (done is not None and done())
             if stage.progress % every == 0 or ended or stopping:
                 f.flush()
+                if board is not None:
+                    board.flush()
                 stage.save(folder)
             if ended:
                 drop_previous(folder)
             if stopping:
                 return
+
+
+class _Nothing:
+    def close(self) -> None:
+        pass

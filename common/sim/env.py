@@ -135,13 +135,16 @@ class SwarmEnv:
     def step(self, actions: np.ndarray) -> SwarmStep:
         """Step every unfinished UAV; ``actions`` is (N, d+1) in actor space."""
         active = ~self.done
-        res = self.dynamics.step(self.positions, actions)
-        reward = np.where(active, res.reward, 0.0)
-        discount = np.where(active, res.discount, 1.0)
-        length = np.where(active, res.length, 0.0)
-        nxt = np.where(active[:, None], res.next_state, self.positions)
-        terminal = active & res.terminal
-        outcome = np.where(active, res.outcome, self.outcome).astype(np.int8)
+        idx = np.flatnonzero(active)  # only the unfinished UAVs are stepped
+        res = self.dynamics.step(self.positions[idx], np.asarray(actions)[idx])
+        reward, discount, length = np.zeros(self.n), np.ones(self.n), np.zeros(self.n)
+        reward[idx], discount[idx], length[idx] = res.reward, res.discount, res.length
+        nxt = self.positions.copy()
+        nxt[idx] = res.next_state
+        terminal = np.zeros(self.n, bool)
+        terminal[idx] = res.terminal
+        outcome = self.outcome.copy()
+        outcome[idx] = res.outcome
 
         self.returns += self._discount_acc * reward
         self._discount_acc *= discount

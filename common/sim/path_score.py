@@ -12,6 +12,8 @@ from common.sim.env import Dynamics
 from common.sim.scenario import Scenario
 from common.types import Outcome
 
+_OUTCOMES = {int(o): o for o in Outcome}
+
 
 class PathScore(NamedTuple):
     """The score of a polyline under the SCMDP (eq. 16)."""
@@ -114,6 +116,6 @@ def path_returns(paths: list[np.ndarray], scenario: Scenario, config: EnvConfig)
             continue
         a, last = offset[i], offset[i] + n[i] - 1
         path = np.concatenate([flat[inner[a : last + 1]], res.next_state[last : last + 1]])
-        out.append(PathScore(float(ret[i]), float(rsum[i]), Outcome(int(res.outcome[last])),
+        out.append(PathScore(float(ret[i]), float(rsum[i]), _OUTCOMES[res.outcome[last]],
                              path, float(length[i]), int(n[i])))  # fmt: skip
     return out
