@@ -81,13 +81,27 @@ def report(
         float,
         typer.Option(min=0.01, help="OMPL RRT* seconds per start for the path difference."),
     ] = RRT_BUDGET_S,
+    pool_differing: Annotated[
+        bool,
+        typer.Option(
+            help="Pool runs of one variant, reading and map into one row even where their"
+            " settings differ beyond the seed (refused by default, naming the fields)."
+        ),
+    ] = False,
 ) -> None:
     """Learning curves, value maps with test paths, the RRG, and a Table II in Markdown."""
-    from rvsdrl.report import make_report
+    from rvsdrl.report import make_report, pooling_conflicts
 
     missing = [str(r) for r in runs if not (r / "eval.json").is_file()]
     if missing:
         raise fail(f"no eval.json in {', '.join(missing)}: train (or evaluate) these runs first")
+    conflicts = [] if pool_differing else pooling_conflicts(runs)
+    if conflicts:
+        raise fail(
+            "these runs would be pooled as seeds of one row, but their settings differ: "
+            + "; ".join(conflicts)
+            + ". Report them separately, or pass --pool-differing"
+        )
     for path in make_report(runs, out, rrt_budget):
         console.print(f"wrote {path}")
     console.print((out / "table.md").read_text())

@@ -80,6 +80,42 @@ def _variant(run: Path) -> str:
     return f"{variant} ({cfg['reading']})" if "reading" in cfg else variant
 
 
+# fields in which runs pooled as seeds of one row may differ: what they learn is the same
+POOLABLE = ("seed", "tensorboard", "agent.device", "agent.precision",
+            "common.checkpoint_every", "decentralized.checkpoint_every")  # fmt: skip
+
+
+def pooling_conflicts(runs: list[Path]) -> list[str]:
+    """Where runs that the report pools into one row (same variant, reading and map) were
+    trained with different settings beyond ``POOLABLE``: one line per row, naming the fields."""
+    from common.checkpoint import config_identity
+
+    rows: dict[tuple[str, str], list[Path]] = defaultdict(list)
+    for run in runs:
+        rows[(_variant(run), load_scenario(run / "scenario.json").name)].append(run)
+    out = []
+    for (label, name), members in rows.items():
+        flat = [_flatten(config_identity(json.loads((r / "config.json").read_text()), POOLABLE))
+                for r in members]  # fmt: skip
+        fields = sorted(k for k in set().union(*flat) if len({repr(f.get(k)) for f in flat}) > 1)
+        if fields:
+            shown = ", ".join(fields[:5]) + (
+                f" and {len(fields) - 5} more" if len(fields) > 5 else ""
+            )
+            out.append(f"{label} on {name}: {len(members)} runs differ in {shown}")
+    return out
+
+
+def _flatten(tree: dict, prefix: str = "") -> dict[str, object]:
+    flat: dict[str, object] = {}
+    for k, v in tree.items():
+        if isinstance(v, dict):
+            flat |= _flatten(v, f"{prefix}{k}.")
+        else:
+            flat[f"{prefix}{k}"] = v
+    return flat
+
+
 def by_episode(logs: list[list[dict]], key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Episodes (the logs' own ``episode`` field, so a thinned log keeps its axis) and the mean
     and std of ``key`` over the runs that logged it there: each curve runs to its longest

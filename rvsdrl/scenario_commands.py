@@ -125,7 +125,8 @@ def scenario_suite(
         Path, typer.Argument(help="Folder: OUT/tuning/*.json, OUT/held-out/*.json.")
     ] = Path("scenarios/suite"),
 ) -> None:
-    """Write the fixed suite of tuning and held-out maps (``common.sim.map_families.SUITE``)."""
+    """Write the fixed suite of tuning and held-out maps (the SUITE table of
+    common/sim/map_families.py)."""
     from common.sim.map_families import SUITE, generate
 
     for part, specs in SUITE.items():
