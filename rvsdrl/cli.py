@@ -66,6 +66,37 @@ app.add_typer(config_app, name="config")
 
 
 @app.command()
+def steps(
+    run: Annotated[
+        Path, typer.Argument(help="A trained run folder (rvsdrl train, an experiment's run).")
+    ],
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            "--out",
+            "-o",
+            callback=out_folder,
+            help="Folder for steps.png and steps.json (default: RUN).",
+        ),
+    ] = None,
+    states: Annotated[
+        int, typer.Option(min=1, max=8, help="States (the first UAVs' starts) to draw.")
+    ] = 4,
+) -> None:
+    """Q against the step length along the greedy direction at a few states, beside the
+    reference value (the step, then the exact shortest path), and the swarm's greedy step
+    length over training: why the UAVs' steps go where they go."""
+    from rvsdrl.step_analysis import write_step_analysis
+
+    try:
+        files = write_step_analysis(run, out or run, states)
+    except (FileNotFoundError, ValueError) as err:
+        raise fail(str(err)) from None
+    for f in files:
+        console.print(f"wrote {f}")
+
+
+@app.command()
 def report(
     runs: Annotated[
         list[Path],

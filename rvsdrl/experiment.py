@@ -41,6 +41,8 @@ TRAIN_KEYS = (
     "swarm_completeness",
     "greedy_swarm_return",
     "greedy_swarm_completeness",
+    "mean_step",
+    "greedy_mean_step",
     "updates",
     "env_steps",
     "wall_s",
@@ -149,7 +151,7 @@ def finished(folder: Path) -> bool:
 
 def _scenario_file(spec: ExperimentSpec, scenario: str) -> Path:
     """The map a run flies (its first ``uavs`` starts), written once into OUT/maps/."""
-    sc = load_scenario(scenario)
+    sc = load_scenario(scenario).model_copy(update={"name": map_name(scenario)})
     if spec.uavs is not None:
         if spec.uavs > len(sc.starts):
             raise ConfigError(f"uavs = {spec.uavs}: {scenario} has {len(sc.starts)} starts")
@@ -159,6 +161,12 @@ def _scenario_file(spec: ExperimentSpec, scenario: str) -> Path:
         path.parent.mkdir(parents=True, exist_ok=True)
         save_scenario(sc, path)
     return path
+
+
+def map_name(scenario: str) -> str:
+    """A map's name in the grid's runs and tables: its built-in name or its file's stem (two
+    files of one grid never share a row, whatever names they carry inside)."""
+    return Path(scenario).stem
 
 
 def command(spec: ExperimentSpec, run: Run) -> list[str]:
@@ -257,6 +265,13 @@ def _thin(lines: list[str], keys: tuple[str, ...] | None) -> list[str]:
     return out
 
 
+def _unnamed(eval_text: str) -> dict:
+    """An evaluation without its map's name: the same evaluation, however it was named."""
+    data = json.loads(eval_text)
+    data.pop("scenario", None)
+    return data
+
+
 def keep_results(spec: ExperimentSpec) -> list[Path]:
     """Copy every finished run's small results into RESULTS/<run>/; returns those folders."""
     kept = []
@@ -265,12 +280,17 @@ def keep_results(spec: ExperimentSpec) -> list[Path]:
         if not finished(src):
             continue
         dst.mkdir(parents=True, exist_ok=True)
+        named = {}  # scenario.json and eval.json, named by the grid's map (map_name)
+        for name, field in (("scenario.json", "name"), ("eval.json", "scenario")):
+            data = json.loads((src / name).read_text())
+            named[name] = json.dumps(data | {field: map_name(run.scenario)}, indent=1)
         kept_eval = dst / "eval.json"
-        if kept_eval.exists() and kept_eval.read_bytes() != (src / "eval.json").read_bytes():
+        if kept_eval.exists() and _unnamed(kept_eval.read_text()) != _unnamed(named["eval.json"]):
             for name in DIAGNOSIS_FILES:  # a run done again: its old diagnosis is not of it
                 (dst / name).unlink(missing_ok=True)
-        for name in ("config.json", "scenario.json", "eval.json"):
-            shutil.copyfile(src / name, dst / name)
+        shutil.copyfile(src / "config.json", dst / "config.json")
+        for name, text in named.items():
+            (dst / name).write_text(text)
         for log, keys in (
             (src / "train.jsonl", TRAIN_KEYS),
             (src / "common" / "common.jsonl", None),

@@ -120,7 +120,7 @@ def test_a_run_done_again_drops_its_old_diagnosis(tmp_path: Path) -> None:
     run = grid(spec)[0]  # rvsddpg guided; the others never ran: not kept
     src, dst = spec.out / run.name, spec.results / run.name
     src.mkdir(parents=True)
-    (src / "scenario.json").write_text(TINY_SCENARIO)
+    (src / "scenario.json").write_text(TINY_SCENARIO.replace('"tiny"', '"another-name"'))
     (src / "config.json").write_text(variant_config("rvsddpg", overrides=TINY).model_dump_json())
     (src / "eval.json").write_text(json.dumps({"run": 1}))
     dst.mkdir(parents=True)
@@ -132,7 +132,9 @@ def test_a_run_done_again_drops_its_old_diagnosis(tmp_path: Path) -> None:
     (src / "eval.json").write_text(json.dumps({"run": 2}))
     keep_results(spec)
     assert not any((dst / name).exists() for name in DIAGNOSIS_FILES)
-    assert json.loads((dst / "eval.json").read_text()) == {"run": 2}
+    assert json.loads((dst / "eval.json").read_text()) == {"run": 2, "scenario": "tiny"}
+    # kept results are named by the grid's map (its file's stem), whatever the file says
+    assert json.loads((dst / "scenario.json").read_text())["name"] == "tiny"
 
 
 def test_a_bad_experiment_file_names_the_field(tmp_path: Path) -> None:

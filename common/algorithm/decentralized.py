@@ -172,6 +172,7 @@ class DecentralizedStage:
             "greedy_completeness": goal.reshape(k, -1).mean(1).tolist(),
             "greedy_swarm_return": float(roll.returns.mean()),
             "greedy_swarm_completeness": float(goal.mean()),
+            "greedy_mean_step": float(roll.step_lengths.mean()),  # the actors' Δs (issue 27)
         }
 
     def bytes_per_uav(self) -> dict[str, float]:
@@ -255,6 +256,7 @@ class DecentralizedStage:
             "completeness": goal.mean(1).tolist(),
             "swarm_return": float(roll.returns.mean()),
             "swarm_completeness": float(goal.mean()),
+            "mean_step": float(roll.step_lengths.mean()),
             "critic_loss": float(np.mean(np.concatenate(losses))) if losses else None,
             "updates": self.updates,
             "agent_updates": self.agent.agent_updates.tolist(),

@@ -1,0 +1,146 @@
+"""``rvsdrl steps RUN``: why the UAVs' step length goes where it goes (issue 27).
+
+At a few states (the first UAVs' starts) the trained critics' ``Q(s, (Δs, d))`` against the
+step length Δs along the greedy direction ``d`` (the actor's own), each UAV's critic and the
+common agent's, beside a reference: the step as the environment pays it, then the exact
+shortest path from where it ends, scored by ``path_return`` (2-D disc maps). In the SCMDP a
+straight path earns the same return however it is cut, so along the best direction the
+reference is flat in Δs wherever the step stays on the best path: the return itself gives the
+policy gradient nothing to choose a step length with, and the critic's errors decide. The last
+panel draws the swarm's greedy Δs over training (``greedy_mean_step`` of ``train.jsonl``).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from common.learning.agent import EnsembleDDPG
+from common.run_folder import load_run_config, load_swarm
+from common.sim.default_scenarios import load_scenario
+from common.sim.env import Dynamics, normalize_states
+from common.sim.path_score import path_return
+from common.sim.scenario import Scenario
+from common.swarm import _load_common
+from common.types import Outcome
+
+STEPS = 40  # step lengths drawn per state
+
+
+@torch.no_grad()
+def critic_q(agent: EnsembleDDPG, member: int, scenario: Scenario, state: np.ndarray,
+             actions: np.ndarray) -> np.ndarray:  # fmt: skip
+    """Q of agent ``member``'s critic at ``state`` for each actor-space action (B, d+1)."""
+    obs = np.repeat(normalize_states(scenario, state[None])[None], agent.k, 0)
+    obs = np.repeat(obs, len(actions), 1).astype(np.float32)  # (K, B, d): every member sees it
+    act = np.repeat(actions[None].astype(np.float32), agent.k, 0)
+    x = agent.features(torch.as_tensor(obs))
+    q = agent.critics[0](agent.critic_input(x, torch.as_tensor(act))).squeeze(-1)
+    return q[member].numpy()
+
+
+def greedy_direction(agent: EnsembleDDPG, member: int, scenario: Scenario, state) -> np.ndarray:
+    obs = np.repeat(normalize_states(scenario, state[None])[None], agent.k, 0).astype(np.float32)
+    d = agent.act(obs)[member, 0, 1:]
+    n = np.linalg.norm(d)
+    return d / n if n > 1e-12 else np.eye(len(d))[0]
+
+
+def reference_q(scenario: Scenario, dynamics: Dynamics, state, direction, lengths) -> np.ndarray:
+    """The step as the environment pays it, then the exact shortest path from its end (NaN
+    where there is none: 3-D, or no path)."""
+    from rvsdrl.reference import exact_shortest_2d
+
+    res = dynamics.move(np.repeat(state[None], len(lengths), 0),
+                        np.repeat(direction[None], len(lengths), 0), lengths)  # fmt: skip
+    out = np.full(len(lengths), np.nan)
+    for i in range(len(lengths)):
+        if res.outcome[i] != Outcome.MOVED:  # the goal, an obstacle or the wall ends it here
+            out[i] = res.reward[i]
+            continue
+        if scenario.dim != 2:
+            continue
+        ref = exact_shortest_2d(scenario, res.next_state[i])
+        if ref is not None:
+            tail = path_return(ref.path, scenario, dynamics.config).ret
+            out[i] = res.reward[i] + res.discount[i] * tail
+    return out
+
+
+def analyse(run: Path, n_states: int = 4) -> dict:
+    """The curves of the picture, as numbers."""
+    config = load_run_config(run)
+    scenario = load_scenario(run / "scenario.json")
+    dyn = Dynamics(scenario, config.env)
+    uavs = load_swarm(run, config)
+    common = _load_common(run / "common", config)
+    lengths = np.linspace(config.env.step_min, config.env.step_max, STEPS)
+    states = []
+    for j in range(min(n_states, uavs.k)):
+        s = scenario.start_points[j]
+        d = greedy_direction(uavs, j, scenario, s)
+        actions = dyn.encode(np.repeat(d[None], STEPS, 0), lengths)
+        greedy = uavs.act(np.repeat(normalize_states(scenario, s[None])[None], uavs.k, 0)
+                          .astype(np.float32))[j, 0, 0]  # fmt: skip
+        step = config.env.step_min + 0.5 * (np.clip(greedy, -1, 1) + 1) * (
+            config.env.step_max - config.env.step_min)  # fmt: skip
+        states.append({
+            "uav": j, "state": s.tolist(), "direction": d.tolist(), "greedy_step": float(step),
+            "q_uav": critic_q(uavs, j, scenario, s, actions).tolist(),
+            "q_common": None if common is None else critic_q(common, 0, scenario, s, actions).tolist(),
+            "reference": reference_q(scenario, dyn, s, d, lengths).tolist(),
+        })  # fmt: skip
+    log = run / "train.jsonl"
+    lines = (
+        [json.loads(x) for x in log.read_text().splitlines() if x.strip()] if log.exists() else []
+    )
+    return {"lengths": lengths.tolist(), "states": states,
+            "greedy_step": [(m["episode"], m["greedy_mean_step"]) for m in lines if "greedy_mean_step" in m],
+            "step_min": config.env.step_min, "reading": config.reading.value,
+            "map": scenario.name or run.name}  # fmt: skip
+
+
+def draw(data: dict, out: Path, title: str) -> Path:
+    import matplotlib.pyplot as plt
+
+    from common.sim.drawing import save_figure
+
+    n = len(data["states"])
+    fig, axes = plt.subplots(1, n + 1, figsize=(4.2 * (n + 1), 4.2))
+    x = np.array(data["lengths"])
+    for ax, st in zip(axes, data["states"], strict=False):
+        ax.plot(x, st["q_uav"], label=f"UAV {st['uav']}'s critic")
+        if st["q_common"] is not None:
+            ax.plot(x, st["q_common"], ":", label="common critic")
+        ref = np.array(st["reference"])
+        if np.isfinite(ref).any():
+            ax.plot(x, ref, "k--", label="reference: the step, then the exact shortest path")
+        ax.axvline(st["greedy_step"], color="tab:red", lw=0.8, label="the actor's Δs")
+        ax.set(xlabel="step length Δs", ylabel="Q(s, (Δs, d)), d = the actor's direction",
+               title=f"UAV {st['uav']} at its start {np.round(st['state'], 2).tolist()}")  # fmt: skip
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize="x-small")
+    ax = axes[-1]
+    if data["greedy_step"]:
+        ep, step = np.array(data["greedy_step"]).T
+        ax.plot(ep, step, "-o", ms=3)
+    ax.axhline(data["step_min"], color="gray", ls=":", label="Δs_min")
+    ax.set(xlabel="decentralized episode", ylabel="mean step of the greedy episodes",
+           title="the swarm's Δs over training", yscale="log")  # fmt: skip
+    ax.legend(fontsize="x-small")
+    ax.grid(alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    return save_figure(fig, out)
+
+
+def write_step_analysis(run: Path, out: Path, n_states: int = 4) -> list[Path]:
+    """``OUT/steps.json`` and ``OUT/steps.png`` of ``run``."""
+    data = analyse(run, n_states)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "steps.json").write_text(json.dumps(data, indent=1))
+    title = f"{run.name}: {data['map']}, reading {data['reading']}"
+    return [out / "steps.json", draw(data, out / "steps.png", title)]
