@@ -9,7 +9,10 @@ re-scores every path with ``path_score.path_return``. Policies (``policy=``):
   nearest, all flown (one batched call); the shortest path that reaches the goal is kept. Where
   none of them reaches it, the next 2N nearest fly, then the next 4N, ..., until one does or
   every UAV has flown; then the path with the highest return is kept (as flown; equal to the
-  re-scored one);
+  re-scored one). Where still none does, the start *joins* the swarm's own paths: a straight
+  free segment to a point of a UAV's greedy path that reached the goal (from its training start,
+  ``eval.json``), then the rest of that path, which is what that UAV's greedy policy flies from
+  there (the shortest such join of the nearest points; policy ``join:J``);
 - ``nearest``: the nearest UAV's policy alone; ``uav:J``: UAV J's; ``common``: the common agent.
 """
 
@@ -29,7 +32,8 @@ from common.learning.agent import EnsembleDDPG
 from common.learning.stacked_mlp import _forward
 from common.run_folder import load_run_config, load_swarm
 from common.sim.default_scenarios import load_scenario
-from common.sim.env import normalize_states
+from common.sim.env import Dynamics, normalize_states
+from common.sim.eval_file import read_eval_file
 from common.sim.evaluation import fly
 from common.sim.path_score import path_returns
 from common.sim.scenario import Scenario
@@ -74,6 +78,15 @@ class Swarm:
             raise ValueError(f"{len(self.uav_ids)} UAV ids for {k} trained agents")
         self.uav_starts = scenario.start_points[self.uav_ids]
         self._tree = cKDTree(self.uav_starts) if uavs is not None else None
+        self._joins: _Joins | None = None  # the UAVs' own paths to the goal, if known
+
+    def use_paths(self, paths: list[np.ndarray], reached: list[bool]) -> None:
+        """Where each UAV flew greedily from its training start (member order) and whether it
+        reached the goal: the paths a start that no policy brings home may join."""
+        keep = [j for j, ok in enumerate(reached) if ok and len(paths[j]) > 1]
+        self._joins = (
+            _Joins([np.asarray(paths[j], np.float64) for j in keep], keep) if keep else None
+        )
 
     # ---------------------------------------------------------------- loading
     @classmethod
@@ -91,7 +104,13 @@ class Swarm:
             common = _load_common(run / "common", config)
             if uavs is None and common is None:
                 raise FileNotFoundError(f"{run}: no checkpoint of a trained swarm or agent")
-            return cls(scenario, config, uavs, common)
+            swarm = cls(scenario, config, uavs, common)
+            if uavs is not None and (run / "eval.json").is_file():
+                flown = read_eval_file(run / "eval.json").uavs
+                if [u.id for u in flown] == list(range(uavs.k)):
+                    swarm.use_paths([np.array(u.path) for u in flown],
+                                    [u.outcome == "goal" for u in flown])  # fmt: skip
+            return swarm
         found = load_checkpoint(run)
         if found is None or "config" not in found[1]:
             raise FileNotFoundError(f"{run}: not a run folder (no config.json, no checkpoint)")
@@ -156,6 +175,8 @@ class Swarm:
             pending = pending[~best.reached[pending]]
             if not len(pending) or (max_flights is not None and flown >= max_flights):
                 break
+        if kind == "best" and len(pending) and self._joins is not None:
+            best.merge(pending, self._joins.flights(self, pts[pending]))  # the last resort
         return self._planned(pts, best, "uav")
 
     def _planned(self, pts: np.ndarray, best: _Best, label: str) -> list[PlannedPath]:
@@ -163,7 +184,9 @@ class Swarm:
         scores = path_returns(best.paths, self.scenario, self.config.env)
         out = []
         for i, sc in enumerate(scores):
-            name = "common" if label == "common" else f"uav:{int(self.uav_ids[best.who[i]])}"
+            who = int(best.who[i])
+            name = "common" if label == "common" else (
+                f"uav:{self.uav_ids[who]}" if who >= 0 else f"join:{self.uav_ids[-1 - who]}")  # fmt: skip
             out.append(PlannedPath(pts[i].tolist(), sc.path.tolist(), _LABELS[best.outcome[i]],
                                    float(sc.length), float(sc.ret), float(best.flown[i]), name))  # fmt: skip
         return out
@@ -178,8 +201,10 @@ class Swarm:
         agent = self.common if kind == "common" else self.uavs
         if agent is None:
             raise ValueError(f"this run has no agent for policy {policy!r}")
-        who = np.zeros(len(pts), np.int64) if kind == "common" else (
-            np.full(len(pts), arg) if kind == "uav" else self._tree.query(pts)[1])  # fmt: skip
+        if kind == "common":
+            who = np.zeros(len(pts), np.int64)
+        else:
+            who = np.full(len(pts), arg) if kind == "uav" else self._tree.query(pts)[1]
         obs = _normalized(self.scenario, pts)[:, None, :]
         return _Gathered(agent, who).act(obs)[:, 0]
 
@@ -263,9 +288,61 @@ def _flights(swarm: Swarm, agent: EnsembleDDPG, pts: np.ndarray, who: np.ndarray
     return _Flights(who, outcome.reshape(shape), length.reshape(shape), flown.reshape(shape), paths)
 
 
+class _Joins:
+    """The UAVs' greedy paths that reached the goal, as points to join with a straight step."""
+
+    CANDIDATES = 64  # nearest path points tried per start
+
+    def __init__(self, paths: list[np.ndarray], members: list[int]) -> None:
+        self.points = np.concatenate(paths)
+        self.member = np.repeat(members, [len(p) for p in paths])
+        self.index = np.concatenate([np.arange(len(p)) for p in paths])
+        self.paths = dict(zip(members, paths, strict=True))
+        rest = [np.concatenate([np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1)[::-1])[::-1], [0.0]])
+                for p in paths]  # fmt: skip
+        self.rest = np.concatenate(rest)  # length from each point to the end of its path
+        self.tree = cKDTree(self.points)
+
+    def flights(self, swarm: Swarm, pts: np.ndarray) -> _Flights:
+        """From each start: the free straight segment to a path point that makes the shortest
+        whole path, then that path's rest (no free segment: the start stays where it is)."""
+        k = min(self.CANDIDATES, len(self.points))
+        dist, idx = self.tree.query(pts, k=k)
+        dist, idx = dist.reshape(len(pts), k), idx.reshape(len(pts), k)
+        seg = self.points[idx] - pts[:, None, :]
+        dyn = Dynamics(swarm.scenario, swarm.config.env)
+        flat = dist.ravel() > 0
+        free = np.ones(dist.size, bool)
+        res = dyn.move(np.repeat(pts, k, 0)[flat], seg.reshape(-1, pts.shape[1])[flat]
+                       / dist.ravel()[flat, None], dist.ravel()[flat])  # fmt: skip
+        free[flat] = (res.outcome == Outcome.MOVED) | (res.outcome == Outcome.GOAL)
+        total = np.where(free.reshape(dist.shape), dist + self.rest[idx], np.inf)
+        choice = total.argmin(1)
+        paths, who = [], np.empty((len(pts), 1), np.int64)
+        for i, c in enumerate(choice):
+            if not np.isfinite(total[i, c]):  # no free segment: no join (never kept)
+                paths.append(pts[i : i + 1].copy())
+                who[i] = 0
+                continue
+            j = idx[i, c]
+            member, at = int(self.member[j]), int(self.index[j])
+            step = swarm.config.env.step_max
+            cuts = max(1, int(np.ceil(dist[i, c] / step)))
+            lead = pts[i] + np.linspace(0, 1, cuts + 1)[:-1, None] * seg[i, c]  # steps ≤ Δs_max
+            paths.append(np.vstack([lead, self.paths[member][at:]]))
+            who[i] = -1 - member
+        scores = path_returns(paths, swarm.scenario, swarm.config.env)
+        col = (len(pts), 1)
+        joined = np.isfinite(total[np.arange(len(pts)), choice])
+        ret = np.where(joined, [x.ret for x in scores], -np.inf)
+        return _Flights(who, np.array([int(x.outcome) for x in scores], np.int8).reshape(col),
+                        np.array([x.length for x in scores]).reshape(col), ret.reshape(col),
+                        [x.path for x in scores])  # fmt: skip
+
+
 def _parse_policy(policy: str, uav_ids: np.ndarray) -> tuple[str, int]:
     """The policy's kind and argument: N of best:N, the member flying uav:J."""
-    m = re.fullmatch(r"(best)(?::(\d+))?|(nearest)|(common)|uav:(\d+)", policy.strip())
+    m = re.fullmatch(r"(best)(?::(\d+))?|(nearest|common)|uav:(\d+)", policy.strip())
     if m is None:
         raise ValueError(f"policy {policy!r}: use best[:N], nearest, uav:J or common")
     if m[1]:
@@ -273,9 +350,9 @@ def _parse_policy(policy: str, uav_ids: np.ndarray) -> tuple[str, int]:
         if n < 1:
             raise ValueError(f"policy {policy!r}: N must be at least 1")
         return "best", n
-    if m[3] or m[4]:
-        return (m[3] or m[4]), 0
-    j = np.flatnonzero(uav_ids == int(m[5]))
+    if m[3]:
+        return m[3], 0
+    j = np.flatnonzero(uav_ids == int(m[4]))
     if not len(j):
         contiguous = len(uav_ids) and uav_ids[-1] - uav_ids[0] == len(uav_ids) - 1
         held = (f"{uav_ids[0]}–{uav_ids[-1]}" if contiguous else

@@ -74,7 +74,8 @@ def plan(
         str,
         typer.Option(
             help="best[:N] (the shortest reaching path of the N nearest UAVs' policies; where"
-            " none reaches the goal, the next 2N, 4N, ...), nearest, uav:J or common."
+            " none reaches the goal, the next 2N, 4N, ..., then a straight join onto a UAV's own"
+            " path to the goal), nearest, uav:J or common."
         ),
     ] = "best",
     out: Annotated[

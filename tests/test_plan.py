@@ -216,3 +216,35 @@ def test_paths_survive_the_wire_exactly(run: Path) -> None:
         for a, b in zip(local, remote, strict=True):
             assert np.array_equal(np.array(a.path), np.array(b.path))
         service.close()
+
+
+def test_a_start_no_policy_brings_home_joins_a_uavs_own_path() -> None:
+    """Untrained policies reach nothing; a start with a free line to a point of a UAV's path
+    that reached the goal gets that straight segment and the rest of the path (policy join:J),
+    scored as flown; a path that did not reach the goal is never joined."""
+    from common.config import RunConfig
+    from common.learning.agent import EnsembleDDPG
+
+    sc = small_map(3)
+    cfg = RunConfig()
+    untrained = EnsembleDDPG(3, 2, 3, cfg.agent, seed=1)
+    swarm = Swarm(sc, cfg, untrained, None)
+    road = np.array([[0.5, 4.0], [2.0, 5.0], [3.5, 5.2], [4.9, 5.2]])  # ends in the goal disc
+    swarm.use_paths([road[:2] * 0.9, road, road], [False, True, False])
+    (plan,) = swarm.plan([0.4, 5.5])
+    assert plan.outcome == "goal" and plan.policy == "join:1"
+    joined = np.array(plan.path)
+    assert (
+        joined[0].tolist() == [0.4, 5.5]
+        and sc.in_goal(joined[-1:] + 1e-9 * (sc.goal_center - joined[-1]))[0]
+    )
+    on_road = [i for i, p in enumerate(joined.tolist()) if p in road.tolist()]
+    lead = joined[: on_road[0] + 1] if on_road else joined  # the straight segment: collinear
+    d = lead - lead[0]
+    assert np.allclose(d[:, 0] * d[-1, 1] - d[:, 1] * d[-1, 0], 0, atol=1e-9)
+    assert all(np.linalg.norm(np.diff(lead, axis=0), axis=1) <= cfg.env.step_max + 1e-9)
+    scored = path_return(joined, sc, cfg.env)
+    assert scored.ret == pytest.approx(plan.ret, rel=1e-9) and scored.outcome.label == "goal"
+    assert swarm.plan([0.4, 5.5], "nearest")[0].outcome != "goal"  # the policies alone fail
+    swarm.use_paths([road, road, road], [False, False, False])  # no path reached the goal
+    assert not swarm.plan([0.4, 5.5])[0].policy.startswith("join")
