@@ -215,7 +215,20 @@ def draw(sc: Scenario, failures: list[Failure], flown, graph, out: Path) -> Path
                 if d is not None:
                     v = np.array(d) * length
                     ax.annotate("", p + v, p, arrowprops={"arrowstyle": "->", "color": color})
-    ax.set_title(f"{len(failures)} failing UAVs: flown (red), the graph's path (green)")
+    from matplotlib.lines import Line2D
+
+    keys = [
+        Line2D([], [], color="tab:red", label="flown greedy path"),
+        Line2D([], [], color="tab:green", ls="--", label="the graph's own path from its start"),
+    ]
+    if sc.dim == 2:
+        keys += [Line2D([], [], color="black", marker="x", ls="", label="where the UAV failed"),
+                 Line2D([], [], color="tab:red", marker=r"$\rightarrow$", ls="", ms=12,
+                        label="the actor's step there"),
+                 Line2D([], [], color="tab:green", marker=r"$\rightarrow$", ls="", ms=12,
+                        label="the graph's step there")]  # fmt: skip
+    ax.legend(handles=keys, loc="lower right", fontsize="small")
+    ax.set_title(f"{len(failures)} failing UAVs")
     return save_figure(fig, out)
 
 

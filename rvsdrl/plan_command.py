@@ -193,8 +193,5 @@ def write_plans(scenario, paths, out: Path) -> None:
     draw_scenario(ax, scenario, starts=False)
     colors = ["tab:green" if p.outcome == "goal" else "tab:red" for p in paths]
     draw_paths(ax, [np.array(p.path) for p in paths], colors)
-    ax.set_xlabel("x")
-    if scenario.dim > 1:
-        ax.set_ylabel("y")
     ax.set_title(f"{len(paths)} planned paths: green reach the goal, red do not")
     save_figure(fig, out)

@@ -69,6 +69,11 @@ def new_axes(sc: Scenario, size: float = 6.0):
     """A figure and axes suited to the scenario's dimension."""
     fig = plt.figure(figsize=(size, size if sc.dim > 1 else size / 3))
     ax = fig.add_subplot(projection="3d") if sc.dim == 3 else fig.add_subplot()
+    ax.set_xlabel("x")
+    if sc.dim > 1:
+        ax.set_ylabel("y")
+    if sc.dim == 3:
+        ax.set_zlabel("z")
     return fig, ax
 
 
