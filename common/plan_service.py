@@ -1,10 +1,10 @@
 """Plans over Zenoh: ``PlanService`` answers plan queries (``PlanRequestMsg`` →
-``PlanReplyMsg``) from a trained swarm, ``ask_plan`` asks one.
+``PlanReplyMsg``, ``common.wire.plan_messages``) from a trained swarm, ``ask_plan`` asks one.
 
-The queryable's callback only queues the query (a slow callback stalls the whole session:
-docs/ZENOH.md); one worker thread plans, at most ``MAX_PLAN_STARTS`` starts and
-``MAX_FLIGHTS`` flights a query, and a full queue is answered "busy" at once. A malformed query
-is answered with the reason, logged and counted like every dropped message.
+The queryable's callback only queues the query (a slow callback stalls the whole Zenoh
+session); one worker thread plans, at most ``MAX_PLAN_STARTS`` starts and ``MAX_FLIGHTS``
+flights a query, and a full queue is answered "busy" at once. A malformed query is answered
+with its reason, logged and counted like every dropped message.
 """
 
 from __future__ import annotations
@@ -18,15 +18,8 @@ import numpy as np
 import zenoh
 
 from common.types import PlannedPath
-from common.wire.messages import (
-    Array,
-    Drop,
-    PlanReplyMsg,
-    PlanRequestMsg,
-    WireError,
-    decode,
-    encode,
-)
+from common.wire.messages import Array, Drop, WireError, decode, encode
+from common.wire.plan_messages import PlanReplyMsg, PlanRequestMsg
 from common.wire.transport import query
 
 log = logging.getLogger(__name__)

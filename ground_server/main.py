@@ -110,16 +110,8 @@ def main(
         if connect
         else ZenohOptions(mode="router", listen=listen or [DEFAULT_LISTEN], config_file=zconf)
     )
-    opts = ServerOptions(
-        out=out,
-        keys=keys,
-        zenoh=zopts,
-        chunk_rows=chunk_rows,
-        fresh=fresh,
-        stop_nodes_on_exit=stop_nodes,
-        linger_s=linger,
-        serve_plans=serve_plans,
-    )
+    opts = ServerOptions(out=out, keys=keys, zenoh=zopts, chunk_rows=chunk_rows, fresh=fresh,
+                         stop_nodes_on_exit=stop_nodes, linger_s=linger, serve_plans=serve_plans)  # fmt: skip
     stop = StopFlag()
     stop_on_signals(stop)
     try:
