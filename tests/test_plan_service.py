@@ -33,6 +33,7 @@ def test_a_trained_swarm_keeps_answering_plans_over_zenoh(tmp_path: Path) -> Non
                                                     10), starts)  # fmt: skip
 
             local = Swarm.load(out)
+            assert Swarm.load(tmp_path).uavs.k == 3  # a launch folder (OUT/server) loads too
             remote = wait_until(lambda: (r := ask(swarm.keys.plan)) and r[0].policy != "common"
                                 and r, 60, "the swarm's plans")  # fmt: skip
             assert [p.as_dict() for p in remote] == [p.as_dict() for p in local.plan(starts,
