@@ -40,6 +40,7 @@ from common.sim.scenario import Scenario
 from common.types import Outcome, PlannedPath
 
 DEFAULT_BEST = 4
+JOIN_PASSES = 4  # rounds of joining, each onto the paths found so far
 _LABELS = {int(o): o.label for o in Outcome}
 CHUNK = 16384  # flights per batched call: bounds the trace's memory (max_steps + 1 points each)
 
@@ -176,8 +177,23 @@ class Swarm:
             if not len(pending) or (max_flights is not None and flown >= max_flights):
                 break
         if kind == "best" and len(pending) and self._joins is not None:
-            best.merge(pending, self._joins.flights(self, pts[pending]))  # the last resort
+            self._join(pts, best, pending)  # the last resort
         return self._planned(pts, best, "uav")
+
+    def _join(self, pts: np.ndarray, best: _Best, pending: np.ndarray) -> None:
+        """Join the pending starts onto the UAVs' own paths and onto the paths this call has
+        already found (each pass adds the new ones, so a start joins a neighbour's plan)."""
+        members, paths = self._joins.members, self._joins.paths
+        for _ in range(JOIN_PASSES):
+            found = np.flatnonzero(best.reached)
+            roads = _Joins(paths + [best.paths[i] for i in found],
+                           members + [-1 - int(best.who[i]) if best.who[i] < 0 else int(best.who[i])
+                                      for i in found])  # fmt: skip
+            before = int(best.reached.sum())
+            best.merge(pending, roads.flights(self, pts[pending]))
+            pending = pending[~best.reached[pending]]
+            if not len(pending) or best.reached.sum() == before:
+                return
 
     def _planned(self, pts: np.ndarray, best: _Best, label: str) -> list[PlannedPath]:
         """The kept flight of each start, re-scored by ``path_returns``."""
@@ -291,13 +307,15 @@ def _flights(swarm: Swarm, agent: EnsembleDDPG, pts: np.ndarray, who: np.ndarray
 class _Joins:
     """The UAVs' greedy paths that reached the goal, as points to join with a straight step."""
 
-    CANDIDATES = 64  # nearest path points tried per start
+    CANDIDATES = 512  # nearest path points tried per start
 
     def __init__(self, paths: list[np.ndarray], members: list[int]) -> None:
         self.points = np.concatenate(paths)
-        self.member = np.repeat(members, [len(p) for p in paths])
-        self.index = np.concatenate([np.arange(len(p)) for p in paths])
-        self.paths = dict(zip(members, paths, strict=True))
+        sizes = [len(p) for p in paths]
+        self.member = np.repeat(members, sizes)  # who flies each path's rest (for its name)
+        self.path_of = np.repeat(np.arange(len(paths)), sizes)
+        self.index = np.concatenate([np.arange(n) for n in sizes])
+        self.members, self.paths = list(members), list(paths)
         rest = [np.concatenate([np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1)[::-1])[::-1], [0.0]])
                 for p in paths]  # fmt: skip
         self.rest = np.concatenate(rest)  # length from each point to the end of its path
@@ -326,10 +344,11 @@ class _Joins:
                 continue
             j = idx[i, c]
             member, at = int(self.member[j]), int(self.index[j])
+            rest = self.paths[self.path_of[j]][at:]
             step = swarm.config.env.step_max
             cuts = max(1, int(np.ceil(dist[i, c] / step)))
             lead = pts[i] + np.linspace(0, 1, cuts + 1)[:-1, None] * seg[i, c]  # steps ≤ Δs_max
-            paths.append(np.vstack([lead, self.paths[member][at:]]))
+            paths.append(np.vstack([lead, rest]))
             who[i] = -1 - member
         scores = path_returns(paths, swarm.scenario, swarm.config.env)
         col = (len(pts), 1)
