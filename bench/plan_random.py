@@ -25,11 +25,11 @@ from rvsdrl.reference import exact_shortest_2d
 POLICIES = ("best", "nearest")
 
 
-def measure(run: Path, n: int, seed: int) -> dict:
+def measure(run: Path, n: int, seed: int, exact_upto: int) -> dict:
     swarm = Swarm.load(run)
     starts = random_free_starts(swarm.scenario, n, seed)
     exact = None
-    if swarm.scenario.dim == 2:
+    if swarm.scenario.dim == 2 and len(swarm.scenario.obstacles) <= exact_upto:
         exact = [
             (r.length if (r := exact_shortest_2d(swarm.scenario, s)) else None) for s in starts
         ]
@@ -60,8 +60,11 @@ def main() -> None:
     ap.add_argument("--starts", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path)
+    ap.add_argument("--exact-upto", type=int, default=20,
+                    help="exact shortest lengths only on maps of at most this many obstacles"
+                    " (its tangent graph takes about a second a start with 40 discs)")  # fmt: skip
     args = ap.parse_args()
-    rows = [measure(run, args.starts, args.seed) for run in args.runs]
+    rows = [measure(run, args.starts, args.seed, args.exact_upto) for run in args.runs]
     print(
         "| map | UAVs | training starts (greedy) | random starts: default (best:4 …) | nearest UAV"
         " | length / exact, default | seconds for 1,000, default / nearest |"
@@ -69,7 +72,7 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|")
     for r in rows:
         b, n = r["best"], r["nearest"]
-        ratio = f"{b['length_over_exact']:.3f}" if b["length_over_exact"] else "— (3-D)"
+        ratio = f"{b['length_over_exact']:.3f}" if b["length_over_exact"] else "—"
         print(f"| {r['map']} | {r['uavs']} | {r['training_starts_completeness']:.3f} |"
               f" **{b['completeness']:.3f}** | {n['completeness']:.3f} | {ratio} |"
               f" {b['seconds']:.1f} / {n['seconds']:.1f} |")  # fmt: skip
