@@ -32,10 +32,10 @@ def test_a_trained_swarm_keeps_answering_plans_over_zenoh(tmp_path: Path) -> Non
                 return _answered(lambda s: ask_plan(client, key, swarm.keys.prefix, s, "nearest",
                                                     10), starts)  # fmt: skip
 
-            local = Swarm.load(out)
-            assert Swarm.load(tmp_path).uavs.k == 3  # a launch folder (OUT/server) loads too
             remote = wait_until(lambda: (r := ask(swarm.keys.plan)) and r[0].policy != "common"
                                 and r, 60, "the swarm's plans")  # fmt: skip
+            local = Swarm.load(out)  # assembled before the server served the swarm's plans
+            assert Swarm.load(tmp_path).uavs.k == 3  # a launch folder (OUT/server) loads too
             assert [p.as_dict() for p in remote] == [p.as_dict() for p in local.plan(starts,
                     "nearest")]  # fmt: skip
             from_n1 = wait_until(lambda: ask(swarm.keys.node_plan("n1")), 60, "n1's plans")
