@@ -147,6 +147,8 @@ def test_a_plan_query_over_loopback_returns_the_local_plans(run: Path) -> None:
         for policy in ("best", "nearest", "uav:1", "common"):
             remote, local = ask(NEW_STARTS, policy), swarm.plan(NEW_STARTS, policy)
             assert [p.as_dict() for p in remote] == [p.as_dict() for p in local], policy
+            for a, b in zip(local, remote, strict=True):  # float64 as raw bytes: bit-identical
+                assert np.array_equal(np.array(a.path), np.array(b.path))
         assert ask(NEW_STARTS[0])[0].as_dict() == swarm.plan(NEW_STARTS[0])[0].as_dict()
         with pytest.raises(PlanError, match="inside an obstacle"):
             ask([3.0, 3.0])
@@ -196,26 +198,6 @@ def test_rvsdrl_serve_answers_rvsdrl_plan_connect(run: Path, tmp_path: Path) -> 
         assert "plan queries answered" in server.text()
     finally:
         server.stop()
-
-
-def test_paths_survive_the_wire_exactly(run: Path) -> None:
-    """Float64 points travel as raw bytes: a remote path is bit-identical to the local one."""
-    swarm = Swarm.load(run)
-    local = swarm.plan(NEW_STARTS)
-    keys = Keys.of_run("exact")
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with (
-        open_session(ZenohOptions(mode="router", listen=[endpoint])) as served,
-        open_session(ZenohOptions(mode="client", connect=[endpoint])) as client,
-    ):
-        service = PlanService(served, keys.plan, keys.prefix, "n0")
-        service.use(swarm)
-        remote = wait_until(
-            lambda: _answered(lambda s, p="best": ask_plan(client, keys.plan, keys.prefix, s, p, 10),
-                              NEW_STARTS), 30, "plans")  # fmt: skip
-        for a, b in zip(local, remote, strict=True):
-            assert np.array_equal(np.array(a.path), np.array(b.path))
-        service.close()
 
 
 def test_a_start_no_policy_brings_home_joins_a_uavs_own_path() -> None:
