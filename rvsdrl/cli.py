@@ -304,6 +304,10 @@ def experiment(
     rrt_budget: Annotated[
         float, typer.Option(min=0.01, help="OMPL RRT* seconds per start for the table.")
     ] = RRT_BUDGET_S,
+    threads: Annotated[
+        int | None,
+        typer.Option(min=1, help="Threads for all runs together (the file's `threads` if unset)."),
+    ] = None,
 ) -> None:
     """Run a grid of trainings side by side (finished runs skipped, unfinished resumed), keep
     their small results and regenerate the tables, pictures and document block."""
@@ -315,6 +319,8 @@ def experiment(
         spec = ex.load_spec(file)
     except ConfigError as err:
         raise fail(str(err)) from None
+    if threads is not None:
+        spec = spec.model_copy(update={"threads": threads})
     if not report_only:
         failed = ex.run_grid(spec, log=console.print)
         if failed:

@@ -198,7 +198,8 @@ def run_grid(spec: ExperimentSpec, log=print, poll_s: float = 2.0) -> list[Run]:
     """Run every unfinished run, ``threads // threads_per_run`` at a time; returns the runs
     that failed (each one's output is in ``OUT/<run>.log``)."""
     runs = grid(spec)
-    todo = [r for r in runs if not finished(spec.out / r.name)]
+    # a run whose small results are kept is done, even where its run folder is not (a clone)
+    todo = [r for r in runs if not (finished(spec.out / r.name) or finished(spec.results / r.name))]
     log(f"{spec.name}: {len(runs)} runs, {len(runs) - len(todo)} finished, {len(todo)} to run")
     slots = max(1, spec.threads // spec.threads_per_run)
     # numba's replay kernels too: threads beyond the cores slowed a run ~40× here

@@ -203,12 +203,19 @@ def report(spec: ExperimentSpec, rrt_budget: float = 0.2) -> list[Path]:
     graphs: set[str] = set()  # one RRG per map: the variants and readings of a seed share it
     for r in grid(spec):
         run_folder = spec.out / r.name
-        if finished(run_folder) and r.seed == spec.seeds[0]:  # the first seed's pictures
-            with contextlib.suppress(FileNotFoundError):  # no checkpoints: the table stands
-                files.append(value_map(run_folder, out, label=r.name))
-            if r.scenario not in graphs and (rrg := rrg_picture(run_folder, out, label=r.name)):
+        if r.seed != spec.seeds[0]:  # the first seed's pictures
+            continue
+        if not finished(run_folder):  # a clone: the pictures drawn where the run folder was
+            files += [p for p in (out / f"value_map_{r.name}.png",) if p.exists()]
+            if r.scenario not in graphs and (rrg := out / f"rrg_{r.name}.png").exists():
                 graphs.add(r.scenario)
                 files.append(rrg)
+            continue
+        with contextlib.suppress(FileNotFoundError):  # no checkpoints: the table stands
+            files.append(value_map(run_folder, out, label=r.name))
+        if r.scenario not in graphs and (rrg := rrg_picture(run_folder, out, label=r.name)):
+            graphs.add(r.scenario)
+            files.append(rrg)
     return files
 
 

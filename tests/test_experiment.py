@@ -99,6 +99,11 @@ def test_a_grid_runs_once_keeps_its_results_and_regenerates_its_tables(tmp_path:
     assert (tmp_path / "kept" / "table.md").read_text() == table
     assert (tmp_path / "kept" / "table_maps.md").read_text() == maps
     assert doc.count("<!-- BEGIN experiment") == 1
+    pictures = ("value_map_rvsddpg-guided-tiny-s0.png", "rrg_rvsddpg-guided-tiny-s0.png")
+    clone_doc = (tmp_path / "RESULTS.md").read_text()
+    assert all(p in doc and p in clone_doc for p in pictures)  # drawn before, still shown
+    resumed = experiment(str(spec_file))  # a clone runs nothing the kept results hold
+    assert resumed.returncode == 0 and "3 finished, 0 to run" in resumed.stdout
 
     plain = experiment(str(write_spec(tmp_path, paper_table="false")), "--report-only")
     assert plain.returncode == 0, plain.stdout[-3000:] + plain.stderr[-3000:]
