@@ -9,12 +9,17 @@ import typer
 
 from common.checkpoint import CheckpointError
 from common.cli.options import (
+    AllowOpenOpt,
     ConfigOpt,
     ConnectOpt,
     ConnectTimeoutOpt,
+    IdentityOpt,
     LogLevelOpt,
     RunIdOpt,
     ScenarioOpt,
+    SecretsOpt,
+    SecurityConfigOpt,
+    SecurityOpt,
     SetOpt,
     ThreadsOpt,
     VariantOpt,
@@ -26,8 +31,10 @@ from common.cli.options import (
     console,
     fail,
     get_scenario,
+    get_security,
     get_variant_config,
     keys_for,
+    security_settings,
     set_threads,
     setup_logging,
 )
@@ -83,6 +90,11 @@ def main(
         bool, typer.Option(help="Ignore the common-stage checkpoint in --out and start over.")
     ] = False,
     zenoh_config: ZenohConfigOpt = None,
+    security: SecurityOpt = None,
+    secrets: SecretsOpt = None,
+    identity: IdentityOpt = None,
+    allow_open_network: AllowOpenOpt = False,
+    security_config: SecurityConfigOpt = None,
     threads: ThreadsOpt = 1,
     log_level: LogLevelOpt = "info",
 ) -> None:
@@ -97,19 +109,21 @@ def main(
     check_endpoints("--listen", listen)
     check_endpoints("--connect", connect)
     if not connect:
-        check_listen_free("--listen", listen or [DEFAULT_LISTEN])
+        check_listen_free("--listen", listen or [DEFAULT_LISTEN])  # before the common stage
     zconf = check_zenoh_config(zenoh_config)
+    sec = get_security(security, secrets, identity, allow_open_network, security_config)
+    listen = None if connect else listen or [DEFAULT_LISTEN]
+    extra = security_settings(sec, "ground", router=not connect, listen=listen, connect=connect)
     sc = get_scenario(scenario)
     cfg = get_variant_config(variant, config, set_)
     check_device("agent.device", cfg.agent.device)
     set_threads(threads)
     zopts = (
-        ZenohOptions(
-            mode="client", connect=connect, config_file=zconf, connect_timeout_s=connect_timeout
-        )
+        ZenohOptions(mode="client", connect=connect, config_file=zconf, extra=extra,
+                     connect_timeout_s=connect_timeout)
         if connect
-        else ZenohOptions(mode="router", listen=listen or [DEFAULT_LISTEN], config_file=zconf)
-    )
+        else ZenohOptions(mode="router", listen=listen, config_file=zconf, extra=extra)
+    )  # fmt: skip
     opts = ServerOptions(out=out, keys=keys, zenoh=zopts, chunk_rows=chunk_rows, fresh=fresh,
                          stop_nodes_on_exit=stop_nodes, linger_s=linger, serve_plans=serve_plans)  # fmt: skip
     stop = StopFlag()
@@ -126,15 +140,16 @@ def main(
             f"stopped ({stop.reason}): the common stage's checkpoint is in {saved}; "
             "run the same command again to resume or serve it"
         )
-        return
+        raise typer.Exit(stop.exit_code())
     if ev is None:
         console.print("stopped (no evaluation received)")
-        return
-    s = ev.summary
-    console.print(
-        f"{len(ev.uavs)} UAVs evaluated: completeness {s.completeness:.2f}, "
-        f"mean return {s.mean_return:.2f} → {out / 'eval.json'}"
-    )
+    else:
+        s = ev.summary
+        console.print(
+            f"{len(ev.uavs)} UAVs evaluated: completeness {s.completeness:.2f}, "
+            f"mean return {s.mean_return:.2f} → {out / 'eval.json'}"
+        )
+    raise typer.Exit(stop.exit_code())  # a signal: 128 + its number, even after the evaluation
 
 
 def run() -> None:

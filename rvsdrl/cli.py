@@ -8,8 +8,12 @@ from typing import Annotated
 import typer
 
 from common.cli.options import (
+    IdentityOpt,
     RunIdOpt,
     ScenarioOpt,
+    SecretsOpt,
+    SecurityConfigOpt,
+    SecurityOpt,
     SetOpt,
     VariantOpt,
     ZenohConfigOpt,
@@ -18,12 +22,15 @@ from common.cli.options import (
     console,
     fail,
     get_scenario,
+    get_security,
     get_variant_config,
     keys_for,
     out_folder,
+    security_settings,
 )
 from rvsdrl import plan_command, serve_command, train_commands
 from rvsdrl.config_commands import config_app
+from rvsdrl.deploy_commands import deploy_app
 from rvsdrl.report import RRT_BUDGET_S
 from rvsdrl.scenario_commands import scenario_app
 
@@ -63,6 +70,7 @@ app.command()(train_commands.evaluate)
 app.command()(plan_command.plan)
 app.command()(serve_command.serve)
 app.add_typer(config_app, name="config")
+app.add_typer(deploy_app, name="deploy")
 
 
 @app.command()
@@ -179,6 +187,10 @@ def monitor(
         float, typer.Option(min=0.1, help="With --once: seconds to listen before printing.")
     ] = 2.0,
     zenoh_config: ZenohConfigOpt = None,
+    security: SecurityOpt = None,
+    secrets: SecretsOpt = None,
+    identity: IdentityOpt = None,
+    security_config: SecurityConfigOpt = None,
 ) -> None:
     """Live table of a running swarm: stage, UAVs alive, per-UAV episode/return/completeness."""
     from common.wire.transport import DEFAULT_LISTEN, StopFlag, ZenohOpenError, stop_on_signals
@@ -187,12 +199,13 @@ def monitor(
     keys = keys_for(run_id)
     check_endpoints("--connect", connect)
     zconf = check_zenoh_config(zenoh_config)
+    sec = get_security(security, secrets, identity, False, security_config)
+    connect = connect or [DEFAULT_LISTEN]
+    extra = security_settings(sec, "monitor", router=False, connect=connect)
     stop = StopFlag()
     stop_on_signals(stop)
     try:
-        run_monitor(
-            keys, connect or [DEFAULT_LISTEN], once, as_json, wait, stop=stop, config_file=zconf
-        )
+        run_monitor(keys, connect, once, as_json, wait, stop=stop, config_file=zconf, extra=extra)
     except ZenohOpenError as err:  # no router in time, a refused session
         raise fail(str(err)) from None
 
@@ -254,6 +267,14 @@ def launch(
     rrt_budget: Annotated[
         float, typer.Option(min=0.01, help="OMPL RRT* seconds per start for the report's table.")
     ] = RRT_BUDGET_S,
+    security: SecurityOpt = None,
+    secrets: Annotated[
+        Path | None,
+        typer.Option(
+            help="Secrets folder (rvsdrl deploy init); default OUT/secrets, made or completed"
+            " with a credential per node."
+        ),
+    ] = None,
 ) -> None:
     """The main job: a ground server (embedded router) and UAV node processes on this machine.
 
@@ -277,7 +298,9 @@ def launch(
     get_variant_config(variant, config, overrides)  # a bad config fails here, before any process
     stop = StopFlag()
     stop_on_signals(stop)
-    plan = LaunchPlan(sc, out, procs, variant, overrides, config, port, run_id, live, timeout)
+    sec = get_security(security, secrets, None, False)
+    plan = LaunchPlan(sc, out, procs, variant, overrides, config, port, run_id, live, timeout,
+                      sec.mode, sec.secrets)  # fmt: skip
     try:
         ev = run_launch(plan, stop)
     except RuntimeError as err:

@@ -25,7 +25,9 @@ from common.config_files import read_config_file
 from common.memory import MEMORY_FILE, peak_rss_of, read_memory
 from common.sim.eval_file import EvalFile, read_eval_file
 from common.sim.scenario import Scenario, save_scenario
+from common.wire.credentials import init_secrets
 from common.wire.keys import Keys
+from common.wire.security import Security, SecurityMode, zenoh_settings
 from common.wire.swarm_view import SwarmObserver
 from common.wire.transport import ConnectStopped, StopFlag, ZenohOpenError, ZenohOptions, zenoh_open
 
@@ -117,6 +119,8 @@ class LaunchPlan:
     run_id: str | None = None
     monitor: bool = True
     timeout_s: float | None = None
+    security: SecurityMode = SecurityMode.OPEN
+    secrets: Path | None = None  # default OUT/secrets (made or completed by deploy init)
 
 
 class Children:
@@ -170,13 +174,15 @@ def launch(plan: LaunchPlan, stop: StopFlag) -> EvalFile | None:
     out.mkdir(parents=True, exist_ok=True)
     port = plan.port or free_port()
     run_id = plan.run_id or f"launch-{port}"
-    endpoint = f"tcp/127.0.0.1:{port}"
+    sec = _security(plan)
+    endpoint = f"{'tls' if sec.tls else 'tcp'}/127.0.0.1:{port}"
     kids = Children()
     for stale in (out / "nodes").glob(f"node-*/{MEMORY_FILE}"):  # of an earlier launch here
         stale.unlink()
     try:
-        server = _start_swarm(plan, kids, run_id, endpoint)
-        session = _watch_session(server, endpoint, stop, out / "logs" / "server.log")
+        server = _start_swarm(plan, kids, run_id, endpoint, sec)
+        watch = zenoh_settings(sec, "monitor", router=False, connect=[endpoint])
+        session = _watch_session(server, endpoint, stop, out / "logs" / "server.log", watch)
         if session is None:
             return None
         with session:
@@ -220,7 +226,17 @@ def _write_launch_memory(out: Path, peak_rss: dict[str, int]) -> dict[str, Any] 
     return info
 
 
-def _start_swarm(plan: LaunchPlan, kids: Children, run_id: str, endpoint: str):
+def _security(plan: LaunchPlan) -> Security:
+    """The launch's security: outside open mode, the secrets folder (OUT/secrets by default)
+    made or completed with a credential for every node of this launch."""
+    if plan.security is SecurityMode.OPEN:
+        return Security()
+    secrets = plan.secrets or plan.out / "secrets"
+    init_secrets(secrets, nodes=plan.procs)
+    return Security(mode=plan.security, secrets=secrets)
+
+
+def _start_swarm(plan: LaunchPlan, kids: Children, run_id: str, endpoint: str, sec: Security):
     """The ground server (embedded router on ``endpoint``) and the node processes."""
     out = plan.out
     scenario_file = out / "scenario.json"
@@ -228,7 +244,9 @@ def _start_swarm(plan: LaunchPlan, kids: Children, run_id: str, endpoint: str):
     sets = [x for o in plan.overrides for x in ("--set", o)]
     if plan.config is not None:
         sets = ["--config", str(plan.config), *sets]
-    common = ["--run-id", run_id, "--threads", "1"]
+    common = ["--run-id", run_id, "--threads", "1", "--security", sec.mode.value]
+    if sec.secrets is not None:
+        common += ["--secrets", str(sec.secrets)]
     server = kids.start(
         "server",
         [
@@ -269,13 +287,16 @@ def _start_swarm(plan: LaunchPlan, kids: Children, run_id: str, endpoint: str):
     return server
 
 
-def _watch_session(server, endpoint: str, stop: StopFlag, log: Path):
-    """A client session of the launcher, once the server's router is up (None on stop)."""
+def _watch_session(server, endpoint: str, stop: StopFlag, log: Path, extra: dict[str, Any]):
+    """A client session of the launcher (as the monitor), once the server's router is up
+    (None on stop)."""
     while True:  # the server's router comes up within seconds, unless the server failed
         if server.poll() is not None:
             raise RuntimeError(f"the ground server exited at start; see {log}")
         try:
-            opts = ZenohOptions(mode="client", connect=[endpoint], connect_timeout_s=1.0)
+            opts = ZenohOptions(
+                mode="client", connect=[endpoint], connect_timeout_s=1.0, extra=extra
+            )
             return zenoh_open(opts, stop)
         except ConnectStopped:
             return None

@@ -79,14 +79,20 @@ def run_monitor(
     interval: float = 0.5,
     stop: StopFlag | None = None,
     config_file: str | None = None,
+    extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Watch the swarm until ``stop`` (or for ``wait`` seconds with ``once``); last snapshot.
 
-    ``config_file``: a Zenoh JSON5 config (TLS, user/password) to join a secured deployment.
+    ``config_file``: a Zenoh JSON5 config; ``extra``: the security mode's Zenoh entries
+    (``common.wire.security.zenoh_settings``) to join a secured deployment.
     """
     stop = stop or StopFlag()
     opts = ZenohOptions(
-        mode="client", connect=connect, connect_timeout_s=5.0, config_file=config_file
+        mode="client",
+        connect=connect,
+        connect_timeout_s=5.0,
+        config_file=config_file,
+        extra=extra or {},
     )
     with open_session(opts) as session:
         obs = SwarmObserver(session, keys)

@@ -10,14 +10,19 @@ import typer
 
 from common.cli.options import (
     ConnectOpt,
+    IdentityOpt,
     LogLevelOpt,
+    SecretsOpt,
+    SecurityOpt,
     ZenohConfigOpt,
     check_endpoints,
     check_listen_free,
     check_zenoh_config,
     console,
     fail,
+    get_security,
     keys_for,
+    security_settings,
     setup_logging,
     stop_flag,
 )
@@ -47,6 +52,9 @@ def serve(
     ] = None,
     connect: ConnectOpt = None,
     zenoh_config: ZenohConfigOpt = None,
+    security: SecurityOpt = None,
+    secrets: SecretsOpt = None,
+    identity: IdentityOpt = None,
     log_level: LogLevelOpt = "info",
 ) -> None:
     """Answer plan queries (``rvsdrl plan --connect``) from a trained run folder, and its map,
@@ -64,14 +72,17 @@ def serve(
     if not connect:
         check_listen_free("--listen", listen or [DEFAULT_SERVE_LISTEN])
     zconf = check_zenoh_config(zenoh_config)
+    sec = get_security(security, secrets, identity, False)
+    listen = None if connect else listen or [DEFAULT_SERVE_LISTEN]
+    extra = security_settings(sec, "ground", router=not connect, listen=listen, connect=connect)
     try:
         swarm = Swarm.load(run)
     except (FileNotFoundError, ValueError) as err:
         raise fail(str(err)) from None
     zopts = (
-        ZenohOptions(mode="client", connect=connect, config_file=zconf)
+        ZenohOptions(mode="client", connect=connect, config_file=zconf, extra=extra)
         if connect
-        else ZenohOptions(mode="router", listen=listen or [DEFAULT_SERVE_LISTEN], config_file=zconf)
+        else ZenohOptions(mode="router", listen=listen, config_file=zconf, extra=extra)
     )
     map_msg = encode(MapMsg(run=keys.prefix, sender="serve",
                             scenario=swarm.scenario.model_dump(mode="json"),
@@ -82,7 +93,7 @@ def serve(
             service = PlanService(session, keys.plan, keys.prefix, "server")
             service.use(swarm)
             map_queryable = serve_key(session, keys.map, lambda q: map_msg)
-            where = ", ".join(connect or listen or [DEFAULT_SERVE_LISTEN])
+            where = ", ".join(connect or listen)
             uavs = f"{swarm.uavs.k} UAVs" if swarm.uavs is not None else "the common agent"
             console.print(f"serving plans of {run} ({uavs}) on {keys.plan} at {where}")
             console.print(
@@ -98,3 +109,4 @@ def serve(
         console.print(f"stopped by {stop.reason} while waiting for the router")
     except ZenohOpenError as err:
         raise fail(str(err)) from None
+    raise typer.Exit(stop.exit_code())

@@ -52,7 +52,7 @@ def test_router_admits_known_users_only(tmp_path: Path, monkeypatch) -> None:
             pass
         assert time.monotonic() - t0 < 10
         router.signal(signal.SIGINT)
-        assert router.wait(20) == 0
+        assert router.wait(20) == 128 + signal.SIGINT
         assert "stopped (SIGINT)" in router.text()
     finally:
         router.stop()

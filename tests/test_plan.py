@@ -194,7 +194,7 @@ def test_rvsdrl_serve_answers_rvsdrl_plan_connect(run: Path, tmp_path: Path) -> 
                               "--start", "3,3"], capture_output=True, text=True, timeout=120)  # fmt: skip
         assert bad.returncode == 2 and "inside an obstacle" in bad.stderr
         server.signal(signal.SIGTERM)
-        assert server.wait(30) == 0
+        assert server.wait(30) == 128 + signal.SIGTERM
         assert "plan queries answered" in server.text()
     finally:
         server.stop()

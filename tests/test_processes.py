@@ -272,7 +272,7 @@ def test_hostile_messages_are_dropped_and_change_nothing(swarm: Swarm, tmp_path:
         assert a.return_ == pytest.approx(b.return_, rel=1e-6, abs=1e-6)
 
 
-def test_launch_runs_the_swarm_and_draws_the_report(tmp_path: Path) -> None:
+def test_launch_with_tls_runs_the_swarm_and_draws_the_report(tmp_path: Path) -> None:
     from tests.swarm import TINY_SCENARIO, sets
 
     scenario = tmp_path / "scenario.json"
@@ -295,6 +295,8 @@ def test_launch_runs_the_swarm_and_draws_the_report(tmp_path: Path) -> None:
             "200",
             "--rrt-budget",
             "0.05",
+            "--security",
+            "tls",  # mutual TLS and the access policy: the swarm runs as it does in the open
             *sets(TINY),
         ],
         capture_output=True,
@@ -302,6 +304,8 @@ def test_launch_runs_the_swarm_and_draws_the_report(tmp_path: Path) -> None:
         timeout=280,
     )
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    assert (out / "secrets" / "node-1" / "cert.pem").is_file()  # made by the launch
+    assert "security: tls as node-1" in (out / "logs" / "node-1.log").read_text()
     ev = read_eval_file(out / "eval.json")
     assert [u.id for u in ev.uavs] == [0, 1, 2]
     report = out / "report"

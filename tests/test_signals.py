@@ -35,7 +35,7 @@ def test_a_node_waiting_for_its_router_stops_within_two_seconds(tmp_path: Path, 
             lambda: f"stopped: {sig.name}" in p.text(), 10, "the node saying it stopped", every=0.02
         )
         assert time.monotonic() - t0 < 2.0
-        assert p.wait(10) == 0
+        assert p.wait(10) == 128 + sig
         assert "Traceback" not in p.text()
     finally:
         p.stop()
@@ -139,7 +139,7 @@ def test_a_ground_server_stopped_in_its_common_stage_checkpoints_and_says_so(
     ]
     log = out / "common" / "common.jsonl"
     p = sigterm_in_common_stage(tmp_path, "server", args, log)
-    assert p.p.returncode == 0
+    assert p.p.returncode == 128 + signal.SIGTERM
     assert "stopped (SIGTERM): the common stage's checkpoint is in" in p.text()
     _, meta = load_checkpoint(out / "common")
     assert 20 <= meta["iteration"] == len(log.read_text().splitlines()) < 5000

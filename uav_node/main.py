@@ -8,10 +8,15 @@ from typing import Annotated
 import typer
 
 from common.cli.options import (
+    AllowOpenOpt,
     ConnectOpt,
     ConnectTimeoutOpt,
+    IdentityOpt,
     LogLevelOpt,
     RunIdOpt,
+    SecretsOpt,
+    SecurityConfigOpt,
+    SecurityOpt,
     SetOpt,
     ThreadsOpt,
     ZenohConfigOpt,
@@ -20,7 +25,9 @@ from common.cli.options import (
     check_zenoh_config,
     console,
     fail,
+    get_security,
     keys_for,
+    security_settings,
     set_threads,
     setup_logging,
 )
@@ -109,6 +116,11 @@ def main(
         int, typer.Option(min=500, help="Zenoh lease: how soon a frozen node is declared gone.")
     ] = 10_000,
     zenoh_config: ZenohConfigOpt = None,
+    security: SecurityOpt = None,
+    secrets: SecretsOpt = None,
+    identity: IdentityOpt = None,
+    allow_open_network: AllowOpenOpt = False,
+    security_config: SecurityConfigOpt = None,
     threads: ThreadsOpt = 1,
     log_level: LogLevelOpt = "info",
 ) -> None:
@@ -132,6 +144,9 @@ def main(
         check_chunk(name, "--node-id")
     except ValueError as err:
         raise fail(str(err)) from None
+    sec = get_security(security, secrets, identity, allow_open_network, security_config)
+    connect = connect or [DEFAULT_LISTEN]
+    extra = security_settings(sec, name, router=False, connect=connect)
     opts = NodeOptions(
         node_id=name,
         uav_ids=ids,
@@ -139,9 +154,10 @@ def main(
         keys=keys,
         zenoh=ZenohOptions(
             mode="client",
-            connect=connect or [DEFAULT_LISTEN],
+            connect=connect,
             lease_ms=lease_ms,
             config_file=zconf,
+            extra=extra,
             connect_timeout_s=connect_timeout,
         ),
         overrides=set_,
@@ -157,6 +173,7 @@ def main(
     except (ConfigError, ValueError, ZenohOpenError) as err:
         raise fail(str(err)) from None
     console.print(f"{name}: {episodes} episodes" + (f" (stopped: {stop.reason})" if stop else ""))
+    raise typer.Exit(stop.exit_code())
 
 
 def run() -> None:

@@ -270,15 +270,11 @@ def stop_flag():
 
 def stopped(stop, saved: str) -> typer.Exit:
     """Say what a stopped command saved and how to go on; exit 128 + the signal's number."""
-    import signal
     import sys
 
     console.print(f"stopped by {stop.reason}: {saved}; run the same command again to resume")
-    code = (
-        128 + signal.Signals[stop.reason].value if stop.reason in signal.Signals.__members__ else 1
-    )
     sys.stdout.flush()
-    return typer.Exit(code=code)
+    return typer.Exit(code=stop.exit_code() or 1)
 
 
 ConnectTimeoutOpt = Annotated[
@@ -290,3 +286,71 @@ ConnectTimeoutOpt = Annotated[
         " until it is up; SIGINT/SIGTERM end the wait within a second).",
     ),
 ]
+
+
+SecurityOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--security",
+        help="open (loopback only, the default), password (a Zenoh user/password per process),"
+        " tls (mutual TLS with the project CA) or tls-password (both); README: Security.",
+    ),
+]
+SecretsOpt = Annotated[
+    Path | None,
+    typer.Option("--secrets", help="Secrets folder written by `rvsdrl deploy init`."),
+]
+IdentityOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--identity", help="Whose credential in --secrets (default: ground, monitor, the node id)."
+    ),
+]
+AllowOpenOpt = Annotated[
+    bool,
+    typer.Option(
+        "--allow-open-network",
+        help="With --security open, listen on an address other than loopback anyway.",
+    ),
+]
+SecurityConfigOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--security-config",
+        help="File (TOML/JSON) of the security fields mode, secrets, identity,"
+        " allow_open_network; the options above win over it.",
+    ),
+]
+
+
+def get_security(
+    mode: str | None,
+    secrets: Path | None,
+    identity: str | None,
+    allow_open: bool,
+    file: Path | None = None,
+):
+    """The process's ``Security`` (file, then command line), a one-line error if invalid."""
+    from common.wire.security import Security, SecurityMode
+
+    if mode is not None and mode not in SecurityMode.__members__.values():
+        modes = ", ".join(m.value for m in SecurityMode)
+        raise fail(f"--security = {mode!r}: use one of {modes}")
+    overrides = [f"{k}={v}" for k, v in (("mode", mode), ("secrets", secrets),
+                                         ("identity", identity)) if v is not None]  # fmt: skip
+    if allow_open:
+        overrides.append("allow_open_network=true")
+    try:
+        return build_config(Security, file, overrides)
+    except ConfigError as err:
+        raise fail(str(err)) from None
+
+
+def security_settings(sec, name: str, router: bool, listen=None, connect=None) -> dict:
+    """The Zenoh config entries of ``sec`` (``common.wire.security.zenoh_settings``), or exit 2."""
+    from common.wire.security import SecurityError, zenoh_settings
+
+    try:
+        return zenoh_settings(sec, name, router, listen, connect)
+    except SecurityError as err:
+        raise fail(str(err)) from None

@@ -189,6 +189,11 @@ class StopFlag:
     def wait(self, seconds: float) -> bool:
         return self.event.wait(seconds)
 
+    def exit_code(self) -> int:
+        """128 + the signal's number where a signal set the flag (the shell's convention), else 0."""
+        members = signal.Signals.__members__
+        return 128 + members[self.reason].value if self.reason in members else 0
+
 
 def stop_on_signals(flag: StopFlag) -> None:
     """Route SIGINT and SIGTERM to ``flag`` (main thread only)."""
