@@ -113,16 +113,16 @@ def main(
     zconf = check_zenoh_config(zenoh_config)
     sec = get_security(security, secrets, identity, allow_open_network, security_config)
     listen = None if connect else listen or [DEFAULT_LISTEN]
-    extra = security_settings(sec, "ground", router=not connect, listen=listen, connect=connect)
+    secured = security_settings(sec, "ground", router=not connect, listen=listen, connect=connect)
     sc = get_scenario(scenario)
     cfg = get_variant_config(variant, config, set_)
     check_device("agent.device", cfg.agent.device)
     set_threads(threads)
     zopts = (
-        ZenohOptions(mode="client", connect=connect, config_file=zconf, extra=extra,
+        ZenohOptions(mode="client", connect=connect, config_file=zconf, **secured,
                      connect_timeout_s=connect_timeout)
         if connect
-        else ZenohOptions(mode="router", listen=listen, config_file=zconf, extra=extra)
+        else ZenohOptions(mode="router", listen=listen, config_file=zconf, **secured)
     )  # fmt: skip
     opts = ServerOptions(out=out, keys=keys, zenoh=zopts, chunk_rows=chunk_rows, fresh=fresh,
                          stop_nodes_on_exit=stop_nodes, linger_s=linger, serve_plans=serve_plans)  # fmt: skip

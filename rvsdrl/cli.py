@@ -28,7 +28,7 @@ from common.cli.options import (
     out_folder,
     security_settings,
 )
-from rvsdrl import plan_command, serve_command, train_commands
+from rvsdrl import plan_command, router_command, serve_command, train_commands
 from rvsdrl.config_commands import config_app
 from rvsdrl.deploy_commands import deploy_app
 from rvsdrl.report import RRT_BUDGET_S
@@ -69,6 +69,7 @@ app.command()(train_commands.train)
 app.command()(train_commands.evaluate)
 app.command()(plan_command.plan)
 app.command()(serve_command.serve)
+app.command()(router_command.router)
 app.add_typer(config_app, name="config")
 app.add_typer(deploy_app, name="deploy")
 
@@ -201,11 +202,13 @@ def monitor(
     zconf = check_zenoh_config(zenoh_config)
     sec = get_security(security, secrets, identity, False, security_config)
     connect = connect or [DEFAULT_LISTEN]
-    extra = security_settings(sec, "monitor", router=False, connect=connect)
+    secured = security_settings(sec, "monitor", router=False, connect=connect)
     stop = StopFlag()
     stop_on_signals(stop)
     try:
-        run_monitor(keys, connect, once, as_json, wait, stop=stop, config_file=zconf, extra=extra)
+        run_monitor(
+            keys, connect, once, as_json, wait, stop=stop, config_file=zconf, secured=secured
+        )
     except ZenohOpenError as err:  # no router in time, a refused session
         raise fail(str(err)) from None
 

@@ -24,7 +24,7 @@ def init(
     host: Annotated[
         list[str] | None,
         typer.Option(
-            help="Name or address at which the router (ground server or deploy/router.py) is"
+            help="Name or address at which the router (ground server or rvsdrl router) is"
             " reached, put in its certificate (repeatable; localhost and 127.0.0.1 always)."
         ),
     ] = None,

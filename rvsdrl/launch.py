@@ -181,7 +181,7 @@ def launch(plan: LaunchPlan, stop: StopFlag) -> EvalFile | None:
         stale.unlink()
     try:
         server = _start_swarm(plan, kids, run_id, endpoint, sec)
-        watch = zenoh_settings(sec, "monitor", router=False, connect=[endpoint])
+        watch = {"extra": zenoh_settings(sec, "monitor", router=False, connect=[endpoint])}
         session = _watch_session(server, endpoint, stop, out / "logs" / "server.log", watch)
         if session is None:
             return None
@@ -287,16 +287,14 @@ def _start_swarm(plan: LaunchPlan, kids: Children, run_id: str, endpoint: str, s
     return server
 
 
-def _watch_session(server, endpoint: str, stop: StopFlag, log: Path, extra: dict[str, Any]):
+def _watch_session(server, endpoint: str, stop: StopFlag, log: Path, secured: dict[str, Any]):
     """A client session of the launcher (as the monitor), once the server's router is up
     (None on stop)."""
     while True:  # the server's router comes up within seconds, unless the server failed
         if server.poll() is not None:
             raise RuntimeError(f"the ground server exited at start; see {log}")
         try:
-            opts = ZenohOptions(
-                mode="client", connect=[endpoint], connect_timeout_s=1.0, extra=extra
-            )
+            opts = ZenohOptions(mode="client", connect=[endpoint], connect_timeout_s=1.0, **secured)
             return zenoh_open(opts, stop)
         except ConnectStopped:
             return None

@@ -79,12 +79,12 @@ def run_monitor(
     interval: float = 0.5,
     stop: StopFlag | None = None,
     config_file: str | None = None,
-    extra: dict[str, Any] | None = None,
+    secured: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Watch the swarm until ``stop`` (or for ``wait`` seconds with ``once``); last snapshot.
 
-    ``config_file``: a Zenoh JSON5 config; ``extra``: the security mode's Zenoh entries
-    (``common.wire.security.zenoh_settings``) to join a secured deployment.
+    ``config_file``: a Zenoh JSON5 config; ``secured``: the security mode's ``ZenohOptions``
+    fields (``common.cli.options.security_settings``) to join a secured deployment.
     """
     stop = stop or StopFlag()
     opts = ZenohOptions(
@@ -92,7 +92,7 @@ def run_monitor(
         connect=connect,
         connect_timeout_s=5.0,
         config_file=config_file,
-        extra=extra or {},
+        **(secured or {}),
     )
     with open_session(opts) as session:
         obs = SwarmObserver(session, keys)

@@ -74,15 +74,15 @@ def serve(
     zconf = check_zenoh_config(zenoh_config)
     sec = get_security(security, secrets, identity, False)
     listen = None if connect else listen or [DEFAULT_SERVE_LISTEN]
-    extra = security_settings(sec, "ground", router=not connect, listen=listen, connect=connect)
+    secured = security_settings(sec, "ground", router=not connect, listen=listen, connect=connect)
     try:
         swarm = Swarm.load(run)
     except (FileNotFoundError, ValueError) as err:
         raise fail(str(err)) from None
     zopts = (
-        ZenohOptions(mode="client", connect=connect, config_file=zconf, extra=extra)
+        ZenohOptions(mode="client", connect=connect, config_file=zconf, **secured)
         if connect
-        else ZenohOptions(mode="router", listen=listen, config_file=zconf, extra=extra)
+        else ZenohOptions(mode="router", listen=listen, config_file=zconf, **secured)
     )
     map_msg = encode(MapMsg(run=keys.prefix, sender="serve",
                             scenario=swarm.scenario.model_dump(mode="json"),

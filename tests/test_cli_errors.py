@@ -1,7 +1,7 @@
 """Bad command-line input: one ``error: ...`` line on stderr naming the value, exit code 2.
 
 Every command is a real process (``rvsdrl``, ``ground-server``, ``uav-node``,
-``deploy/router.py``); they run side by side (each pays the torch import) and must fail before
+``rvsdrl router``); they run side by side (each pays the torch import) and must fail before
 any work starts: no traceback, no common stage, no waiting for a router that never comes.
 """
 
@@ -25,7 +25,6 @@ import torch
 
 from common.sim.scenario import ScenarioError, scenario_from_dict
 
-ROUTER = str(Path(__file__).resolve().parents[1] / "deploy" / "router.py")
 CUDA = torch.cuda.is_available()
 LOG_LINE = re.compile(
     r"^\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d+ \S+ (DEBUG|INFO) "
@@ -69,7 +68,7 @@ def node(*args: str) -> list[str]:
 
 
 def router(*args: str) -> list[str]:
-    return [sys.executable, ROUTER, *args]
+    return [sys.executable, "-m", "rvsdrl.cli", "router", *args]
 
 
 def scenario_file(ctx: Ctx, name: str, **change) -> str:
@@ -149,6 +148,21 @@ CASES: dict[str, Case] = {
     ),
     "router --zenoh-config missing": lambda c: (router("--zenoh-config", c.missing), c.missing),
     "router --zenoh-config bad": lambda c: (router("--zenoh-config", c.bad), c.bad),
+    "router --security bogus": lambda c: (router("--security", "bogus"), "'bogus'"),
+    "router --security tls tcp": lambda c: (
+        router(
+            "--security", "tls", "--secrets", c.missing, "--listen", f"tcp/127.0.0.1:{c.free[0]}"
+        ),
+        "not tls",
+    ),
+    "router open on 0.0.0.0": lambda c: (
+        router("--listen", f"tcp/0.0.0.0:{c.free[0]}"),
+        "--allow-open-network",
+    ),
+    "node --security password no secrets": lambda c: (
+        node("--security", "password"),
+        "--secrets DIR",
+    ),
     # 3. devices
     "train --device tpu": lambda c: (cli("train", "--device", "tpu"), "'tpu'"),
     "train --device cuda": lambda c: None if CUDA else (cli("train", "--device", "cuda"), "'cuda'"),

@@ -53,20 +53,17 @@ def test_a_connect_timeout_ends_the_wait_with_one_line(tmp_path: Path) -> None:
     assert time.monotonic() - t0 < 30  # start-up (imports) included
 
 
-def test_a_node_without_credentials_fails_at_once(tmp_path: Path, monkeypatch) -> None:
-    monkeypatch.chdir(ROOT)  # the configs name deploy/users.txt relative to the checkout
+def test_a_node_without_credentials_fails_at_once(tmp_path: Path) -> None:
+    from common.wire.credentials import init_secrets
+
+    init_secrets(tmp_path / "secrets", nodes=1)
     ep = f"tcp/127.0.0.1:{free_port()}"
     router = Proc(
         "router",
-        [
-            str(ROOT / "deploy" / "router.py"),
-            "--listen",
-            ep,
-            "--zenoh-config",
-            "deploy/router-auth.json5",
-        ],
+        ["-m", "rvsdrl.cli", "router", "--listen", ep, "--security", "password",
+         "--secrets", str(tmp_path / "secrets")],
         tmp_path / "router.log",
-    )
+    )  # fmt: skip
     try:
         wait_until(lambda: "listening" in router.text(), 60, "the router up")
         p = node(tmp_path, "--connect", ep)  # waits for ever by default: the refusal ends it

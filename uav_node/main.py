@@ -146,7 +146,7 @@ def main(
         raise fail(str(err)) from None
     sec = get_security(security, secrets, identity, allow_open_network, security_config)
     connect = connect or [DEFAULT_LISTEN]
-    extra = security_settings(sec, name, router=False, connect=connect)
+    secured = security_settings(sec, name, router=False, connect=connect)
     opts = NodeOptions(
         node_id=name,
         uav_ids=ids,
@@ -157,7 +157,7 @@ def main(
             connect=connect,
             lease_ms=lease_ms,
             config_file=zconf,
-            extra=extra,
+            **secured,
             connect_timeout_s=connect_timeout,
         ),
         overrides=set_,

@@ -347,10 +347,12 @@ def get_security(
 
 
 def security_settings(sec, name: str, router: bool, listen=None, connect=None) -> dict:
-    """The Zenoh config entries of ``sec`` (``common.wire.security.zenoh_settings``), or exit 2."""
-    from common.wire.security import SecurityError, zenoh_settings
+    """``ZenohOptions`` fields of ``sec``: ``extra`` (the Zenoh config entries of
+    ``common.wire.security.zenoh_settings``) and ``note`` (what the log says); or exit 2."""
+    from common.wire.security import SecurityError, describe, zenoh_settings
 
     try:
-        return zenoh_settings(sec, name, router, listen, connect)
+        extra = zenoh_settings(sec, name, router, listen, connect)
     except SecurityError as err:
         raise fail(str(err)) from None
+    return {"extra": extra, "note": describe(sec, name, router)}

@@ -145,7 +145,7 @@ def init_secrets(
     """Create or complete ``folder``: the CA, ``ground``, ``router``, ``monitor`` and the nodes
     (``node_names``), each with certificate, key and password; ``users.txt`` and
     ``access.json5`` rewritten from every identity. ``hosts``: the names and addresses at which
-    the router (the ground server or ``deploy/router.py``) is reached, in their certificates.
+    the router (the ground server or ``rvsdrl router``) is reached, in their certificates.
     Returns the identities added."""
     from common.wire.security import access_policy  # the policy follows the roles
 

@@ -3,7 +3,7 @@
 ``tls-password`` (both), from a secrets folder written by ``rvsdrl deploy init``
 (``common.wire.credentials``).
 
-The router of a swarm (the ground server, or ``deploy/router.py``) also enforces the access
+The router of a swarm (the ground server, or ``rvsdrl router``) also enforces the access
 policy (``access_policy``) with Zenoh's own access control: only the ground server writes the
 server's keys, a node writes only its own ``node/<id>/…`` and ``alive/node/<id>``, the monitor
 only reads. A refused put is not delivered to anyone.
@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import ipaddress
 import json
-import logging
 from enum import StrEnum
 from pathlib import Path
 from typing import Any
@@ -24,8 +23,6 @@ from common.config_base import StrictModel
 from common.wire.credentials import NODE, ROUTER, SERVER
 from common.wire.keys import ROOT
 from common.wire.transport import split_endpoint
-
-log = logging.getLogger("rvsdrl.security")
 
 
 class SecurityMode(StrEnum):
@@ -157,7 +154,6 @@ def zenoh_settings(
                 " who reaches this address could read and steer the swarm); use --security"
                 " password or tls, or --allow-open-network to accept that"
             )
-        log.warning("security: open (no authentication, no encryption) on %s", ", ".join(endpoints))
         return {}
     if sec.secrets is None:
         raise SecurityError(f"--security {sec.mode.value}: give --secrets DIR (rvsdrl deploy init)")
@@ -187,5 +183,12 @@ def zenoh_settings(
     elif sec.password:
         password = _read(folder / name / "password", f"{name}'s password")
         out["transport/auth/usrpwd"] = {"user": name, "password": password}
-    log.info("security: %s as %s%s", sec.mode.value, name, " (router)" if router else "")
     return out
+
+
+def describe(sec: Security, role_name: str, router: bool) -> str:
+    """One line for the log once a session is open: the mode and whose credential."""
+    if sec.mode is SecurityMode.OPEN:
+        return "open mode: no authentication, no encryption (README: Security)"
+    where = " (router: enforcing the access policy)" if router else ""
+    return f"security: {sec.mode.value} as {sec.identity or role_name}{where}"

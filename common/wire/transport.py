@@ -51,6 +51,7 @@ class ZenohOptions:
     lease_ms: int | None = None  # how soon a frozen process is declared gone
     extra: dict[str, Any] = field(default_factory=dict)  # any other Zenoh config key → value
     config_file: str | None = None  # a Zenoh JSON5 config (TLS, auth, ...); the fields above win
+    note: str = ""  # logged once the session is open (the security mode: security.describe)
 
     def config(self, attempt_ms: int | None = None) -> zenoh.Config:
         """The Zenoh config; ``attempt_ms`` bounds one connection attempt of a client."""
@@ -166,6 +167,8 @@ def zenoh_open(options: ZenohOptions, stop: StopFlag | None = None) -> zenoh.Ses
 def open_session(options: ZenohOptions, stop: StopFlag | None = None) -> Iterator[zenoh.Session]:
     """A Zenoh session closed on every exit path (see ``zenoh_open`` for the waiting)."""
     session = zenoh_open(options, stop)
+    if options.note:
+        log.warning(options.note) if options.note.startswith("open") else log.info(options.note)
     try:
         yield session
     finally:
