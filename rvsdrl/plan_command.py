@@ -10,7 +10,15 @@ import numpy as np
 import typer
 from rich.table import Table
 
-from common.cli.options import console, fail
+from common.cli.options import (
+    IdentityOpt,
+    SecretsOpt,
+    SecurityOpt,
+    console,
+    fail,
+    get_security,
+    security_settings,
+)
 
 SHOWN_ROWS = 20  # the table lists this many starts; the summary counts them all
 
@@ -98,13 +106,19 @@ def plan(
     timeout: Annotated[
         float, typer.Option(min=0.1, help="With --connect: seconds to wait.")
     ] = 60.0,
+    security: SecurityOpt = None,
+    secrets: SecretsOpt = None,
+    identity: IdentityOpt = None,
 ) -> None:
     """Plan paths with a trained swarm from any starts: a table, and optionally every path as
     JSON or drawn over the map. Locally from a run folder, or over Zenoh with --connect."""
     if (run is None) == (not connect):
         raise fail("give a run folder, or --connect ENDPOINT --run-id ID (not both)")
     if connect:
-        _plan_remote(connect, run_id, node, timeout, start, starts, random, seed, policy, out)
+        sec = get_security(security, secrets, identity, False)
+        secured = security_settings(sec, "monitor", router=False, connect=connect)
+        _plan_remote(connect, run_id, node, timeout, start, starts, random, seed, policy, out,
+                     secured)  # fmt: skip
         return
     from common.swarm import Swarm
 
@@ -138,8 +152,10 @@ def _show(scenario, paths, out: Path | None) -> None:
         console.print(f"wrote {out}")
 
 
-def _plan_remote(connect, run_id, node, timeout, start, starts, random, seed, policy, out) -> None:
-    """``plan --connect``: the map (for --random and pictures) and the plans, over Zenoh."""
+def _plan_remote(connect, run_id, node, timeout, start, starts, random, seed, policy, out,
+                 secured) -> None:  # fmt: skip
+    """``plan --connect``: the map (for --random and pictures) and the plans, over Zenoh (as
+    the monitor: a query is a read)."""
     from common.cli.options import check_endpoints, keys_for
     from common.plan_service import PlanError, ask_plan
     from common.sim.scenario import Scenario
@@ -151,7 +167,7 @@ def _plan_remote(connect, run_id, node, timeout, start, starts, random, seed, po
     key = keys.plan if node is None else keys.node_plan(node)
     try:
         with open_session(
-            ZenohOptions(mode="client", connect=connect, connect_timeout_s=timeout)
+            ZenohOptions(mode="client", connect=connect, connect_timeout_s=timeout, **secured)
         ) as session:
             maps = query(session, keys.map, MapMsg, keys.prefix, timeout=min(timeout, 5.0))
             scenario = Scenario.model_validate(maps[0].msg.scenario) if maps else None
