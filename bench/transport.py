@@ -1,6 +1,12 @@
 """Transport benchmark (issue 5): weights to 100 UAVs in 4 processes; server metrics ingestion.
 
-    python bench/transport.py [--procs 4] [--uavs 100] [--rounds 20] [--messages 5000]
+    python bench/transport.py [--procs 4] [--uavs 100] [--rounds 20] [--messages 5000] [--tls]
+
+With ``--tls`` both measurements run twice in the same command, open (``tcp/``) and with
+mutual TLS and the access policy (``--security tls``, secrets of ``deploy init`` in a temporary
+folder), and the TLS figures are given as ratios to the open ones. The bench's children log in
+as ``ground`` (its own ack and ready keys are nobody's node keys); the TLS handshake, the
+encryption and the router's access check are all in the path.
 
 1. Weights: the bench process embeds the router (as the ground server does) and publishes the
    common agent's full state (WeightsMsg); each of ``--procs`` node processes decodes it and
@@ -30,23 +36,40 @@ from common.config import AgentConfig, RunConfig
 from common.learning.agent import EnsembleDDPG
 from common.sim.default_scenarios import default_2d
 from common.wire.keys import Keys
-from common.wire.messages import MetricsMsg, WeightsMsg, decode, encode, tree_to_wire
+from common.wire.messages import (
+    MetricsMsg,
+    WeightsMsg,
+    decode,
+    encode,
+    state_digest,
+    tree_to_wire,
+)
 from common.wire.transport import StopFlag, ZenohOptions, open_session
 
 RUN = Keys.of_run("bench").prefix
 BLOCK = zenoh.CongestionControl.BLOCK
 
 
+SECRETS: list[str] = []  # the secrets folder of a --tls round (parent and children)
+
+
 def endpoint_options(endpoint: str, mode: str) -> ZenohOptions:
-    if mode == "router":
-        return ZenohOptions(mode="router", listen=[endpoint])
-    return ZenohOptions(mode="client", connect=[endpoint])
+    from common.wire.security import Security, zenoh_settings
+
+    router = mode == "router"
+    eps = {"listen" if router else "connect": [endpoint]}
+    if not endpoint.startswith("tls/"):
+        return ZenohOptions(mode=mode, **eps)
+    sec = Security(mode="tls", secrets=SECRETS[0])
+    return ZenohOptions(mode=mode, **eps, extra=zenoh_settings(sec, "ground", router, **eps))
 
 
 # ------------------------------------------------------------------ child roles
 def weights_receiver(endpoint: str, ident: int, k: int, per_uav: bool) -> None:
     """Decode every weights message into a K-agent ensemble and acknowledge it."""
     import torch
+
+    from common.learning.agent_state import torch_tree
 
     torch.set_num_threads(1)
     keys = Keys(RUN)
@@ -56,7 +79,7 @@ def weights_receiver(endpoint: str, ident: int, k: int, per_uav: bool) -> None:
 
         def on_weights(sample: zenoh.Sample) -> None:
             msg = decode(sample.payload.to_bytes(), WeightsMsg, RUN)
-            state = msg.state_arrays()
+            state = torch_tree(msg.state_arrays())
             if per_uav:  # baseline: this message is for one UAV
                 agent = EnsembleDDPG(1, 2, 3, AgentConfig())
                 agent.load_state_dict(state)
@@ -94,6 +117,7 @@ def metrics_sender(endpoint: str, ident: int, count: int, uavs: int) -> None:
         go = StopFlag()
         sub = s.declare_subscriber(f"{RUN}/bench/go", lambda _s: go.set("go"))
         token = s.liveliness().declare_token(f"{RUN}/bench/ready/{ident}")
+        alive = s.liveliness().declare_token(keys.alive_node(node))  # a joined node's metrics
         quit_ = StopFlag()
         q = s.declare_subscriber(f"{RUN}/bench/quit", lambda _s: quit_.set("quit"))
         go.wait(120)
@@ -115,7 +139,7 @@ def metrics_sender(endpoint: str, ident: int, count: int, uavs: int) -> None:
                 )
             )
         quit_.wait(120)  # close only when the server has counted: closing may drop queued samples
-        for h in (pub, sub, token, q):
+        for h in (pub, sub, token, alive, q):
             h.undeclare()
 
 
@@ -130,6 +154,7 @@ def spawn(role: str, endpoint: str, ident: int, *extra: str) -> subprocess.Popen
         endpoint,
         "--id",
         str(ident),
+        *(["--secrets", SECRETS[0]] if SECRETS else []),
         *extra,
     ]
     return subprocess.Popen(args)
@@ -168,9 +193,9 @@ def bench_weights(endpoint: str, procs: int, uavs: int, rounds: int) -> dict:
             times = []
             for r in range(0, rounds + 1):  # round 0 warms the receivers up (first decode, torch)
                 acks.clear()
-                raw = encode(
-                    WeightsMsg(run=RUN, version=r + 1, state=tree_to_wire(agent.state_dict()))
-                )
+                state = agent.state_dict()
+                raw = encode(WeightsMsg(run=RUN, version=r + 1, state=tree_to_wire(state),
+                                        epoch=state_digest(state)))  # fmt: skip
                 payload_size = len(raw)
                 t0 = time.time()
                 if per_uav:
@@ -212,7 +237,7 @@ def bench_metrics(endpoint: str, procs: int, count: int, uavs_per: int) -> dict:
         )
         server = GroundServer(sc, RunConfig(), opts)
         with open_session(opts.zenoh) as s, (Path(tmp) / "metrics.jsonl").open("w") as mf:
-            server.session, server._metrics_file = s, mf
+            server.session, server._metrics_file, server.zid = s, mf, str(s.zid())
             handles = server.declare(s)
             kids = [
                 spawn("metrics", endpoint, i, "--count", str(count), "--uavs", str(uavs_per))
@@ -265,15 +290,39 @@ def main() -> None:
     ap.add_argument("--k", type=int, default=25, help=argparse.SUPPRESS)
     ap.add_argument("--per-uav", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--count", type=int, default=0, help=argparse.SUPPRESS)
+    ap.add_argument("--tls", action="store_true", help="Also with TLS, as ratios to open.")
+    ap.add_argument("--secrets", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.secrets:
+        SECRETS.append(args.secrets)
     if args.role == "weights":
         return weights_receiver(args.endpoint, args.id, args.k, args.per_uav)
     if args.role == "metrics":
         return metrics_sender(args.endpoint, args.id, args.count, args.uavs)
     from rvsdrl.launch import free_port
 
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    w = bench_weights(endpoint, args.procs, args.uavs, args.rounds)
+    w, m = report(f"tcp/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}", args, "open")
+    if not args.tls:
+        return
+    from common.wire.credentials import init_secrets
+
+    with tempfile.TemporaryDirectory() as tmp:
+        init_secrets(Path(tmp) / "secrets")
+        SECRETS.append(str(Path(tmp) / "secrets"))
+        wt, mt = report(f"tls/127.0.0.1:{free_port()}", f"tls/127.0.0.1:{free_port()}", args, "tls")
+    print("tls against open (same run):")
+    print(
+        f"  weights, one publication per swarm: {wt['swarm']['median_ms'] / w['swarm']['median_ms']:.2f}× the time"
+    )
+    print(
+        f"  metrics ingestion: {mt['messages_per_s'] / m['messages_per_s']:.2f}× the rate, {mt['lost']} lost"
+    )
+
+
+def report(weights_ep: str, metrics_ep: str, args, label: str) -> tuple[dict, dict]:
+    """Both measurements on these endpoints, printed; their figures."""
+    print(f"[{label}]")
+    w = bench_weights(weights_ep, args.procs, args.uavs, args.rounds)
     sw, pu = w["swarm"], w["per_uav"]
     print(
         f"weights ({w['payload_bytes']:,} B, full agent state) to {args.uavs} UAVs in {args.procs} processes:"
@@ -287,9 +336,7 @@ def main() -> None:
         f"  one message per UAV (base): median {pu['median_ms']:.1f} ms, max {pu['max_ms']:.1f} ms "
         f"→ {pu['median_ms'] / sw['median_ms']:.1f}× slower"
     )
-    m = bench_metrics(
-        f"tcp/127.0.0.1:{free_port()}", args.procs, args.messages, args.uavs // args.procs
-    )
+    m = bench_metrics(metrics_ep, args.procs, args.messages, args.uavs // args.procs)
     print(
         f"metrics ingestion by the server path (Inbox → view → metrics.jsonl), {args.procs} senders:"
     )
@@ -297,6 +344,7 @@ def main() -> None:
         f"  {m['received']:,}/{m['messages']:,} received, {m['lost']} lost, dropped {m['dropped']}, "
         f"{m['messages_per_s']:,.0f} messages/s (target ≥ 5,000 with zero loss)"
     )
+    return w, m
 
 
 if __name__ == "__main__":

@@ -196,9 +196,9 @@ def command(spec: ExperimentSpec, run: Run) -> list[str]:
 
 def run_grid(spec: ExperimentSpec, log=print, poll_s: float = 2.0) -> list[Run]:
     """Run every unfinished run, ``threads // threads_per_run`` at a time; returns the runs
-    that failed (each one's output is in ``OUT/<run>.log``)."""
+    that failed (each one's output is in ``OUT/<run>.log``). A run whose small results are
+    kept is finished, even where its run folder is not (a fresh clone)."""
     runs = grid(spec)
-    # a run whose small results are kept is done, even where its run folder is not (a clone)
     todo = [r for r in runs if not (finished(spec.out / r.name) or finished(spec.results / r.name))]
     log(f"{spec.name}: {len(runs)} runs, {len(runs) - len(todo)} finished, {len(todo)} to run")
     slots = max(1, spec.threads // spec.threads_per_run)

@@ -84,9 +84,8 @@ def serve(
         if connect
         else ZenohOptions(mode="router", listen=listen, config_file=zconf, **secured)
     )
-    map_msg = encode(MapMsg(run=keys.prefix, sender="serve",
-                            scenario=swarm.scenario.model_dump(mode="json"),
-                            config=swarm.config.model_dump(mode="json")))  # fmt: skip
+    map_msg = encode(MapMsg(run=keys.prefix, sender="serve", config=swarm.config.model_dump(
+        mode="json"), scenario=swarm.scenario.model_dump(mode="json")))  # fmt: skip
     stop = stop_flag()
     try:
         with open_session(zopts, stop) as session:

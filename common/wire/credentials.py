@@ -31,8 +31,8 @@ from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from common.wire.keys import check_chunk
+from common.wire.security import MONITOR, NODE, ROUTER, SERVER, access_policy
 
-SERVER, ROUTER, MONITOR, NODE = "server", "router", "monitor", "node"
 FIXED = {"ground": SERVER, "router": ROUTER, "monitor": MONITOR}  # name → role
 CA_DAYS, LEAF_DAYS = 3650, 825
 DEFAULT_HOSTS = ("localhost", "127.0.0.1", "::1")
@@ -147,8 +147,6 @@ def init_secrets(
     ``access.json5`` rewritten from every identity. ``hosts``: the names and addresses at which
     the router (the ground server or ``rvsdrl router``) is reached, in their certificates.
     Returns the identities added."""
-    from common.wire.security import access_policy  # the policy follows the roles
-
     wanted = FIXED | dict.fromkeys(node_names(nodes, names), NODE)
     folder.mkdir(parents=True, exist_ok=True)
     folder.chmod(0o700)

@@ -20,9 +20,10 @@ from typing import Any
 from pydantic import Field
 
 from common.config_base import StrictModel
-from common.wire.credentials import NODE, ROUTER, SERVER
 from common.wire.keys import ROOT
 from common.wire.transport import split_endpoint
+
+SERVER, ROUTER, MONITOR, NODE = "server", "router", "monitor", "node"  # roles of identities
 
 
 class SecurityMode(StrEnum):
