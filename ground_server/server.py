@@ -6,10 +6,10 @@ Then the server keeps a swarm view from liveliness and metrics, logs every metri
 ``metrics.jsonl``, and collects the nodes' evaluations (pushed, and pulled by query for the
 missing ones, so that a restarted server recovers them) into ``eval.json`` and ``summary.md``.
 
-What it takes from the wire it checks first (docs/DESIGN.md, "Trust on the wire"): a node
-message counts only if its node holds a liveliness token and names itself in its key; UAV ids
-belong to the first live node that claims them; an evaluation must be of the served common
-agent (its epoch) and survive the server's own re-scoring of every path (``eval_check``).
+What it takes from the wire it checks first (``registry``: joined node, own key, own UAVs,
+served epoch); an evaluation must also survive the server's own re-scoring of every path
+(``eval_check``). Numbered reports are taken once each and acknowledged once on disk
+(``reports``); a graceful stop waits for every live node's last report.
 """
 
 from __future__ import annotations
@@ -46,7 +46,6 @@ from common.wire.messages import (
     EvalMsg,
     FinalWeightsMsg,
     MapMsg,
-    Message,
     MetricsMsg,
     StageMsg,
     StatusMsg,
@@ -67,7 +66,15 @@ from common.wire.transport import (
     serve,
 )
 from ground_server.eval_check import check_uav
-from ground_server.results import METRICS_LOG, assemble_swarm, summary_table, write_swarm_curve
+from ground_server.registry import NodeRegistry
+from ground_server.reports import REPORTS_FILE, ReportLog
+from ground_server.results import (
+    METRICS_LOG,
+    assemble_swarm,
+    read_metrics,
+    summary_table,
+    write_swarm_curve,
+)
 
 log = logging.getLogger("rvsdrl.server")
 
@@ -89,7 +96,8 @@ class ServerOptions:
     stop_nodes_on_exit: bool = True  # SIGINT: tell the nodes to stop too (SIGKILL cannot)
     status_every_s: float = 1.0
     linger_s: float = 2.0  # after the last evaluation, keep answering for this long
-    stop_grace_s: float = 1.0  # after a stop command, answer the nodes' confirming queries
+    stop_grace_s: float = 15.0  # after a stop command, wait this long for the nodes' last reports
+    settle_s: float = 30.0  # once every evaluation is in, wait this long for the other reports
     serve_plans: bool = False  # answer plan queries (common agent, then the swarm) until stopped
 
 
@@ -108,8 +116,8 @@ class GroundServer:
         self.weights_version = 0
         self.epoch = ""  # digest of the served common agent
         self.zid = ""  # this server's Zenoh session id, once open
-        self.joined: set[str] = set()  # nodes holding a liveliness token
-        self.claims: dict[int, str] = {}  # UAV id → the node that trains it
+        self.registry = NodeRegistry(self.keys, self.n_uavs, self.inbox, lambda: self.epoch)
+        self.reports = ReportLog()
         self._weights: bytes | None = None
         self._store: TransitionStore | None = None
         self._chunks: dict[int, bytes] = {}
@@ -130,6 +138,7 @@ class GroundServer:
             StageMsg, stage=self.stage, progress=self.progress,
             weights_version=self.weights_version, epoch=self.epoch, server=self.zid,
             n_uavs=self.n_uavs, evaluated=sorted(self.evals), dropped=self.inbox.counters(),
+            acked=self.reports.published,
         )  # fmt: skip
 
     def _answer_chunk(self, q: zenoh.Query) -> bytes | None:
@@ -232,18 +241,24 @@ class GroundServer:
         """Fold every waiting message into the swarm view, the metrics log and the results."""
         for item in self.inbox.drain():
             self.handle(item)
+        self.registry.expire()
 
     def handle(self, item: Received | Presence) -> None:
         if isinstance(item, Presence):
             node = self.keys.node_of(item.key)
             if node:
-                (self.joined.add if item.alive else self.joined.discard)(node)
+                held = self.registry.presence(node, item.alive)
                 self.view.set_alive(node, item.alive)
                 log.info("node %s %s", node, "joined" if item.alive else "left")
+                for it in held:
+                    self.handle(it)
             return
         msg = item.msg
-        if not self._trusted(item.key, msg):
+        if not self.registry.check(item):
             return
+        seq = getattr(msg, "seq", 0)
+        if seq and not self.reports.take(msg.node, seq):
+            return  # sent again after an outage: held already
         self.view.apply(msg)
         if isinstance(msg, MetricsMsg):
             self.metrics_seen += 1
@@ -262,53 +277,6 @@ class GroundServer:
         if assemble_swarm(self.opt.out, self.n_uavs) is not None:
             self.plans.use(Swarm.load(self.opt.out))
             log.info("serving plans of the swarm on %s", self.keys.plan)
-
-    def _trusted(self, key: str, msg: Message) -> bool:
-        """A node message from a joined node, about itself and UAV ids it holds (claimed here
-        by its status and metrics); the others are dropped and counted."""
-        node = getattr(msg, "node", None)
-        if node is None:
-            return True
-        if self.keys.node_of(key) != node:
-            self.inbox.drop(key, Drop.WRONG_NODE, f"node = {node!r} on another node's key")
-            return False
-        if node not in self.joined:
-            self.inbox.drop(key, Drop.NOT_JOINED, f"node {node!r} holds no liveliness token")
-            return False
-        ids = getattr(msg, "uav_ids", None)
-        if isinstance(msg, EvalMsg):
-            ids = [u.get("id") for u in msg.evaluation.get("uavs", []) if isinstance(u, dict)]
-        taken = [
-            i
-            for i in ids or []
-            if not self._claim(i, node, isinstance(msg, StatusMsg | MetricsMsg))
-        ]
-        if taken:
-            self.inbox.drop(
-                key, Drop.NOT_ASSIGNED, f"node {node!r}: UAVs {taken[:10]} are not its own"
-            )
-            return False
-        if isinstance(msg, EvalMsg | FinalWeightsMsg) and (
-            not self.epoch or msg.epoch != self.epoch
-        ):
-            self.inbox.drop(
-                key, Drop.FOREIGN_EPOCH, f"node {node!r} trained from epoch {msg.epoch!r}"
-            )
-            return False
-        return True
-
-    def _claim(self, uid: Any, node: str, may_claim: bool) -> bool:
-        """Whether ``uid`` is ``node``'s: held by it, or (``may_claim``) free or held by a
-        node that left."""
-        if not isinstance(uid, int) or not 0 <= uid < self.n_uavs:
-            return False
-        holder = self.claims.get(uid)
-        if holder == node:
-            return True
-        if may_claim and (holder is None or holder not in self.joined):
-            self.claims[uid] = node
-            return True
-        return False
 
     def _take_eval(self, key: str, msg: EvalMsg) -> None:
         try:
@@ -339,7 +307,7 @@ class GroundServer:
                       uavs=uavs, summary=summarize(uavs))  # fmt: skip
         write_eval_file(ev, self.opt.out / "eval.json")
         (self.opt.out / "summary.md").write_text(summary_table(ev, self.n_uavs))
-        self._metrics_file.flush()
+        self.persist_reports()
         write_swarm_curve(self.opt.out)
         assemble_swarm(self.opt.out, self.n_uavs)
         return ev
@@ -350,6 +318,10 @@ class GroundServer:
         out.mkdir(parents=True, exist_ok=True)
         (out / "config.json").write_text(self.config.model_dump_json(indent=1))
         save_scenario(self.scenario, out / "scenario.json")
+        if self.opt.fresh:  # another common agent: the reports of the old one do not count
+            (out / METRICS_LOG).unlink(missing_ok=True)
+            (out / REPORTS_FILE).unlink(missing_ok=True)
+        self.reports = ReportLog.load(out, read_metrics(out))
         log.info(
             "connecting to %s as %s",
             self.opt.zenoh.connect or self.opt.zenoh.listen,
@@ -370,14 +342,16 @@ class GroundServer:
                 if self.plans is not None:  # the common agent plans until the swarm is in
                     self.plans.use(Swarm(self.scenario, self.config, None, agent))
                 self.serve(agent, store, guidance)
-                self._serve_swarm(stop, mf)
+                self._serve_swarm(stop)
             except Stopped:
                 pass
             finally:
                 if stop:
                     self._stopping(session, stop)
                 self.pump()
-                mf.flush()
+                self.persist_reports()
+                log.info("dropped messages: %s; reports received twice (dropped): %d",
+                         {k.value: v for k, v in self.inbox.counters().items()} or "none", self.reports.duplicates)  # fmt: skip
                 self._stage_pub = None
                 if self.plans is not None:
                     self.plans.close()
@@ -385,8 +359,25 @@ class GroundServer:
                     h.undeclare()
             return self.write_results()
 
-    def _serve_swarm(self, stop: StopFlag, mf: Any) -> None:
-        """Take in the swarm's messages until every evaluation is in (then linger), or a stop."""
+    def persist_reports(self) -> None:
+        """Flush the metrics log, then acknowledge what it and the results hold."""
+        self._metrics_file.flush()
+        self.reports.persist(self.opt.out)
+
+    def missing_reports(self) -> dict[str, int]:
+        """Live nodes not done, or whose reports are not all in and acknowledged (node → how
+        many of its reports the server lacks)."""
+        missing = {}
+        for node in sorted(self.registry.joined):
+            nv = self.view.nodes.get(node)
+            gap = (nv.reports if nv else 0) - self.reports.holds_up_to(node)
+            if nv is None or nv.state != "done" or gap > 0 or nv.unacknowledged:
+                missing[node] = max(gap, 0)
+        return missing
+
+    def _serve_swarm(self, stop: StopFlag) -> None:
+        """Take in the swarm's messages until every evaluation is in and every live node's
+        reports (then linger), or a stop."""
         last_status = last_pull = 0.0
         done_at = None
         while not stop:
@@ -400,7 +391,7 @@ class GroundServer:
                 self.pull_missing_evals()
             if now - last_status > self.opt.status_every_s:
                 last_status = now
-                mf.flush()
+                self.persist_reports()
                 self.publish_stage()
             if len(self.evals) == self.n_uavs:
                 if done_at is None:
@@ -410,12 +401,17 @@ class GroundServer:
                     done_at = now
                     if self.plans is not None:
                         self._serve_swarm_plans()
-                elif now - done_at > self.opt.linger_s and self.plans is None:
-                    return
+                elif self.plans is None and now - done_at > self.opt.linger_s:
+                    missing = self.missing_reports()
+                    if not missing:
+                        return
+                    if now - done_at > self.opt.settle_s:
+                        log.warning("ending without the last reports of %s", missing)
+                        return
 
     def _stopping(self, session: zenoh.Session, stop: StopFlag) -> None:
-        """Say the server stopped; with ``stop_nodes_on_exit``, tell the nodes and wait for
-        their confirmations (they query the stage) for ``stop_grace_s``."""
+        """Say the server stopped; with ``stop_nodes_on_exit``, tell the nodes and wait (up to
+        ``stop_grace_s``) until every live node has sent its last report and left."""
         self.stage = "stopped"
         self.publish_stage()
         if not self.opt.stop_nodes_on_exit:
@@ -423,7 +419,16 @@ class GroundServer:
         session.put(self.keys.control, self._msg(
             ControlMsg, command="stop", reason=stop.reason or "server stopped"
         ), congestion_control=BLOCK)  # fmt: skip
+        waiting = set(self.registry.joined)
         stop_time = time.monotonic() + self.opt.stop_grace_s
-        while time.monotonic() < stop_time:
+        last = 0.0
+        while waiting & self.registry.joined and time.monotonic() < stop_time:
             if (item := self.inbox.get(timeout=0.05)) is not None:
                 self.handle(item)
+            if time.monotonic() - last > 0.2:  # the nodes flushing wait for these acks
+                last = time.monotonic()
+                self.persist_reports()
+        if left := waiting & self.registry.joined:
+            log.warning("stopping without the last reports of %s", sorted(left))
+        else:
+            log.info("every node sent its last report: stopping")

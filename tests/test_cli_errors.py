@@ -352,7 +352,7 @@ def test_scenario_schema_is_the_scenario_models_json_schema() -> None:
 
 
 def test_a_backwards_id_range_says_so() -> None:
-    from uav_node.node import parse_ids
+    from uav_node.uav_ids import parse_ids
 
     with pytest.raises(ValueError, match="runs backwards: write 2-5"):
         parse_ids("5-2", 10)

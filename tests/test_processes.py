@@ -34,6 +34,15 @@ def episodes_of(server: Path, node: str) -> list[int]:
     return [m["episode"] for m in metric_lines(server) if m["node"] == node]
 
 
+def assert_every_episode_once(server: Path, uavs: int, episodes: int) -> None:
+    """The server's metrics log holds every episode of every UAV exactly once."""
+    seen = sorted((uid, m["episode"]) for m in metric_lines(server) for uid in m["uav_ids"])
+    assert seen == [(u, e) for u in range(uavs) for e in range(1, episodes + 1)]
+
+
+NO_DROPS = "dropped messages: none"
+
+
 def test_nodes_before_server_then_all_finish(swarm: Swarm) -> None:
     nodes = [swarm.node(str(i), f"n{i}") for i in range(3)]
     wait_until(lambda: all("connecting" in n.text() for n in nodes), 60, "nodes waiting")
@@ -45,8 +54,9 @@ def test_nodes_before_server_then_all_finish(swarm: Swarm) -> None:
     out = swarm.tmp / "server"
     ev = read_eval_file(out / "eval.json")
     assert [u.id for u in ev.uavs] == [0, 1, 2]
-    assert sorted(episodes_of(out, "n1")) == list(range(1, 7))
-    assert len(metric_lines(out)) == 18
+    assert_every_episode_once(out, 3, 6)
+    assert NO_DROPS + "; reports received twice (dropped): 0" in server.text()  # normal start/exit
+    assert all(NO_DROPS in n.text() for n in nodes)
     assert "| 3 / 3 |" in (out / "summary.md").read_text()
     assert sorted(p.name for p in (out / "final").iterdir()) == ["n0", "n1", "n2"]
 
@@ -71,7 +81,6 @@ def test_killed_node_resumes_from_its_checkpoint(swarm: Swarm) -> None:
         b.signal(signal.SIGKILL)
         b.wait(10)
         wait_until(lambda: obs.update().alive_nodes() == ["na"], 30, "nb leaving the swarm view")
-        before = len(episodes_of(out, "nb"))
         b2 = swarm.node("1-2", "nb")
         wait_until(lambda: "nb" in obs.update().alive_nodes(), 60, "nb back in the swarm view")
         mon = subprocess.run(
@@ -100,11 +109,8 @@ def test_killed_node_resumes_from_its_checkpoint(swarm: Swarm) -> None:
         assert {u["uav_id"] for u in snap["uavs"]} == {0, 1, 2}
     assert server.wait(240) == 0, server.text()[-3000:]
     assert b2.wait(60) == 0 and a.wait(60) == 0
-    eps = episodes_of(out, "nb")
-    after = eps[before:]
-    assert eps.count(1) == 1  # never started over
-    assert after[0] > 1 and after[0] <= eps[before - 1] + 1
-    assert eps[-1] == 1500
+    assert_every_episode_once(out, 3, 1500)  # the episodes redone after the checkpoint: once
+    assert "resumed from episode" in b2.text()
     assert [u.id for u in read_eval_file(out / "eval.json").uavs] == [0, 1, 2]
 
 
@@ -140,6 +146,27 @@ def test_nodes_survive_a_server_kill_and_rejoin(swarm: Swarm) -> None:
     assert [u.id for u in read_eval_file(out / "eval.json").uavs] == [0, 1, 2]
     for n in nodes:
         assert n.wait(60) == 0
+        assert "went away" in n.text() and "is there again" in n.text()
+    assert_every_episode_once(out, 3, 1500)  # those of the outage sent again, none twice
+
+
+def test_a_graceful_server_stop_waits_for_every_nodes_last_report(swarm: Swarm) -> None:
+    server = swarm.server(LONG)
+    nodes = [swarm.node("0", "na"), swarm.node("1-2", "nb")]
+    out = swarm.tmp / "server"
+    wait_until(lambda: all(len(episodes_of(out, n)) >= 20 for n in ("na", "nb")), 120,
+               "both nodes training")  # fmt: skip
+    server.signal(signal.SIGTERM)
+    assert server.wait(60) == 128 + signal.SIGTERM, server.text()[-3000:]
+    assert "every node sent its last report: stopping" in server.text()
+    for n in nodes:
+        assert n.wait(30) == 0, n.text()[-3000:]
+    for name, ids in (("na", [0]), ("nb", [1, 2])):
+        own = [json.loads(x)["episode"] for x in (swarm.tmp / name / "train.jsonl").open()]
+        assert 20 <= own[-1] < 1500
+        assert sorted(episodes_of(out, name)) == list(range(1, own[-1] + 1))  # the last one too
+        lines = [m for m in metric_lines(out) if m["node"] == name]
+        assert all(m["uav_ids"] == ids for m in lines)
 
 
 def hostile_payloads(swarm: Swarm) -> list[bytes]:

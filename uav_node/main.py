@@ -41,7 +41,8 @@ from common.wire.transport import (
     ZenohOptions,
     stop_on_signals,
 )
-from uav_node.node import NodeOptions, UavNode, parse_ids
+from uav_node.node import NodeOptions, UavNode
+from uav_node.uav_ids import parse_ids
 
 app = typer.Typer(add_completion=False)
 

@@ -7,6 +7,10 @@ training it publishes its evaluation and final weights, answers queries for them
 restarted later pulls them), and exits once the server's stage lists its UAVs as evaluated
 (or after ``linger_s``, or on a stop command).
 
+Its reports (metrics, evaluation, final weights) are numbered and kept in ``OUT/outbox`` until
+the server acknowledges them (``reporter``): after a link cut, or a restart of either side, the
+server gets each exactly once. A stopped node sends what is left before it leaves.
+
 It takes its inputs only from the server it joined (docs/DESIGN.md, "Trust on the wire"): a
 session holding the server's liveliness token, seen as the replier of every query, serving the
 epoch (digest) of the common agent the node trains from. Published stage and control messages
@@ -28,7 +32,7 @@ import zenoh
 
 from common.algorithm.algorithm1 import copy_common, run_decentralized_stage
 from common.algorithm.decentralized import DecentralizedStage, evaluate
-from common.checkpoint import checkpoint_bytes, drop_previous, load_checkpoint, save_checkpoint
+from common.checkpoint import checkpoint_bytes, load_checkpoint, save_checkpoint
 from common.config import RunConfig
 from common.config_files import build_config
 from common.learning.agent_state import torch_tree
@@ -72,38 +76,16 @@ from common.wire.transport import (
     serve,
     with_backoff,
 )
+from uav_node.outbox import Outbox
+from uav_node.reporter import Reporter
+from uav_node.uav_ids import ids_text, parse_ids
 
 log = logging.getLogger("rvsdrl.node")
-BLOCK = zenoh.CongestionControl.BLOCK
 FETCHED = "fetched"
 
 
 class NodeStopped(Exception):
     """The node was asked to stop (signal or the server's stop command)."""
-
-
-def parse_ids(spec: str, n: int | None = None) -> list[int]:
-    """``0-24,30,40-41`` → sorted UAV ids (each < n when n is given)."""
-    ids: set[int] = set()
-    for part in filter(None, spec.replace(" ", "").split(",")):
-        lo, _, hi = part.partition("-")
-        try:
-            a, b = int(lo), int(hi or lo)
-        except ValueError:
-            raise ValueError(
-                f"--uav-ids = {spec!r}: {part!r} is not an id or a range a-b"
-            ) from None
-        if a > b:
-            raise ValueError(
-                f"--uav-ids = {spec!r}: the range {part!r} runs backwards: write {b}-{a}"
-            )
-        if a < 0 or (n is not None and b >= n):
-            bound = "" if n is None else f" 0-{n - 1}"
-            raise ValueError(f"--uav-ids = {spec!r}: {part!r} is outside{bound or ' the ids'}")
-        ids.update(range(a, b + 1))
-    if not ids:
-        raise ValueError(f"--uav-ids = {spec!r} names no UAV")
-    return sorted(ids)
 
 
 @dataclass
@@ -118,6 +100,8 @@ class NodeOptions:
     linger_s: float = 600.0
     checkpoint_every: int | None = None  # None: the config's decentralized.checkpoint_every
     serve_plans: bool = False  # once trained, answer plan queries until stopped
+    ack_every_s: float = 1.0  # ask the server for its acknowledgments this often
+    flush_s: float = 10.0  # on a stop, wait this long for the last reports' acknowledgment
 
 
 @dataclass
@@ -145,29 +129,62 @@ class UavNode:
         self._last_confirm = 0.0
         self._eval_msg: bytes | None = None
         self._weights_msg: bytes | None = None
-        self._lock = threading.Lock()
+        self.reporter: Reporter | None = None
+        self._last_ack = 0.0
+        self._gone: set[str] = set()  # servers whose token went away
 
     # ------------------------------------------------------------------ wire
     def _msg(self, cls, **fields) -> bytes:
         return encode(cls(run=self.run_id, sender=self.opt.node_id, **fields))
 
     def status_msg(self) -> bytes:
-        st = self.stage
+        st, rep = self.stage, self.reporter
         return self._msg(
             StatusMsg, node=self.opt.node_id, uav_ids=self.opt.uav_ids, state=self.state,
             episode=st.episodes if st else 0, episodes=self.episodes_total, epoch=self.epoch,
-            dropped=self.inbox.counters(),
+            dropped=self.inbox.counters(), reports=rep.outbox.high if rep else 0,
+            unacknowledged=rep.pending if rep else 0,
         )  # fmt: skip
 
     def poll(self, stop: StopFlag) -> None:
-        """Apply waiting liveliness changes of the server; publish status now and then."""
+        """Apply waiting liveliness changes of the server; publish status now and then; ask
+        for acknowledgments (and send again what the server lacks) now and then."""
         for item in self.inbox.drain():
             if isinstance(item, Presence) and (zid := self.keys.server_of(item.key)):
-                (self.servers.add if item.alive else self.servers.discard)(zid)
+                self._server_presence(zid, item.alive)
         now = time.monotonic()
         if now - self._last_status > self.opt.status_every_s:
             self._last_status = now
             self.session.put(self.keys.status(self.opt.node_id), self.status_msg())
+        if (
+            self.reporter is not None
+            and self.servers
+            and now - self._last_ack > self.opt.ack_every_s
+        ):
+            self.take_stage(self.server_stages())
+
+    def _server_presence(self, zid: str, alive: bool) -> None:
+        pending = self.reporter.pending if self.reporter else 0
+        if alive and zid not in self.servers:
+            self.servers.add(zid)
+            if self._gone:
+                log.info("server %s is there again: sending the %d reports it may lack", zid,
+                         pending)  # fmt: skip
+                if self.reporter is not None:
+                    self.reporter.server_back()
+        elif not alive and zid in self.servers:
+            self.servers.discard(zid)
+            self._gone.add(zid)
+            log.warning("server %s went away: training on, keeping %d unacknowledged reports",
+                        zid, pending)  # fmt: skip
+
+    def take_stage(self, replies: list[Reply]) -> None:
+        """The server's confirmed stage and its acknowledgment of this node's reports."""
+        self._last_ack = time.monotonic()
+        if replies:
+            self.server_stage = replies[0].msg
+            if self.reporter is not None:
+                self.reporter.acknowledged(self.server_stage.acked.get(self.opt.node_id, 0))
 
     def _is_server(self, zid: str) -> bool:
         return zid in self.servers
@@ -299,40 +316,43 @@ class UavNode:
 
     def train(self, stop: StopFlag) -> None:
         self.state = "training"
-        pub = self.session.declare_publisher(self.keys.metrics(self.opt.node_id),
-                                             congestion_control=BLOCK)  # fmt: skip
+        key, st = self.keys.metrics(self.opt.node_id), self.stage
 
         def on_episode(m: dict[str, Any]) -> None:
-            pub.put(self._msg(
-                MetricsMsg, node=self.opt.node_id, uav_ids=self.opt.uav_ids, episode=m["episode"],
-                returns=m["return"], completeness=m["completeness"], updates=m["updates"],
-                env_steps=m["env_steps"], wall_s=m["wall_s"],
+            self.reporter.send(f"metrics/{m['episode']}", key, lambda seq: self._msg(
+                MetricsMsg, node=self.opt.node_id, seq=seq, uav_ids=self.opt.uav_ids,
+                episode=m["episode"], returns=m["return"], completeness=m["completeness"],
+                updates=m["updates"], env_steps=m["env_steps"], wall_s=m["wall_s"],
                 greedy_returns=m.get("greedy_return"),
                 greedy_completeness=m.get("greedy_completeness"),
             ))  # fmt: skip
             self.poll(stop)
 
-        try:
-            run_decentralized_stage(self.stage, self.opt.out, on_episode=on_episode,
-                                    checkpoint_every=self.opt.checkpoint_every,
-                                    should_stop=lambda: bool(stop))  # fmt: skip
-        finally:
-            pub.undeclare()
+        def on_start() -> None:
+            if st.episodes:
+                log.info("resumed from episode %d of %d (%s)", st.episodes, self.episodes_total,
+                         self.opt.out / "decentralized")  # fmt: skip
+
+        run_decentralized_stage(st, self.opt.out, on_episode=on_episode, on_start=on_start,
+                                checkpoint_every=self.opt.checkpoint_every,
+                                should_stop=lambda: bool(stop))  # fmt: skip
+        if self.reporter.replayed:
+            log.info("%d episodes redone after the checkpoint were reported before: not again",
+                     self.reporter.replayed)  # fmt: skip
 
     def evaluate(self) -> None:
         self.state = "evaluating"
         st = self.stage
         ev = evaluate(st)
         write_eval_file(ev, self.opt.out / "eval.json")
-        self._eval_msg = self._msg(EvalMsg, node=self.opt.node_id, epoch=self.epoch,
-                                   evaluation=ev.model_dump(by_alias=True))  # fmt: skip
-        self._weights_msg = self._msg(FinalWeightsMsg, node=self.opt.node_id, epoch=self.epoch,
-                                      uav_ids=self.opt.uav_ids, state=tree_to_wire(st.agent.networks()))  # fmt: skip
-        self.session.put(
-            self.keys.evaluation(self.opt.node_id), self._eval_msg, congestion_control=BLOCK
-        )
-        self.session.put(self.keys.final_weights(self.opt.node_id), self._weights_msg,
-                         congestion_control=BLOCK)  # fmt: skip
+        node, rep = self.opt.node_id, self.reporter
+        self._eval_msg = rep.send("eval", self.keys.evaluation(node), lambda seq: self._msg(
+            EvalMsg, node=node, seq=seq, epoch=self.epoch, evaluation=ev.model_dump(by_alias=True),
+        ))  # fmt: skip
+        self._weights_msg = rep.send("weights", self.keys.final_weights(node), lambda seq: self._msg(
+            FinalWeightsMsg, node=node, seq=seq, epoch=self.epoch, uav_ids=self.opt.uav_ids,
+            state=tree_to_wire(st.agent.networks()),
+        ))  # fmt: skip
         self.state = "done"
 
     def serve_plans(self, session: zenoh.Session) -> PlanService:
@@ -340,13 +360,28 @@ class UavNode:
         st, node = self.stage, self.opt.node_id
         service = PlanService(session, self.keys.node_plan(node), self.run_id, node)
         service.use(Swarm(st.scenario, st.config, st.agent, None, self.opt.uav_ids))
-        log.info("serving plans of UAVs %s on %s", _ids_text(self.opt.uav_ids),
+        log.info("serving plans of UAVs %s on %s", ids_text(self.opt.uav_ids),
                  self.keys.node_plan(node))  # fmt: skip
         return service
 
     def acknowledged(self) -> bool:
+        """The server holds this node's evaluation and every report."""
         st = self.server_stage
-        return st is not None and set(self.opt.uav_ids) <= set(st.evaluated)
+        return (st is not None and set(self.opt.uav_ids) <= set(st.evaluated)
+                and not self.reporter.pending)  # fmt: skip
+
+    def flush_reports(self) -> None:
+        """Before leaving: wait (``flush_s``) until the server holds every report."""
+
+        def ask() -> int | None:
+            self.poll(StopFlag())  # the server's liveliness too
+            got = self.server_stages()
+            return got[0].msg.acked.get(self.opt.node_id, 0) if got else None
+
+        rep = self.reporter
+        if rep.pending and not rep.flush(ask, self.opt.flush_s, lambda: bool(self.servers)):
+            log.warning("leaving with %d reports the server has not acknowledged: kept in %s",
+                        rep.pending, rep.outbox.path)  # fmt: skip
 
     # ------------------------------------------------------------------- main
     def run(self, stop: StopFlag) -> int:
@@ -377,6 +412,9 @@ class UavNode:
         shared_rss = 0
         try:
             fetched = self.fetch(stop)
+            self.reporter = Reporter(
+                session, Outbox(self.opt.out / "outbox", self.run_id, self.epoch)
+            )
             shared_rss = rss_bytes()  # the common buffer, its guidance, torch: shared by the UAVs
             self.stage = self.build_stage(fetched)
             self.episodes_total = self.stage.config.decentralized.episodes
@@ -389,24 +427,24 @@ class UavNode:
             while not stop and (self.opt.serve_plans or (
                     not self.acknowledged() and time.monotonic() < deadline)):  # fmt: skip
                 self.poll(stop)
-                got = self.server_stages()  # published stages are hints: ask the server
-                if got:
-                    self.server_stage = got[0].msg
+                self.take_stage(self.server_stages())  # published stages are hints: ask
                 stop.wait(0.2)
         except NodeStopped:
             pass
         finally:
-            if self.stage is not None and self.stage.episodes:
-                self.stage.save(self.opt.out / "decentralized")
-                if self.stage.complete:
-                    drop_previous(self.opt.out / "decentralized")
+            if self.stage is not None and self.stage.episodes:  # the loop checkpointed it
                 write_memory(self.opt.out, len(self.opt.uav_ids), shared_rss,
                              checkpoint_bytes(self.opt.out / "decentralized"),
                              **self.stage.bytes_per_uav())  # fmt: skip
+            if self.reporter is not None:
+                self.flush_reports()
+            self.state = "stopped" if self.state != "done" else "done"
             session.put(k.status(node), self.status_msg())
+            log.info(
+                "dropped messages: %s",
+                {k.value: v for k, v in self.inbox.counters().items()} or "none",
+            )
+            if self.reporter is not None:
+                self.reporter.close()
             for h in handles:
                 h.close() if isinstance(h, PlanService) else h.undeclare()
-
-
-def _ids_text(ids: list[int]) -> str:
-    return f"{ids[0]}-{ids[-1]}" if ids == list(range(ids[0], ids[-1] + 1)) else str(ids)

@@ -34,6 +34,7 @@ MAX_MESSAGE_BYTES = 64 * 2**20  # a buffer chunk or a swarm's weights stays far 
 MAX_ARRAY_ELEMENTS = 16 * 2**20
 DTYPES = ("float32", "float64", "int64", "int32", "uint8", "bool")
 STAGES = ("starting", "common", "serving", "done", "stopped")
+NODE_STATES = ("waiting", "fetching", "training", "evaluating", "done", "stopped")
 
 
 class Drop(StrEnum):
@@ -74,6 +75,11 @@ NodeId = Annotated[str, Field(max_length=MAX_CHUNK), _chunk("node")]
 RunId = Annotated[str, Field(max_length=4 * MAX_CHUNK), AfterValidator(check_prefix)]
 UavIds = Annotated[list[Annotated[int, Field(ge=0)]], Field(max_length=1_000_000)]
 Epoch = Annotated[str, Field(max_length=64, pattern=r"^[0-9a-f]*$")]
+Seq = Annotated[int, Field(ge=0, le=2**62)]
+SEQ_DOC = (
+    "The node's report number (1, 2, … per node, kept across restarts): the server "
+    "acknowledges and deduplicates by it; 0: unnumbered."
+)
 
 
 class Array(BaseModel):
@@ -228,6 +234,10 @@ class StageMsg(Message):
     n_uavs: int = Field(0, ge=0, description="UAVs of the scenario.")
     evaluated: UavIds = Field([], description="UAV ids whose evaluation the server holds.")
     dropped: dict[Drop, int] = Field({}, description="The server's dropped messages by reason.")
+    acked: dict[NodeId, Seq] = Field(
+        {}, max_length=100_000,
+        description="Per node, the report number up to which the server holds every report.",
+    )  # fmt: skip
 
 
 class WeightsMsg(_WeightsMessage, Message):
@@ -302,6 +312,7 @@ class MetricsMsg(Message):
 
     kind: ClassVar[str] = "metrics"
     node: NodeId = Field(description="The sending node (the node chunk of its key).")
+    seq: Seq = Field(0, description=SEQ_DOC)
     uav_ids: UavIds = Field(description="Its UAVs, in the order of the lists below.")
     episode: int = Field(ge=0, description="Episodes done, this one included.")
     returns: list[float] = Field(description="Each UAV's return of this episode (eq. 16).")
@@ -335,13 +346,15 @@ class StatusMsg(Message):
     kind: ClassVar[str] = "status"
     node: NodeId = Field(description="The sending node (the node chunk of its key).")
     uav_ids: UavIds = Field(description="The UAV ids it trains (its claim, see the server).")
-    state: Literal["waiting", "fetching", "training", "evaluating", "done"] = Field(
-        description="Where the node is in its life."
-    )
+    state: Literal[NODE_STATES] = Field(description="Where the node is in its life.")  # type: ignore[valid-type]
     episode: int = Field(0, ge=0, description="Episodes done.")
     episodes: int = Field(0, ge=0, description="Episodes to do in all.")
     epoch: Epoch = Field("", description="The common agent this node trains from.")
     dropped: dict[Drop, int] = Field({}, description="The node's dropped messages by reason.")
+    reports: Seq = Field(0, description="The node's last report number so far (see ``seq``).")
+    unacknowledged: Seq = Field(
+        0, description="Of those, how many the server has not acknowledged."
+    )
 
 
 class EvalMsg(Message):
@@ -349,6 +362,7 @@ class EvalMsg(Message):
 
     kind: ClassVar[str] = "eval"
     node: NodeId = Field(description="The sending node (the node chunk of its key).")
+    seq: Seq = Field(0, description=SEQ_DOC)
     epoch: Epoch = Field("", description="The common agent the evaluated UAVs trained from.")
     evaluation: dict[str, Any] = Field(description="docs/FORMATS.md evaluation of its UAVs.")
 
@@ -358,6 +372,7 @@ class FinalWeightsMsg(_WeightsMessage, Message):
 
     kind: ClassVar[str] = "final_weights"
     node: NodeId = Field(description="The sending node (the node chunk of its key).")
+    seq: Seq = Field(0, description=SEQ_DOC)
     uav_ids: UavIds = Field(description="The UAV of each ensemble member, in order.")
     epoch: Epoch = Field("", description="The common agent these UAVs trained from.")
     state: WireState = Field(description="``EnsembleDDPG.networks()`` as a wire tree.")

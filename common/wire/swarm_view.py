@@ -33,6 +33,8 @@ class NodeView:
     uav_ids: list[int] = field(default_factory=list)
     episodes: int = 0
     dropped: dict[str, int] = field(default_factory=dict)
+    reports: int = 0  # the node's last report number (StatusMsg.reports)
+    unacknowledged: int = 0  # as the node knows it
     last_seen: float = 0.0
 
 
@@ -70,7 +72,8 @@ class SwarmView:
         elif isinstance(msg, StatusMsg):
             nv = self.node(msg.node)
             nv.state, nv.uav_ids, nv.episodes = msg.state, msg.uav_ids, msg.episodes
-            nv.dropped, nv.last_seen = msg.dropped, now
+            nv.dropped, nv.reports, nv.last_seen = msg.dropped, msg.reports, now
+            nv.unacknowledged = msg.unacknowledged
             for uid in msg.uav_ids:
                 self.uavs.setdefault(uid, UavView(msg.node)).node = msg.node
         elif isinstance(msg, EvalMsg):
@@ -105,6 +108,8 @@ class SwarmView:
                     "uav_ids": v.uav_ids,
                     "episodes": v.episodes,
                     "dropped": v.dropped,
+                    "reports": v.reports,
+                    "unacknowledged": v.unacknowledged,
                 }
                 for n, v in sorted(self.nodes.items())
             },

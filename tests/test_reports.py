@@ -1,0 +1,88 @@
+"""Numbered reports: the node's outbox on disk and the server's record of what it holds."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from ground_server.reports import REPORTS_FILE, ReportLog
+from uav_node.outbox import LOG_NAME, Outbox
+
+RUN, EPOCH = "rvsdrl/t", "ab12"
+
+
+def build(name: str):
+    return lambda seq: f"{name}#{seq}".encode()
+
+
+def test_reports_are_numbered_kept_until_acknowledged_and_survive_a_restart(tmp_path: Path) -> None:
+    box = Outbox(tmp_path, RUN, EPOCH)
+    for ep in range(1, 6):
+        data, new = box.add(f"metrics/{ep}", "k/metrics", build(f"m{ep}"))
+        assert new and data == f"m{ep}#{ep}".encode()
+    assert box.ack(3) == 3 and sorted(box.unacked) == [4, 5]
+    box.close()  # a kill loses nothing either: every frame reached the OS before the put
+
+    again = Outbox(tmp_path, RUN, EPOCH)
+    assert again.high == 5 and again.acked == 3 and sorted(again.unacked) == [4, 5]
+    assert [r.data for r in again.due(0.0)] == [b"m4#4", b"m5#5"]
+    assert again.due(60.0) == []  # just sent: not due again yet
+    again.resend_all()
+    assert len(again.due(60.0)) == 2
+    # a node resumed from an older checkpoint redoes episode 4 and 2: reported before, not again
+    assert again.add("metrics/4", "k/metrics", build("other")) == (b"m4#4", False)
+    assert again.add("metrics/2", "k/metrics", build("other")) == (None, False)
+    data, new = again.add("eval", "k/eval", build("eval"))
+    assert new and data == b"eval#6"
+    assert again.ack(99) == 3 and not again.unacked and again.acked == 6  # never above high
+
+
+def test_a_frame_cut_short_by_a_kill_is_dropped_and_the_log_goes_on(tmp_path: Path) -> None:
+    box = Outbox(tmp_path, RUN, EPOCH)
+    box.add("metrics/1", "k", build("a"))
+    box.add("metrics/2", "k", build("b"))
+    box.close()
+    path = tmp_path / LOG_NAME
+    path.write_bytes(path.read_bytes()[:-3])  # the last frame half written
+    box = Outbox(tmp_path, RUN, EPOCH)
+    assert box.high == 1 and list(box.unacked) == [1]
+    data, new = box.add("metrics/2", "k", build("b"))
+    assert new and data == b"b#2"
+    box.close()
+    assert Outbox(tmp_path, RUN, EPOCH).high == 2
+
+
+def test_the_log_of_another_run_or_common_agent_is_not_sent(tmp_path: Path) -> None:
+    box = Outbox(tmp_path, RUN, EPOCH)
+    box.add("metrics/1", "k", build("a"))
+    box.close()
+    other = Outbox(tmp_path, RUN, "ffff")
+    assert other.high == 0 and not other.unacked and not other.names
+
+
+def test_the_server_takes_each_report_once_and_acknowledges_the_contiguous_part(
+    tmp_path: Path,
+) -> None:
+    rl = ReportLog()
+    assert [rl.take("n", s) for s in (1, 2, 4, 2, 5)] == [True, True, True, False, True]
+    assert rl.holds_up_to("n") == 2 and rl.duplicates == 1
+    assert rl.published == {}  # nothing acknowledged before it is on disk
+    rl.persist(tmp_path)
+    assert rl.published == {"n": 2}
+    assert rl.take("n", 3) and rl.holds_up_to("n") == 5
+    assert rl.published == {"n": 2}
+    held = json.loads((tmp_path / REPORTS_FILE).read_text())
+    assert held == {"n": {"upto": 2, "extra": [4, 5]}}
+
+
+def test_a_restarted_server_knows_what_it_held_from_its_files(tmp_path: Path) -> None:
+    rl = ReportLog()
+    for s in (1, 2, 5):
+        rl.take("a", s)
+    rl.persist(tmp_path)
+    # metrics 3 and 4 reached the metrics log after the last persist, then the server was killed
+    metrics = [{"node": "a", "seq": 3}, {"node": "a", "seq": 4}, {"node": "b", "episode": 1}]
+    back = ReportLog.load(tmp_path, metrics)
+    assert back.holds_up_to("a") == 5 and back.published == {"a": 5}
+    assert not back.take("a", 4) and back.take("a", 6)
+    assert back.holds_up_to("b") == 0  # unnumbered lines (older runs) are not reports
