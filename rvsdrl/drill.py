@@ -199,6 +199,7 @@ def run_drill(opt: DrillOptions) -> DrillResult:
             result = drill.run()
         finally:
             drill.stop_all()
+    result.phases.insert(0, (f"three hosts, {hosts.kind} links", 0.0))
     counts = hosts.link_counts("node-0")
     if counts:
         lost = counts["lost"] / max(1, counts["lost"] + counts["carried"])

@@ -1,13 +1,19 @@
 """Several hosts on one machine: network namespaces, each linked to one bridge.
 
 ``Hosts(["ground", "node-0", "node-1"])`` makes a namespace per host with an interface ``eth0``
-at ``10.213.T.i/24``, linked to a bridge in the root namespace by a ``userspace_link`` process
-(two TAP devices and the frames carried between them); processes run in a host with
+at ``10.213.T.i/24``, linked to a bridge in the root namespace; processes run in a host with
 ``host.argv([...])`` (``ip netns exec``). A host's link can be impaired (``impair``: delay and
-loss, both directions, as ``tc netem`` would, which this project's kernels do not all have),
-cut (every frame lost, as behind a broken cable, for as long as it takes) and healed. Leaving the
-``with`` block stops the links and removes everything it made. Needs root and iproute2 (``ip``);
-``HostsError`` says which command failed and why.
+loss, both directions), cut and healed. Leaving the ``with`` block removes everything it made.
+
+Two kinds of link (``kind=``; by default ``veth`` where the kernel has ``tc netem``, else
+``user``):
+- ``veth``: a veth pair; ``cut`` sets the bridge end down (the host sees its carrier go, as with
+  a pulled cable); ``impair`` is ``tc netem`` on both ends.
+- ``user``: two TAP devices and a ``userspace_link`` process carrying the frames between them
+  with the delay and loss it is told; ``cut`` loses every frame (a silent black hole, as a broken
+  line beyond the first switch). For kernels built without netem (``CONFIG_NET_SCH_NETEM``).
+
+Needs root and iproute2 (``ip``, ``tc``); ``HostsError`` says which command failed and why.
 """
 
 from __future__ import annotations
@@ -54,7 +60,10 @@ class Host:
 class Hosts:
     """Hosts by name, built on entry and removed on exit."""
 
-    def __init__(self, names: list[str], tag: int | None = None) -> None:
+    def __init__(self, names: list[str], tag: int | None = None, kind: str | None = None) -> None:
+        if kind not in (None, "veth", "user"):
+            raise ValueError(f"kind = {kind!r}: use 'veth' or 'user'")
+        self.kind = kind
         self.tag = (os.getpid() % 250) if tag is None else tag
         self.bridge = f"rvb{self.tag}"
         self.folder = Path(tempfile.mkdtemp(prefix=f"rvsdrl-hosts{self.tag}-"))
@@ -80,23 +89,43 @@ class Hosts:
     def _build(self) -> None:
         sh("ip", "link", "add", self.bridge, "type", "bridge")
         sh("ip", "link", "set", self.bridge, "up")
+        if self.kind is None:
+            self.kind = "veth" if has_netem(self.bridge) else "user"
         for i, h in enumerate(self.hosts.values()):
             sh("ip", "netns", "add", h.ns)
-            h.control = self.folder / f"{h.name}.json"
-            self._control(h)
-            h.process = subprocess.Popen(
-                [sys.executable, "-m", "rvsdrl.userspace_link", h.link + "i", h.link,
-                 str(h.control), str(self.tag * 100 + i)],
-                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-            )  # fmt: skip
-            if h.process.stdout.readline().strip() != "ready":
-                raise HostsError(f"the link of {h.name}: {h.process.stdout.read()[-500:]}")
-            sh("ip", "link", "set", h.link + "i", "netns", h.ns)
-            sh("ip", "link", "set", h.link + "i", "name", "eth0", ns=h.ns)
+            if self.kind == "veth":
+                sh(
+                    "ip",
+                    "link",
+                    "add",
+                    h.link,
+                    "type",
+                    "veth",
+                    "peer",
+                    "name",
+                    "eth0",
+                    "netns",
+                    h.ns,
+                )
+            else:
+                self._user_link(h, seed=self.tag * 100 + i)
             sh("ip", "addr", "add", f"{h.addr}/24", "dev", "eth0", ns=h.ns)
             sh("ip", "link", "set", "eth0", "up", ns=h.ns)
             sh("ip", "link", "set", "lo", "up", ns=h.ns)
             sh("ip", "link", "set", h.link, "master", self.bridge, "up")
+
+    def _user_link(self, h: Host, seed: int) -> None:
+        h.control = self.folder / f"{h.name}.json"
+        self._control(h)
+        h.process = subprocess.Popen(
+            [sys.executable, "-m", "rvsdrl.userspace_link", h.link + "i", h.link,
+             str(h.control), str(seed)],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        )  # fmt: skip
+        if h.process.stdout.readline().strip() != "ready":
+            raise HostsError(f"the link of {h.name}: {h.process.stdout.read()[-500:]}")
+        sh("ip", "link", "set", h.link + "i", "netns", h.ns)
+        sh("ip", "link", "set", h.link + "i", "name", "eth0", ns=h.ns)
 
     def remove(self) -> None:
         """Stop the links, delete the namespaces and the bridge."""
@@ -114,20 +143,31 @@ class Hosts:
         os.replace(tmp, h.control)
 
     def cut(self, name: str) -> None:
-        """Cut the host's link: every frame is lost until ``heal``."""
-        self._control(self[name], loss_pct=100)
+        """Cut the host's link until ``heal``."""
+        if self.kind == "veth":
+            sh("ip", "link", "set", self[name].link, "down")
+        else:
+            self._control(self[name], loss_pct=100)
 
     def heal(self, name: str) -> None:
-        self._control(self[name])
+        if self.kind == "veth":
+            sh("ip", "link", "set", self[name].link, "up")
+        else:
+            self._control(self[name])
 
     def impair(self, name: str, delay_ms: float, loss_pct: float) -> None:
         """Delay and loss on the host's link, in both directions (each frame, each way)."""
         h = self[name]
         h.impairment = {"delay_ms": delay_ms, "loss_pct": loss_pct}
-        self._control(h)
+        if self.kind == "user":
+            self._control(h)
+            return
+        spec = ["netem", "delay", f"{delay_ms}ms", "loss", f"{loss_pct}%"]
+        sh("tc", "qdisc", "replace", "dev", h.link, "root", *spec)
+        sh("tc", "qdisc", "replace", "dev", "eth0", "root", *spec, ns=h.ns)
 
     def link_counts(self, name: str) -> dict[str, int]:
-        """Frames the host's link carried and lost (once the hosts are removed)."""
+        """Frames the host's ``user`` link carried and lost (once the hosts are removed)."""
         p = self[name].process
         last = (
             p.stdout.read().strip().splitlines() if p is not None and p.poll() is not None else []
@@ -145,3 +185,13 @@ class Hosts:
         )
         argv = [sys.executable, "-c", probe, self[dst].addr, str(port), str(timeout)]
         return subprocess.run(self[src].argv(argv), capture_output=True).returncode == 0
+
+
+def has_netem(dev: str) -> bool:
+    """Whether the kernel has ``tc netem`` (tried on ``dev`` and taken off again)."""
+    try:
+        sh("tc", "qdisc", "add", "dev", dev, "root", "netem", "delay", "0ms")
+    except HostsError:
+        return False
+    sh("tc", "qdisc", "del", "dev", dev, "root")
+    return True

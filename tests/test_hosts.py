@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from rvsdrl.drill import DrillOptions, run_drill
-from rvsdrl.hosts import Hosts
+from rvsdrl.hosts import Hosts, HostsError, has_netem
 from tests.swarm import wait_until
 
 pytestmark = pytest.mark.timeout(400)
@@ -30,32 +30,35 @@ c.sendall(b"x"); c.recv(10); print(time.perf_counter() - t)
 """
 
 
-def test_hosts_reach_each_other_and_their_links_delay_and_break() -> None:
-    with Hosts(["a", "b"]) as h:
+def rtt(h: Hosts) -> float:
+    return float(subprocess.check_output(h["b"].argv([sys.executable, "-c", RTT, h["a"].addr])))
+
+
+@pytest.mark.parametrize("kind", ["veth", "user"])
+def test_hosts_reach_each_other_and_their_links_delay_and_break(kind: str) -> None:
+    with Hosts(["a", "b"], kind=kind) as h:
         echo = subprocess.Popen(h["a"].argv([sys.executable, "-c", ECHO]))
         try:
             wait_until(lambda: h.reaches("b", "a", 9000), 30, "the echo server in host a")
-            plain = float(
-                subprocess.check_output(h["b"].argv([sys.executable, "-c", RTT, h["a"].addr]))
-            )
-            h.impair("b", delay_ms=50, loss_pct=0)
-            time.sleep(0.3)  # the link reads its settings every 0.1 s
-            slow = float(
-                subprocess.check_output(h["b"].argv([sys.executable, "-c", RTT, h["a"].addr]))
-            )
-            # connect and echo: two round trips, each 2 × 50 ms through the delayed link
-            assert slow > plain + 0.18, (plain, slow)
             h.cut("b")
             assert not h.reaches("b", "a", 9000, timeout=1.0)
             h.heal("b")
-            assert h.reaches("b", "a", 9000)
+            wait_until(lambda: h.reaches("b", "a", 9000), 30, "host a again after the heal")
+            plain = rtt(h)
+            if kind == "veth" and not has_netem(h.bridge):
+                with pytest.raises(HostsError, match="netem"):  # this kernel: no tc netem
+                    h.impair("b", delay_ms=50, loss_pct=0)
+                return
+            h.impair("b", delay_ms=50, loss_pct=0)
+            time.sleep(0.3)  # a user link reads its settings every 0.1 s
+            slow = rtt(h)
+            # connect and echo: two round trips, each 2 × 50 ms through the delayed link
+            assert slow > plain + 0.18, (plain, slow)
         finally:
             echo.kill()
             echo.wait(10)
-    assert (
-        subprocess.run(["ip", "netns", "exec", h["a"].ns, "true"], capture_output=True).returncode
-        != 0
-    )
+    gone = subprocess.run(["ip", "netns", "exec", h["a"].ns, "true"], capture_output=True)
+    assert gone.returncode != 0  # removed
 
 
 def test_a_secured_swarm_on_three_hosts_loses_and_doubles_nothing_across_outages(
