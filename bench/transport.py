@@ -128,6 +128,7 @@ def metrics_sender(endpoint: str, ident: int, count: int, uavs: int) -> None:
                         run=RUN,
                         sender=node,
                         node=node,
+                        seq=i,
                         uav_ids=ids,
                         episode=i,
                         returns=[1.0] * uavs,
@@ -237,8 +238,7 @@ def bench_metrics(endpoint: str, procs: int, count: int, uavs_per: int) -> dict:
         )
         server = GroundServer(sc, RunConfig(), opts)
         with open_session(opts.zenoh) as s, (Path(tmp) / "metrics.jsonl").open("w") as mf:
-            server.session, server._metrics_file, server.zid = s, mf, str(s.zid())
-            handles = server.declare(s)
+            handles = server.attach(s, mf)
             kids = [
                 spawn("metrics", endpoint, i, "--count", str(count), "--uavs", str(uavs_per))
                 for i in range(procs)

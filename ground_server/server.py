@@ -168,6 +168,12 @@ class GroundServer:
         return self._msg(BufferInfoMsg, version=self.weights_version, epoch=self.epoch,
                          size=self._store.size, chunk_rows=self.opt.chunk_rows)  # fmt: skip
 
+    def attach(self, session: zenoh.Session, metrics_file: Any) -> list[Any]:
+        """Use ``session`` and the open metrics log; declare what ``declare`` does."""
+        self.session, self._metrics_file = session, metrics_file
+        self.zid = str(session.zid())
+        return self.declare(session)
+
     def declare(self, session: zenoh.Session) -> list[Any]:
         """Queryables, subscribers and the server's liveliness token."""
         k, ib = self.keys, self.inbox
@@ -328,9 +334,7 @@ class GroundServer:
             self.opt.zenoh.mode,
         )
         with open_session(self.opt.zenoh, stop) as session, (out / METRICS_LOG).open("a") as mf:
-            self.session, self._metrics_file = session, mf
-            self.zid = str(session.zid())
-            handles = self.declare(session)
+            handles = self.attach(session, mf)
             self._stage_pub = session.declare_publisher(self.keys.stage, congestion_control=BLOCK)
             self._weights_pub = session.declare_publisher(self.keys.weights,
                                                           congestion_control=BLOCK)  # fmt: skip
