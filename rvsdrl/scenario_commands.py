@@ -91,18 +91,33 @@ def scenario_export(
 def scenario_generate(
     out: Annotated[Path, typer.Argument(help="JSON file to write.")],
     kind: Annotated[
-        str, typer.Option(help="discs (random balls) or walls (walls with gaps).")
+        str,
+        typer.Option(
+            help="discs (random balls), walls (walls with gaps), dense (discs r 0.3-0.6 with"
+            " passages down to 0.2), maze (walls whose gaps alternate ends) or cup (a cup"
+            " around the goal, open away from the starts)."
+        ),
     ] = "discs",
-    dim: Annotated[int, typer.Option(min=2, help="Dimension of the box [0, size]^dim.")] = 2,
+    dim: Annotated[int, typer.Option(min=2, help="Dimension of the box.")] = 2,
+    extent: Annotated[
+        str | None,
+        typer.Option(help="The box's side per axis, e.g. 16,10 (default 10 on every axis)."),
+    ] = None,
     seed: Annotated[int, typer.Option(help="Seed: the same arguments give the same map.")] = 0,
     obstacles: Annotated[
         int | None,
         typer.Option(
-            min=1, help="discs: balls (sparse 11 … dense 40; default 11); walls: walls (default 2)."
+            min=1,
+            help="discs, dense: balls (sparse 11 … dense 40; default 11); walls, maze: walls"
+            " (default 2); cup: balls scattered besides the cup (default 11).",
         ),
     ] = None,
     starts: Annotated[
-        str, typer.Option(help="spread over the free space, or clustered.")
+        str,
+        typer.Option(
+            help="spread over the free space, clustered, or far (beyond 0.6 of the diagonal"
+            " from the goal, the straight line to it blocked)."
+        ),
     ] = "spread",
     uavs: Annotated[
         int, typer.Option(min=1, help="Number of starts (each checked to reach the goal).")
@@ -112,8 +127,12 @@ def scenario_generate(
     from common.sim.map_families import MapSpec, generate
 
     try:
-        count = obstacles if obstacles is not None else (2 if kind == "walls" else 11)
-        sc = generate(MapSpec(kind, dim, seed, count, starts, uavs))
+        box = tuple(float(v) for v in extent.split(",")) if extent else ()
+    except ValueError:
+        raise fail(f"--extent = {extent!r}: give the sides as numbers, e.g. 16,10") from None
+    try:
+        count = obstacles if obstacles is not None else (2 if kind in ("walls", "maze") else 11)
+        sc = generate(MapSpec(kind, dim, seed, count, starts, uavs, extent=box))
     except ValueError as err:
         raise fail(str(err)) from None
     _write(sc, out)

@@ -123,3 +123,62 @@ def test_generate_is_seeded_and_refuses_bad_arguments(tmp_path: Path) -> None:
         timeout=120,
     )
     assert bad.returncode == 2 and "starts = 'everywhere'" in bad.stderr
+
+
+def test_the_suite_holds_the_hard_family_with_six_held_out_maps() -> None:
+    hard = [s for s in SUITE["held-out"] if s.starts == "far"]
+    assert len(hard) >= 6
+    assert {"dense", "maze", "cup", "walls"} <= {s.kind for s in hard}
+    assert {s.obstacles for s in hard if s.kind == "maze"} >= {2, 3}
+    assert any(s.extent and len(set(s.extent)) > 1 for s in hard)  # a box that is not square
+    assert any(s.dim == 3 and s.kind == "walls" for s in hard)
+    assert any(s.starts == "far" for s in SUITE["tuning"])
+
+
+@pytest.mark.parametrize(
+    ("kind", "obstacles"), [("dense", 40), ("maze", 3), ("cup", 6), ("discs", 11)]
+)
+def test_far_starts_are_far_and_their_straight_lines_blocked(kind: str, obstacles: int) -> None:
+    extent = (16.0, 10.0) if kind == "cup" else ()
+    sc = generate(MapSpec(kind, 2, seed=7, obstacles=obstacles, starts="far", n_starts=40,
+                          extent=extent))  # fmt: skip
+    starts = np.array(sc.starts)
+    diag = np.linalg.norm(sc.high - sc.low)
+    assert (np.linalg.norm(starts - sc.goal_center, axis=1) > 0.6 * diag).all()
+    t = np.linspace(0, 1, 2001)[:, None]
+    for s in starts:  # every straight line to the goal's centre passes through an obstacle
+        line = s + t * (sc.goal_center - s)
+        hit = np.linalg.norm(line[:, None] - sc.obstacle_centers[None], axis=-1) < sc.obstacle_radii
+        assert hit.any()
+    assert GoalReach(sc)(starts).all()
+    assert sc.bounds[0][1] == (16.0 if kind == "cup" else 10.0)
+
+
+def test_dense_discs_overlap_or_leave_a_passage_of_at_least_0_2() -> None:
+    sc = generate(MapSpec("dense", 2, seed=3, obstacles=60, starts="far", n_starts=10))
+    c, r = sc.obstacle_centers, sc.obstacle_radii
+    gaps = np.linalg.norm(c[:, None] - c[None], axis=-1) - r[:, None] - r[None]
+    gaps = gaps[np.triu_indices(len(r), 1)]
+    assert len(r) == 60 and ((gaps < 0) | (gaps >= 0.2 - 1e-3)).all()
+    assert ((gaps >= 0.2 - 1e-3) & (gaps < 0.5)).any()  # narrow passages exist
+    assert ((r >= 0.3 - 1e-3) & (r <= 0.6 + 1e-3)).all()
+
+
+def test_maze_gaps_alternate_ends_and_the_cup_opens_away_from_the_starts() -> None:
+    sc = generate(MapSpec("maze", 2, seed=5, obstacles=3, starts="far", n_starts=10))
+    c, r = sc.obstacle_centers, sc.obstacle_radii
+    ends = []
+    for x in np.unique(np.round(c[:, 0], 6)):
+        ys = np.linspace(0, 10, 1001)
+        on = np.abs(c[:, 0] - x) < 1e-6
+        free = ys[(np.abs(ys[:, None] - c[on, 1][None]) >= r[on][None]).all(1)]
+        ends.append(free.mean() > 5)
+    assert ends == [True, False, True]
+    cupmap = generate(MapSpec("cup", 2, seed=5, obstacles=6, starts="far", n_starts=10,
+                              extent=(16.0, 10.0)))  # fmt: skip
+    g = cupmap.goal_center
+    for direction, open_ in (((1, 0), True), ((-1, 0), False), ((0, 1), False), ((0, -1), False)):
+        ray = g + np.linspace(0.6, 2.5, 200)[:, None] * np.array(direction)
+        d = np.linalg.norm(ray[:, None] - cupmap.obstacle_centers[None], axis=-1)
+        assert (d < cupmap.obstacle_radii).any() != open_, direction
+    assert (np.array(cupmap.starts)[:, 0] < g[0] - 8).all()

@@ -5,9 +5,13 @@ Kinds, in any dimension ≥ 2 of a box ``[0, size]^d``, all ball obstacles (the 
 
 * ``discs``: random balls, from sparse to dense by ``obstacles``; the goal in a random corner;
 * ``walls``: walls across axis 0, each a row (2-D) or a lattice (3-D) of overlapping balls with
-  gaps, the goal beyond the last wall: most straight lines are blocked and paths detour.
+  gaps, the goal beyond the last wall: most straight lines are blocked and paths detour;
+* hard kinds (``common.sim.hard_maps``): ``dense`` discs with passages down to 0.2, ``maze``
+  walls whose gaps alternate ends, a ``cup`` around the goal open away from the starts.
 
-Starts are ``spread`` over the free space or ``clustered`` around one free point. Every start
+The box may be other than a cube (``extent``, e.g. 16 × 10). Starts are ``spread`` over the
+free space, ``clustered`` around one free point, or ``far``: beyond 0.6 of the box's diagonal
+from the goal with the straight line to it blocked. Every start
 is checked to reach the goal: a flood fill over a grid of free cells, each cell's centre at
 least its own half-diagonal away from every obstacle (so a grid path is a free path; a passage
 narrower than a cell may be judged closed, never the other way round).
@@ -20,10 +24,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.sim import hard_maps
 from common.sim.scenario import Scenario
 
-KINDS = ("discs", "walls")
-STARTS = ("spread", "clustered")
+KINDS = ("discs", "walls", "dense", "maze", "cup")
+STARTS = ("spread", "clustered", "far")
 
 
 class GoalReach:
@@ -33,22 +38,24 @@ class GoalReach:
         from scipy import ndimage
 
         d = sc.dim
-        self.cells = cells or (200 if d == 2 else 48)
-        self.low, self.h = sc.low, float(sc.high[0] - sc.low[0]) / self.cells
-        axes = [sc.low[i] + self.h * (np.arange(self.cells) + 0.5) for i in range(d)]
+        extent = sc.high - sc.low
+        self.low, self.h = sc.low, float(extent.max()) / (cells or (200 if d == 2 else 48))
+        self.shape = tuple(math.ceil(float(e) / self.h - 1e-9) for e in extent)
+        axes = [sc.low[i] + self.h * (np.arange(n) + 0.5) for i, n in enumerate(self.shape)]
         pts = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, d)
         half = 0.5 * self.h * math.sqrt(d)
         free = np.ones(len(pts), bool)
         for c, r in zip(sc.obstacle_centers, sc.obstacle_radii, strict=True):
             free &= np.linalg.norm(pts - c, axis=1) > r + half
-        shape = (self.cells,) * d
+        shape = self.shape
         labels, _ = ndimage.label(free.reshape(shape))
         goal_labels = np.unique(labels[sc.in_goal(pts).reshape(shape) & free.reshape(shape)])
         self.reach = np.isin(labels, goal_labels[goal_labels > 0])
 
     def __call__(self, points: np.ndarray) -> np.ndarray:
         """Whether each point's cell is connected to the goal through free cells."""
-        idx = np.clip(((np.asarray(points) - self.low) / self.h).astype(int), 0, self.cells - 1)
+        idx = np.clip(((np.asarray(points) - self.low) / self.h).astype(int), 0,
+                      np.array(self.shape) - 1)  # fmt: skip
         return self.reach[tuple(idx.T)]
 
 
@@ -63,20 +70,26 @@ class MapSpec:
     starts: str = "spread"
     n_starts: int = 100
     size: float = 10.0
+    extent: tuple[float, ...] = ()  # the box's side per axis; () is ``size`` on every axis
+
+    @property
+    def box(self) -> tuple[float, ...]:
+        return self.extent or (self.size,) * self.dim
 
     @property
     def name(self) -> str:
-        return f"{self.kind}-{self.obstacles}-{self.starts}-{self.dim}d-s{self.seed}"
+        shape = "x".join(f"{v:g}" for v in self.extent) + "-" if self.extent else ""
+        return f"{self.kind}-{self.obstacles}-{self.starts}-{shape}{self.dim}d-s{self.seed}"
 
 
 def _discs(spec: MapSpec, rng: np.random.Generator) -> tuple[list, tuple]:
-    d, size = spec.dim, spec.size
-    goal_c = np.full(d, size - 1.1)
+    d, box = spec.dim, np.asarray(spec.box)
+    goal_c = box - 1.1
     goal = (goal_c, 0.5 if d == 2 else 0.6)
     obstacles = []
     while len(obstacles) < spec.obstacles:
         r = rng.uniform(0.4, 1.2)
-        c = rng.uniform(0, size, d)
+        c = rng.uniform(0, box)
         if np.linalg.norm(c - goal_c) > r + goal[1] + 0.3:
             obstacles.append((c, r))
     return obstacles, goal
@@ -107,10 +120,16 @@ def generate(spec: MapSpec) -> Scenario:
         raise ValueError(f"starts = {spec.starts!r}: use one of {', '.join(STARTS)}")
     if spec.dim < 2:
         raise ValueError(f"dim = {spec.dim}: map families need dim ≥ 2")
+    if spec.extent and len(spec.extent) != spec.dim:
+        raise ValueError(f"extent = {spec.extent}: give one side per axis ({spec.dim})")
+    if spec.extent and spec.kind == "walls":
+        raise ValueError("extent: walls need a cube (size); maze takes an extent")
     rng = np.random.default_rng(spec.seed)
-    obstacles, goal = (_discs if spec.kind == "discs" else _walls)(spec, rng)
+    make = {"discs": _discs, "walls": _walls, "dense": hard_maps.dense, "maze": hard_maps.maze,
+            "cup": hard_maps.cup}[spec.kind]  # fmt: skip
+    obstacles, goal = make(spec, rng)
     # the format needs one valid start to build the map; the real ones are drawn below
-    scan = np.stack(np.meshgrid(*[np.arange(0.3, spec.size, 0.25)] * spec.dim, indexing="ij"), -1)
+    scan = np.stack(np.meshgrid(*[np.arange(0.3, b, 0.25) for b in spec.box], indexing="ij"), -1)
     scan = scan.reshape(-1, spec.dim)
     clear = np.ones(len(scan), bool)
     for c, r in obstacles:
@@ -119,7 +138,7 @@ def generate(spec: MapSpec) -> Scenario:
     sc = Scenario(
         name=spec.name,
         dim=spec.dim,
-        bounds=[(0.0, spec.size)] * spec.dim,
+        bounds=[(0.0, b) for b in spec.box],
         obstacles=[
             {"center": [round(float(v), 4) for v in c], "radius": round(float(r), 4)}
             for c, r in obstacles
@@ -132,22 +151,25 @@ def generate(spec: MapSpec) -> Scenario:
 
 def _starts(sc: Scenario, spec: MapSpec, rng: np.random.Generator) -> list[list[float]]:
     """Free points outside the goal that reach it: spread, or around one free point."""
-    d, size, reach = spec.dim, spec.size, GoalReach(sc)
+    d, box, reach = spec.dim, np.asarray(spec.box), GoalReach(sc)
     centre = None
     out: list[list[float]] = []
     for _ in range(1000):
         if len(out) >= spec.n_starts:
             break
         if spec.starts == "clustered" and centre is None:
-            c = rng.uniform(0.5, size * 0.4, d)
+            c = rng.uniform(0.5, box * 0.4)
             centre = c if _ok(sc, reach, c[None])[0] else None
             continue
         n = 4 * spec.n_starts
         if centre is None:
-            p = rng.uniform(0.2, size - 0.2, (n, d))
+            p = rng.uniform(0.2, box - 0.2, (n, d))
         else:
             p = centre + rng.normal(0, 0.6, (n, d))
-        p = p[_ok(sc, reach, p)]
+        ok = _ok(sc, reach, p)
+        if spec.starts == "far":
+            ok &= hard_maps.far_and_blocked(p, sc)
+        p = p[ok]
         out += [[round(float(v), 4) for v in q] for q in p[: spec.n_starts - len(out)]]
     if len(out) < spec.n_starts:
         raise ValueError(f"{spec.name}: found only {len(out)} starts that reach the goal")
@@ -170,6 +192,11 @@ SUITE: dict[str, list[MapSpec]] = {
         MapSpec("discs", 2, seed=102, obstacles=40, starts="spread"),
         MapSpec("walls", 2, seed=103, obstacles=2, starts="spread"),
         MapSpec("discs", 3, seed=104, obstacles=16, starts="spread"),
+        # hard (issue 26): every start far from the goal and its straight line blocked
+        MapSpec("dense", 2, seed=111, obstacles=40, starts="far"),
+        MapSpec("maze", 2, seed=112, obstacles=2, starts="far"),
+        MapSpec("cup", 2, seed=114, obstacles=6, starts="far", extent=(16.0, 10.0)),
+        MapSpec("walls", 3, seed=116, obstacles=2, starts="far"),
     ],
     "held-out": [
         MapSpec("discs", 2, seed=201, obstacles=11, starts="spread"),
@@ -178,5 +205,13 @@ SUITE: dict[str, list[MapSpec]] = {
         MapSpec("walls", 2, seed=204, obstacles=3, starts="spread"),
         MapSpec("discs", 3, seed=205, obstacles=16, starts="spread"),
         MapSpec("walls", 3, seed=206, obstacles=2, starts="spread"),
+        # hard (issue 26)
+        MapSpec("discs", 2, seed=211, obstacles=11, starts="far"),
+        MapSpec("dense", 2, seed=212, obstacles=40, starts="far"),
+        MapSpec("dense", 2, seed=213, obstacles=60, starts="far"),
+        MapSpec("maze", 2, seed=214, obstacles=2, starts="far"),
+        MapSpec("maze", 2, seed=215, obstacles=3, starts="far"),
+        MapSpec("cup", 2, seed=216, obstacles=6, starts="far", extent=(16.0, 10.0)),
+        MapSpec("walls", 3, seed=217, obstacles=2, starts="far"),
     ],
 }
