@@ -12,11 +12,11 @@ import argparse
 import time
 
 from common.plan_service import PlanService, ask_plan
+from common.unseen import random_free_starts
 from common.wire.keys import Keys
 from common.wire.transport import ZenohOptions, open_session
 from rvsdrl import Swarm
 from rvsdrl.launch import free_port
-from rvsdrl.plan_command import random_free_starts
 
 
 def best_of(repeat: int, call) -> tuple[float, list]:

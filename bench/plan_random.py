@@ -18,8 +18,8 @@ import numpy as np
 
 from common.sim.eval_file import read_eval_file
 from common.sim.path_score import path_return
+from common.unseen import random_free_starts
 from rvsdrl import Swarm
-from rvsdrl.plan_command import random_free_starts
 from rvsdrl.reference import exact_shortest_2d
 
 POLICIES = ("best", "nearest")

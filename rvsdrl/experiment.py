@@ -32,6 +32,7 @@ from common.config_files import format_error
 from common.presets import VARIANTS
 from common.sim.default_scenarios import load_scenario
 from common.sim.scenario import save_scenario
+from common.unseen import UNSEEN_FILE
 from rvsdrl.diagnose import DIAGNOSIS_FILES, GRAPH_PATHS_FILE, write_diagnosis
 
 KEEP_LINES = 400  # curves kept in the repository: at most this many lines a log
@@ -290,6 +291,8 @@ def keep_results(spec: ExperimentSpec) -> list[Path]:
             for name in DIAGNOSIS_FILES:  # a run done again: its old diagnosis is not of it
                 (dst / name).unlink(missing_ok=True)
         shutil.copyfile(src / "config.json", dst / "config.json")
+        if (src / UNSEEN_FILE).exists():  # random starts not trained on (rvsdrl train)
+            shutil.copyfile(src / UNSEEN_FILE, dst / UNSEEN_FILE)
         for name, text in named.items():
             (dst / name).write_text(text)
         for log, keys in (

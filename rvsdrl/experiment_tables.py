@@ -15,6 +15,7 @@ import numpy as np
 from common.config import ConfigError
 from common.sim.default_scenarios import load_scenario
 from common.sim.eval_file import read_eval_file
+from common.unseen import UNSEEN_FILE, read_unseen
 from rvsdrl.diagnose import GRAPH_PATHS_FILE
 from rvsdrl.experiment import ExperimentSpec, finished, grid
 from rvsdrl.report import mean_std, read_jsonl
@@ -83,18 +84,26 @@ def maps_table(
     """Per row and map: what the swarm learnt against what its own RRG knows. Greedy
     completeness, the failures' outcomes (all runs together), feasible length over the exact
     shortest, the graph's own best path from the same starts (``graph_paths.json`` of
-    ``rvsdrl diagnose``) over the exact shortest and over the swarm's, and the wall time."""
+    ``rvsdrl diagnose``) over the exact shortest and over the swarm's, and the wall time; where
+    runs flew random starts they were not trained on (``unseen.json``), the completeness from
+    those of the nearest UAV and of the planner."""
     from rvsdrl.report import reference_lengths
 
+    unseen = any((f / UNSEEN_FILE).exists() for f in folders)
     rows = [
         "| Algorithm | Map | Runs | Greedy completeness | Failures (all runs) |"
         " Length / exact shortest | RRG reaches the goal | RRG's best path / exact shortest |"
-        " Swarm / RRG length (both reach) | Wall time (min) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        " Swarm / RRG length (both reach) | Wall time (min) |"
+        + (" Random starts: nearest UAV | Random starts: planner |" if unseen else ""),
+        "|---|---|---|---|---|---|---|---|---|---|" + ("---|---|" if unseen else ""),
     ]
     for (label, scenario), fs in _groups(folders, labels).items():
         comp, fails, ratio, g_reach, g_ratio, vs_graph, walls = [], {}, [], [], [], [], []
+        near, planner = [], []
         for f in fs:
+            if (got := read_unseen(f)) is not None:
+                near.append(got["nearest"]["completeness"])
+                planner.append(got["best"]["completeness"])
             ev = read_eval_file(f / "eval.json")
             sc = load_scenario(f / "scenario.json")
             exact = reference_lengths(sc, out / f"references_{sc.name}.json", rrt_budget)["exact"]
@@ -131,6 +140,7 @@ def maps_table(
             f"| {label} | {scenario} | {len(fs)} | {mean_std(comp)} | {failures} |"
             f" {mean_std(ratio)} | {mean_std(g_reach, '{:.2f}')} | {mean_std(g_ratio)} |"
             f" {mean_std(vs_graph)} | {mean_std(walls, '{:.1f}')} |"
+            + (f" {mean_std(near)} | {mean_std(planner)} |" if unseen else "")
         )
     return "\n".join(rows) + "\n"
 

@@ -51,15 +51,6 @@ def read_starts(path: Path) -> list[list[float]]:
     return data
 
 
-def random_free_starts(scenario, n: int, seed: int) -> np.ndarray:
-    """``n`` uniform starts in the box, outside obstacles and the goal."""
-    sc, rng, out = scenario, np.random.default_rng(seed), []
-    while sum(len(x) for x in out) < n:
-        pts = rng.uniform(sc.low, sc.high, (4 * n, sc.dim))
-        out.append(pts[~sc.in_obstacle(pts) & ~sc.in_goal(pts)])
-    return np.concatenate(out)[:n]
-
-
 def plan(
     run: Annotated[
         Path | None,
@@ -139,6 +130,8 @@ def _starts(start, starts, random, seed, scenario) -> list[list[float]]:
     if random:
         if scenario is None:
             raise fail("--random needs the map: the served run answers no map query")
+        from common.unseen import random_free_starts
+
         pts += random_free_starts(scenario, random, seed).tolist()
     if not pts:
         raise fail("no start: give --start X,Y, --starts FILE or --random N")

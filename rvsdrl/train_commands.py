@@ -27,6 +27,16 @@ from common.cli.options import (
     stopped,
 )
 from common.memory import read_memory
+from common.unseen import UNSEEN_STARTS
+
+UnseenOpt = Annotated[
+    int,
+    typer.Option(
+        min=0,
+        help="Random starts the swarm was not trained on (reachable, seeded), flown by the"
+        " nearest UAV and by the planner after the evaluation: RUN/unseen.json. 0: none.",
+    ),
+]
 
 
 def rollout(
@@ -151,6 +161,7 @@ def train(
             " OMP_NUM_THREADS). Keep threads × runs ≤ cores: oversubscribed, a run slowed ~40×.",
         ),
     ] = None,
+    unseen: UnseenOpt = UNSEEN_STARTS,
 ) -> None:
     """Train a swarm: common stage (if the variant has one), decentralized stage, evaluation.
 
@@ -205,6 +216,18 @@ def train(
                       f" {stage.episodes} of {cfg.decentralized.episodes}")  # fmt: skip
     print_eval(ev)
     console.print(f"wrote {out / 'eval.json'}")
+    evaluate_unseen_starts(out, unseen)
+
+
+def evaluate_unseen_starts(run: Path, n: int) -> None:
+    """Fly ``n`` random starts the swarm was not trained on; print and keep the result."""
+    if n <= 0:
+        return
+    from common.swarm import Swarm
+    from common.unseen import evaluate_unseen, unseen_line, write_unseen
+
+    result = evaluate_unseen(Swarm.load(run), n)
+    console.print(f"{unseen_line(result)} → {write_unseen(run, result)}")
 
 
 def _common_info(m: dict) -> str:
@@ -251,6 +274,7 @@ def evaluate(
     out: Annotated[
         Path | None, typer.Option("--out", "-o", help="Evaluation file (default RUN/eval.json).")
     ] = None,
+    unseen: UnseenOpt = UNSEEN_STARTS,
 ) -> None:
     """Greedy test episode of every UAV; writes the FORMATS.md evaluation file and prints metrics."""
     from common.run_folder import evaluate_run
@@ -264,3 +288,5 @@ def evaluate(
     path = write_eval_file(ev, out or run / "eval.json")
     print_eval(ev)
     console.print(f"wrote {path}")
+    if scenario is None:  # the random starts are of the run's own map
+        evaluate_unseen_starts(run, unseen)

@@ -230,3 +230,24 @@ def test_a_start_no_policy_brings_home_joins_a_uavs_own_path() -> None:
     assert swarm.plan([0.4, 5.5], "nearest")[0].outcome != "goal"  # the policies alone fail
     swarm.use_paths([road, road, road], [False, False, False])  # no path reached the goal
     assert not swarm.plan([0.4, 5.5])[0].policy.startswith("join")
+
+
+def test_evaluate_also_flies_random_starts_the_swarm_was_not_trained_on(run: Path) -> None:
+    from common.sim.map_families import GoalReach
+    from common.unseen import random_free_starts, read_unseen
+
+    sc = Swarm.load(run).scenario
+    starts = random_free_starts(sc, 200, seed=0, reachable=True)
+    assert len(starts) == 200 and GoalReach(sc)(starts).all()
+    assert not sc.in_obstacle(starts).any() and not sc.in_goal(starts).any()
+    assert (random_free_starts(sc, 200, seed=0, reachable=True) == starts).all()  # seeded
+    args = [sys.executable, "-m", "rvsdrl.cli", "evaluate", str(run), "--unseen", "200"]
+    res = subprocess.run(args, capture_output=True, text=True, timeout=180)
+    assert res.returncode == 0, res.stderr
+    assert "200 random starts not trained on: nearest UAV" in res.stdout
+    got = read_unseen(run)
+    assert got["starts"] == 200 and set(got) >= {"nearest", "best"}
+    swarm = Swarm.load(run)
+    nearest = [p.outcome == "goal" for p in swarm.plan(starts, "nearest")]
+    assert got["nearest"]["completeness"] == sum(nearest) / 200
+    assert got["best"]["completeness"] >= got["nearest"]["completeness"]
