@@ -39,7 +39,7 @@ def render(snap: dict[str, Any], max_rows: int = 40) -> Group:
         _fmt(snap["swarm_completeness"]),
     )
     nodes = Table(title="nodes", expand=False)
-    for col in ("node", "alive", "state", "UAVs", "dropped"):
+    for col in ("node", "alive", "state", "UAVs", "reports (unacknowledged)", "dropped"):
         nodes.add_column(col)
     for name, n in snap["nodes"].items():
         ids = n["uav_ids"]
@@ -49,6 +49,7 @@ def render(snap: dict[str, Any], max_rows: int = 40) -> Group:
             "yes" if n["alive"] else "[red]no",
             n["state"],
             span,
+            f"{n['reports']} ({n['unacknowledged']})",
             str(sum(n["dropped"].values())),
         )
     uavs = Table(title="UAVs", expand=False)

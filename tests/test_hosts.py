@@ -64,7 +64,7 @@ def test_hosts_reach_each_other_and_their_links_delay_and_break(kind: str) -> No
 def test_a_secured_swarm_on_three_hosts_loses_and_doubles_nothing_across_outages(
     tmp_path: Path,
 ) -> None:
-    result = run_drill(DrillOptions(out=tmp_path / "drill", timeout_s=90))
+    result = run_drill(DrillOptions(out=tmp_path / "drill", timeout_s=90, phase_s=2.5, cut_s=4.0))
     failed = [c for c in result.checks if not c[1]]
     assert result.ok and not failed, (failed, result.phases)
     assert len(result.checks) == 6
