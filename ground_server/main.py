@@ -102,7 +102,8 @@ def main(
 
     By default the server embeds a Zenoh router listening on --listen; with --connect it joins
     an existing router as a client instead. Results: OUT/eval.json (FORMATS.md), OUT/summary.md,
-    OUT/metrics.jsonl (every metric received), OUT/final/<node>/ (the nodes' final weights).
+    OUT/metrics.jsonl (every metric received, each episode of each UAV once), OUT/reports.json
+    (the nodes' reports it holds, by number), OUT/final/<node>/ (the nodes' final weights).
     """
     setup_logging(log_level)
     keys = keys_for(run_id)  # every bad argument fails here, before the common stage

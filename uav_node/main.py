@@ -128,6 +128,8 @@ def main(
     """Join the swarm at --connect, fetch map, common weights and buffer, train, evaluate.
 
     Restarted with the same --out it resumes from its checkpoint (no server needed for that).
+    Its reports wait in OUT/outbox/ until the server acknowledges them (sent again after an
+    outage, never counted twice).
     --set overrides the server's config for this node (e.g. --set decentralized.episodes=50).
     """
     setup_logging(log_level)
