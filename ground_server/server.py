@@ -262,9 +262,10 @@ class GroundServer:
         msg = item.msg
         if not self.registry.check(item):
             return
-        seq = getattr(msg, "seq", 0)
-        if seq and not self.reports.take(msg.node, seq):
-            return  # sent again after an outage: held already
+        if seq := getattr(msg, "seq", 0):
+            self.reports.take(msg.node, seq)  # acknowledged from the next persist on
+        if isinstance(msg, MetricsMsg) and not self.reports.new_episode(msg.node, msg.episode):
+            return  # sent again after an outage, or redone: in the log already
         self.view.apply(msg)
         if isinstance(msg, MetricsMsg):
             self.metrics_seen += 1
@@ -354,7 +355,7 @@ class GroundServer:
                     self._stopping(session, stop)
                 self.pump()
                 self.persist_reports()
-                log.info("dropped messages: %s; reports received twice (dropped): %d",
+                log.info("dropped messages: %s; episodes received twice (dropped): %d",
                          {k.value: v for k, v in self.inbox.counters().items()} or "none", self.reports.duplicates)  # fmt: skip
                 self._stage_pub = None
                 if self.plans is not None:

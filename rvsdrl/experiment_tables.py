@@ -78,6 +78,16 @@ FAILURE_NAMES = {
 }
 
 
+UNSEEN_HEAD = (" Random starts: nearest UAV | Random starts: planner |", "---|---|")
+
+
+def _unseen_cells(folders: list[Path]) -> str:
+    """The random starts' completeness, nearest UAV and planner, over the runs that flew them."""
+    got = [u for f in folders if (u := read_unseen(f)) is not None]
+    return (f" {mean_std([u['nearest']['completeness'] for u in got])} |"
+            f" {mean_std([u['best']['completeness'] for u in got])} |")  # fmt: skip
+
+
 def maps_table(
     folders: list[Path], out: Path, rrt_budget: float, labels: dict[Path, str] | None = None
 ) -> str:
@@ -90,20 +100,16 @@ def maps_table(
     from rvsdrl.report import reference_lengths
 
     unseen = any((f / UNSEEN_FILE).exists() for f in folders)
+    more = UNSEEN_HEAD if unseen else ("", "")
     rows = [
         "| Algorithm | Map | Runs | Greedy completeness | Failures (all runs) |"
         " Length / exact shortest | RRG reaches the goal | RRG's best path / exact shortest |"
-        " Swarm / RRG length (both reach) | Wall time (min) |"
-        + (" Random starts: nearest UAV | Random starts: planner |" if unseen else ""),
-        "|---|---|---|---|---|---|---|---|---|---|" + ("---|---|" if unseen else ""),
+        " Swarm / RRG length (both reach) | Wall time (min) |" + more[0],
+        "|---|---|---|---|---|---|---|---|---|---|" + more[1],
     ]
     for (label, scenario), fs in _groups(folders, labels).items():
         comp, fails, ratio, g_reach, g_ratio, vs_graph, walls = [], {}, [], [], [], [], []
-        near, planner = [], []
         for f in fs:
-            if (got := read_unseen(f)) is not None:
-                near.append(got["nearest"]["completeness"])
-                planner.append(got["best"]["completeness"])
             ev = read_eval_file(f / "eval.json")
             sc = load_scenario(f / "scenario.json")
             exact = reference_lengths(sc, out / f"references_{sc.name}.json", rrt_budget)["exact"]
@@ -120,11 +126,8 @@ def maps_table(
                 g_reach.append(float(np.mean(g["reaches"])))
                 if q := [n / e for n, e in zip(g["length"], exact, strict=True) if n and e]:
                     g_ratio.append(float(np.mean(q)))
-                both = [
-                    u.length / g["length"][u.id]
-                    for u in ev.uavs
-                    if u.outcome == "goal" and g["length"][u.id]
-                ]
+                gl = g["length"]
+                both = [u.length / gl[u.id] for u in ev.uavs if u.outcome == "goal" and gl[u.id]]
                 if both:
                     vs_graph.append(float(np.mean(both)))
             common_wall, train_wall, _ = _walls(f)
@@ -140,7 +143,7 @@ def maps_table(
             f"| {label} | {scenario} | {len(fs)} | {mean_std(comp)} | {failures} |"
             f" {mean_std(ratio)} | {mean_std(g_reach, '{:.2f}')} | {mean_std(g_ratio)} |"
             f" {mean_std(vs_graph)} | {mean_std(walls, '{:.1f}')} |"
-            + (f" {mean_std(near)} | {mean_std(planner)} |" if unseen else "")
+            + (_unseen_cells(fs) if unseen else "")
         )
     return "\n".join(rows) + "\n"
 

@@ -55,7 +55,7 @@ def test_nodes_before_server_then_all_finish(swarm: Swarm) -> None:
     ev = read_eval_file(out / "eval.json")
     assert [u.id for u in ev.uavs] == [0, 1, 2]
     assert_every_episode_once(out, 3, 6)
-    assert NO_DROPS + "; reports received twice (dropped): 0" in server.text()  # normal start/exit
+    assert NO_DROPS + "; episodes received twice (dropped): 0" in server.text()  # normal start/exit
     assert all(NO_DROPS in n.text() for n in nodes)
     assert "| 3 / 3 |" in (out / "summary.md").read_text()
     assert sorted(p.name for p in (out / "final").iterdir()) == ["n0", "n1", "n2"]

@@ -65,7 +65,10 @@ def test_the_server_takes_each_report_once_and_acknowledges_the_contiguous_part(
 ) -> None:
     rl = ReportLog()
     assert [rl.take("n", s) for s in (1, 2, 4, 2, 5)] == [True, True, True, False, True]
-    assert rl.holds_up_to("n") == 2 and rl.duplicates == 1
+    assert rl.holds_up_to("n") == 2
+    # the metrics log holds each episode of a node once, whatever the report's number
+    assert [rl.new_episode("n", e) for e in (1, 2, 1, 3)] == [True, True, False, True]
+    assert rl.new_episode("m", 1) and rl.duplicates == 1
     assert rl.published == {}  # nothing acknowledged before it is on disk
     rl.persist(tmp_path)
     assert rl.published == {"n": 2}
@@ -82,7 +85,22 @@ def test_a_restarted_server_knows_what_it_held_from_its_files(tmp_path: Path) ->
     rl.persist(tmp_path)
     # metrics 3 and 4 reached the metrics log after the last persist, then the server was killed
     metrics = [{"node": "a", "seq": 3}, {"node": "a", "seq": 4}, {"node": "b", "episode": 1}]
+    metrics = [{**m, "episode": m.get("episode", i + 10)} for i, m in enumerate(metrics)]
     back = ReportLog.load(tmp_path, metrics)
     assert back.holds_up_to("a") == 5 and back.published == {"a": 5}
     assert not back.take("a", 4) and back.take("a", 6)
     assert back.holds_up_to("b") == 0  # unnumbered lines (older runs) are not reports
+    assert not back.new_episode("a", 10) and not back.new_episode("b", 1) and back.duplicates == 2
+
+
+def test_a_new_outbox_of_a_known_node_numbers_on_from_what_the_server_holds(
+    tmp_path: Path,
+) -> None:
+    box = Outbox(tmp_path, RUN, EPOCH)
+    box.skip_to(40)  # its old outbox was lost; the server acknowledged 1-40 of this node
+    data, _ = box.add("metrics/1", "k", build("m"))
+    assert data == b"m#41" and sorted(box.unacked) == [41]
+    box.skip_to(99)  # only a new outbox skips
+    box.close()
+    again = Outbox(tmp_path, RUN, EPOCH)
+    assert again.high == 41 and again.acked == 40 and sorted(again.unacked) == [41]

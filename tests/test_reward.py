@@ -115,6 +115,10 @@ def test_batched_scores_equal_one_by_one_scores(dim: int) -> None:
         paths = [subdivide(random_path(sc, rng, e), rng) for e in ("goal", "obstacle", "out",
                  "free") for _ in range(10)]  # fmt: skip
         paths.append(np.repeat(sc.start_points[:1], 3, axis=0))
+        # a path that ends nowhere first, too (its step count once overflowed int64)
+        free = [p for p in paths if path_return(p, sc, cfg).outcome == Outcome.MOVED]
+        assert free
+        paths = [free[0], *paths]
         for a, b in zip(map(lambda p: path_return(p, sc, cfg), paths),
                         path_returns(paths, sc, cfg), strict=True):  # fmt: skip
             assert (a.outcome, a.steps) == (b.outcome, b.steps)

@@ -370,18 +370,11 @@ class UavNode:
         return (st is not None and set(self.opt.uav_ids) <= set(st.evaluated)
                 and not self.reporter.pending)  # fmt: skip
 
-    def flush_reports(self) -> None:
-        """Before leaving: wait (``flush_s``) until the server holds every report."""
-
-        def ask() -> int | None:
-            self.poll(StopFlag())  # the server's liveliness too
-            got = self.server_stages()
-            return got[0].msg.acked.get(self.opt.node_id, 0) if got else None
-
-        rep = self.reporter
-        if rep.pending and not rep.flush(ask, self.opt.flush_s, lambda: bool(self.servers)):
-            log.warning("leaving with %d reports the server has not acknowledged: kept in %s",
-                        rep.pending, rep.outbox.path)  # fmt: skip
+    def asked_acks(self) -> int | None:
+        """The server's acknowledgment of this node's reports, asked now (None: no answer)."""
+        self.poll(StopFlag())  # the server's liveliness too
+        got = self.server_stages()
+        return got[0].msg.acked.get(self.opt.node_id, 0) if got else None
 
     # ------------------------------------------------------------------- main
     def run(self, stop: StopFlag) -> int:
@@ -415,6 +408,8 @@ class UavNode:
             self.reporter = Reporter(
                 session, Outbox(self.opt.out / "outbox", self.run_id, self.epoch)
             )
+            if self.servers:
+                self.reporter.continue_numbering(self.asked_acks())
             shared_rss = rss_bytes()  # the common buffer, its guidance, torch: shared by the UAVs
             self.stage = self.build_stage(fetched)
             self.episodes_total = self.stage.config.decentralized.episodes
@@ -437,7 +432,7 @@ class UavNode:
                              checkpoint_bytes(self.opt.out / "decentralized"),
                              **self.stage.bytes_per_uav())  # fmt: skip
             if self.reporter is not None:
-                self.flush_reports()
+                self.reporter.finish(self.asked_acks, self.opt.flush_s, lambda: bool(self.servers))
             self.state = "stopped" if self.state != "done" else "done"
             session.put(k.status(node), self.status_msg())
             log.info(

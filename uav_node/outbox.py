@@ -71,7 +71,10 @@ class Outbox:
         with self.path.open("r+b") as f:
             f.truncate(good)  # a frame cut short by a kill
         for fr in frames[1:]:
-            if "acked" in fr:
+            if "skip" in fr:
+                self.high = max(self.high, fr["skip"])
+                self._ack(fr["skip"])
+            elif "acked" in fr:
                 self._ack(fr["acked"])
             else:
                 self.high = max(self.high, fr["seq"])
@@ -106,6 +109,14 @@ class Outbox:
         self.names[name] = self.high
         self.unacked[self.high] = Report(self.high, key, data, time.monotonic())
         return data, True
+
+    def skip_to(self, seq: int) -> None:
+        """Number on from ``seq`` + 1: a new outbox of a node the server knows (its old outbox
+        lost) must not reuse numbers the server has acknowledged."""
+        if self.high == 0 and seq > 0:
+            self.high = seq
+            self._ack(seq)
+            self._write({"skip": seq})
 
     def _ack(self, upto: int) -> None:
         self.acked = max(self.acked, upto)

@@ -75,5 +75,20 @@ class Reporter:
                 time.sleep(0.1)
         return not self.pending
 
+    def continue_numbering(self, held: int | None) -> None:
+        """A new outbox numbers on from what the server already holds of this node."""
+        if self.outbox.high == 0 and held:
+            self.outbox.skip_to(held)
+            log.info("the server holds reports 1-%d of this node: numbering from %d", held,
+                     held + 1)  # fmt: skip
+
+    def finish(
+        self, ask: Callable[[], int | None], deadline_s: float, alive: Callable[[], bool]
+    ) -> None:
+        """Before leaving: wait (``deadline_s``) until the server holds every report."""
+        if self.pending and not self.flush(ask, deadline_s, alive):
+            log.warning("leaving with %d reports the server has not acknowledged: kept in %s",
+                        self.pending, self.outbox.path)  # fmt: skip
+
     def close(self) -> None:
         self.outbox.close()

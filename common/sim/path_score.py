@@ -98,7 +98,7 @@ def path_returns(paths: list[np.ndarray], scenario: Scenario, config: EnvConfig)
     first_end = np.full(len(pts), np.iinfo(np.int64).max)
     ends = np.flatnonzero(res.terminal)
     np.minimum.at(first_end, owner[ends], ends)
-    n = np.minimum(first_end - offset + 1, count)  # steps kept of each path
+    n = np.minimum(first_end - offset, count - 1) + 1  # steps kept (no overflow of int64 max)
     # the discount before each step: the product of its own path's earlier steps' discounts
     log_d = np.log(res.discount)
     before = np.cumsum(log_d) - log_d
