@@ -20,7 +20,7 @@ from common.wire.transport import Inbox, Received
 
 HOLD_S = 5.0
 LEFT_GRACE_S = 5.0
-MAX_HELD = 256  # per node: a stranger cannot grow the server's memory with unjoined messages
+MAX_HELD = 1024  # in all: a stranger cannot grow the server's memory with unjoined messages
 
 
 class NodeRegistry:
@@ -68,9 +68,8 @@ class NodeRegistry:
             self.inbox.drop(key, Drop.WRONG_NODE, f"node = {node!r} on another node's key")
             return False
         if not self._member(node):
-            held = self.held.setdefault(node, [])
-            if len(held) < MAX_HELD and len(self.held) <= 4 * max(self.n_uavs, 16):
-                held.append((time.monotonic(), item))
+            if sum(map(len, self.held.values())) < MAX_HELD:
+                self.held.setdefault(node, []).append((time.monotonic(), item))
             else:
                 self.inbox.drop(key, Drop.NOT_JOINED, f"node {node!r} holds no liveliness token")
             return False

@@ -104,3 +104,33 @@ def test_a_new_outbox_of_a_known_node_numbers_on_from_what_the_server_holds(
     box.close()
     again = Outbox(tmp_path, RUN, EPOCH)
     assert again.high == 41 and again.acked == 40 and sorted(again.unacked) == [41]
+
+
+def test_a_nodes_first_message_waits_for_its_token_and_its_last_one_is_taken() -> None:
+    from common.wire.keys import Keys
+    from common.wire.messages import Drop, StatusMsg
+    from common.wire.transport import Inbox, Received
+    from ground_server.registry import HOLD_S, MAX_HELD, NodeRegistry
+
+    keys = Keys.of_run("t")
+    inbox = Inbox(keys.prefix)
+    reg = NodeRegistry(keys, 4, inbox, lambda: "")
+
+    def status(node: str) -> Received:
+        return Received(keys.status(node), StatusMsg(run=keys.prefix, node=node, uav_ids=[0],
+                                                     state="waiting"))  # fmt: skip
+
+    early = status("a")
+    assert reg.check(early) is False and not inbox.counters()  # held, not dropped
+    assert reg.presence("a", True) == [early]  # the token came: taken now
+    assert reg.check(status("a"))
+    reg.presence("a", False)
+    assert reg.check(status("a"))  # just after its token went: still its own last status
+    reg.check(status("ghost"))
+    reg.held["ghost"] = [(t - HOLD_S - 1, it) for t, it in reg.held["ghost"]]  # long ago
+    reg.expire()
+    assert inbox.counters() == {Drop.NOT_JOINED: 1} and "ghost" not in reg.held
+    for i in range(MAX_HELD + 5):  # a flood of strangers is bounded, the excess dropped at once
+        reg.check(status(f"s{i % 50}"))
+    assert sum(map(len, reg.held.values())) == MAX_HELD
+    assert inbox.counters()[Drop.NOT_JOINED] == 1 + 5
