@@ -61,7 +61,10 @@ class ReportLog:
             n: {"upto": u, "extra": sorted(self.extra.get(n, ()))} for n, u in self.upto.items()
         }
         tmp = folder / (REPORTS_FILE + ".tmp")
-        tmp.write_text(json.dumps(data))
+        with tmp.open("w") as f:
+            f.write(json.dumps(data))
+            f.flush()
+            os.fsync(f.fileno())
         os.replace(tmp, folder / REPORTS_FILE)
         self.published = dict(self.upto)
 
@@ -70,8 +73,12 @@ class ReportLog:
         """What an earlier life of the server held: ``reports.json`` and the metrics log."""
         rl = cls()
         path = folder / REPORTS_FILE
-        if path.exists():
-            for node, held in json.loads(path.read_text()).items():
+        try:
+            kept = json.loads(path.read_text()) if path.exists() else {}
+        except ValueError:  # damaged: the metrics log below is enough to go on
+            kept = {}
+        if isinstance(kept, dict):
+            for node, held in kept.items():
                 rl.upto[node] = int(held["upto"])
                 rl.extra[node] = {int(s) for s in held["extra"]}
         for m in metrics:

@@ -3,6 +3,7 @@ learning curve from every node's metrics, and the nodes' final networks as one s
 
 from __future__ import annotations
 
+import contextlib
 import json
 from pathlib import Path
 from typing import Any
@@ -32,11 +33,15 @@ def summary_table(ev: EvalFile, n_uavs: int) -> str:
 
 
 def read_metrics(out: Path) -> list[dict[str, Any]]:
-    """The metrics log of a server folder."""
+    """The metrics log of a server folder (a line torn by a crash is left out)."""
     path = out / METRICS_LOG
     if not path.exists():
         return []
-    return [json.loads(x) for x in path.read_text().splitlines() if x.strip()]
+    lines = []
+    for x in path.read_text(errors="replace").splitlines():
+        with contextlib.suppress(ValueError):
+            lines.append(json.loads(x)) if x.strip() else None
+    return [m for m in lines if isinstance(m, dict) and "node" in m and "episode" in m]
 
 
 def write_swarm_curve(out: Path) -> Path:

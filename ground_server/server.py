@@ -15,6 +15,7 @@ served epoch); an evaluation must also survive the server's own re-scoring of ev
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 from dataclasses import dataclass
@@ -31,7 +32,7 @@ from common.config import RunConfig
 from common.learning.agent import EnsembleDDPG
 from common.learning.transition_store import TransitionStore
 from common.plan_service import PlanService
-from common.sim.eval_file import EvalFile, EvalUAV, summarize, write_eval_file
+from common.sim.eval_file import EvalFile, summarize, write_eval_file
 from common.sim.scenario import Scenario, save_scenario
 from common.swarm import Swarm
 from common.types import Guidance
@@ -46,6 +47,7 @@ from common.wire.messages import (
     EvalMsg,
     FinalWeightsMsg,
     MapMsg,
+    Message,
     MetricsMsg,
     StageMsg,
     StatusMsg,
@@ -65,7 +67,7 @@ from common.wire.transport import (
     query,
     serve,
 )
-from ground_server.eval_check import check_uav
+from ground_server.evaluations import Evaluations
 from ground_server.registry import NodeRegistry
 from ground_server.reports import REPORTS_FILE, ReportLog
 from ground_server.results import (
@@ -122,7 +124,7 @@ class GroundServer:
         self._store: TransitionStore | None = None
         self._chunks: dict[int, bytes] = {}
         self._lock = threading.Lock()
-        self.evals: dict[int, EvalUAV] = {}
+        self.evals = Evaluations(options.out, scenario, config.env)
         self.metrics_seen = 0
         self.session: zenoh.Session | None = None
         self._stage_pub: zenoh.Publisher | None = None  # declared once the session is open
@@ -137,7 +139,7 @@ class GroundServer:
         return self._msg(
             StageMsg, stage=self.stage, progress=self.progress,
             weights_version=self.weights_version, epoch=self.epoch, server=self.zid,
-            n_uavs=self.n_uavs, evaluated=sorted(self.evals), dropped=self.inbox.counters(),
+            n_uavs=self.n_uavs, evaluated=self.evals.ids(), dropped=self.inbox.counters(),
             acked=self.reports.published,
         )  # fmt: skip
 
@@ -262,9 +264,8 @@ class GroundServer:
         msg = item.msg
         if not self.registry.check(item):
             return
-        if seq := getattr(msg, "seq", 0):
-            self.reports.take(msg.node, seq)  # acknowledged from the next persist on
         if isinstance(msg, MetricsMsg) and not self.reports.new_episode(msg.node, msg.episode):
+            self._took(msg)
             return  # sent again after an outage, or redone: in the log already
         self.view.apply(msg)
         if isinstance(msg, MetricsMsg):
@@ -277,6 +278,12 @@ class GroundServer:
                             {"node": msg.node, "uav_ids": msg.uav_ids, "epoch": msg.epoch})  # fmt: skip
             if self.plans is not None and len(self.evals) == self.n_uavs:
                 self._serve_swarm_plans()
+        self._took(msg)
+
+    def _took(self, msg: Message) -> None:
+        """Count a numbered report as held once it is stored (acknowledged at the next persist)."""
+        if seq := getattr(msg, "seq", 0):
+            self.reports.take(msg.node, seq)
 
     def _serve_swarm_plans(self) -> None:
         """Plans from the swarm once every UAV's final networks are in (else still the common
@@ -286,18 +293,8 @@ class GroundServer:
             log.info("serving plans of the swarm on %s", self.keys.plan)
 
     def _take_eval(self, key: str, msg: EvalMsg) -> None:
-        try:
-            ev = EvalFile.model_validate(msg.evaluation)
-        except ValueError as err:
-            self.inbox.drop(key, Drop.INVALID, f"invalid evaluation: {str(err)[:200]}")
-            return
-        for u in ev.uavs:
-            why = check_uav(u, self.scenario, self.config.env)
-            if why is not None:
-                self.inbox.drop(key, Drop.REJECTED_EVAL, f"node {msg.node!r}: {why}")
-                return
-        for u in ev.uavs:
-            self.evals[u.id] = u
+        if (refused := self.evals.take(msg.node, msg.evaluation)) is not None:
+            self.inbox.drop(key, *refused)
 
     def pull_missing_evals(self) -> None:
         """Ask every node for its evaluation (covers those published while we were away)."""
@@ -306,9 +303,9 @@ class GroundServer:
             self.handle(Received(reply.key, reply.msg))
 
     def write_results(self) -> EvalFile | None:
-        if not self.evals:
+        if not len(self.evals):
             return None
-        uavs = [self.evals[i] for i in sorted(self.evals)]
+        uavs = self.evals.all()
         ev = EvalFile(scenario=self.scenario.name or "scenario", variant=self.config.variant,
                       reading=self.config.reading.value,
                       uavs=uavs, summary=summarize(uavs))  # fmt: skip
@@ -328,7 +325,10 @@ class GroundServer:
         if self.opt.fresh:  # another common agent: the reports of the old one do not count
             (out / METRICS_LOG).unlink(missing_ok=True)
             (out / REPORTS_FILE).unlink(missing_ok=True)
+            self.evals.forget()
         self.reports = ReportLog.load(out, read_metrics(out))
+        if self.evals.load():
+            log.info("%d UAVs' evaluations kept by an earlier life of this server", len(self.evals))
         log.info(
             "connecting to %s as %s",
             self.opt.zenoh.connect or self.opt.zenoh.listen,
@@ -367,17 +367,23 @@ class GroundServer:
     def persist_reports(self) -> None:
         """Flush the metrics log, then acknowledge what it and the results hold."""
         self._metrics_file.flush()
+        os.fsync(self._metrics_file.fileno())
         self.reports.persist(self.opt.out)
 
     def missing_reports(self) -> dict[str, int]:
         """Live nodes not done, or whose reports are not all in and acknowledged (node → how
         many of its reports the server lacks)."""
         missing = {}
-        for node in sorted(self.registry.joined):
+        for node in sorted(self.registry.joined | set(self.view.nodes)):
             nv = self.view.nodes.get(node)
             gap = (nv.reports if nv else 0) - self.reports.holds_up_to(node)
-            if nv is None or nv.state != "done" or gap > 0 or nv.unacknowledged:
-                missing[node] = max(gap, 0)
+            live = node in self.registry.joined
+            if (
+                (live and (nv is None or nv.state != "done"))
+                or gap > 0
+                or (nv and nv.unacknowledged)
+            ):
+                missing[node] = max(gap, 0)  # a node that left with reports unsent: wait for it
         return missing
 
     def _serve_swarm(self, stop: StopFlag) -> None:
@@ -421,17 +427,16 @@ class GroundServer:
         self.publish_stage()
         if not self.opt.stop_nodes_on_exit:
             return
-        session.put(self.keys.control, self._msg(
-            ControlMsg, command="stop", reason=stop.reason or "server stopped"
-        ), congestion_control=BLOCK)  # fmt: skip
+        control = self._msg(ControlMsg, command="stop", reason=stop.reason or "server stopped")
         waiting = set(self.registry.joined)
         stop_time = time.monotonic() + self.opt.stop_grace_s
         last = 0.0
         while waiting & self.registry.joined and time.monotonic() < stop_time:
             if (item := self.inbox.get(timeout=0.05)) is not None:
                 self.handle(item)
-            if time.monotonic() - last > 0.2:  # the nodes flushing wait for these acks
+            if time.monotonic() - last > 0.5:  # again: a node may miss one; flushing ones wait
                 last = time.monotonic()
+                session.put(self.keys.control, control, congestion_control=BLOCK)
                 self.persist_reports()
         if left := waiting & self.registry.joined:
             log.warning("stopping without the last reports of %s", sorted(left))

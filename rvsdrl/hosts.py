@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -64,7 +65,7 @@ class Hosts:
         if kind not in (None, "veth", "user"):
             raise ValueError(f"kind = {kind!r}: use 'veth' or 'user'")
         self.kind = kind
-        self.tag = (os.getpid() % 250) if tag is None else tag
+        self.tag = _free_tag() if tag is None else tag
         self.bridge = f"rvb{self.tag}"
         self.folder = Path(tempfile.mkdtemp(prefix=f"rvsdrl-hosts{self.tag}-"))
         self.hosts = {
@@ -87,6 +88,10 @@ class Hosts:
         self.remove()
 
     def _build(self) -> None:
+        taken = _namespaces() & {h.ns for h in self.hosts.values()}
+        if taken:  # another run's hosts: refuse, and remove nothing of theirs
+            self.hosts = {}
+            raise HostsError(f"namespaces {sorted(taken)} exist already (another run?)")
         sh("ip", "link", "add", self.bridge, "type", "bridge")
         sh("ip", "link", "set", self.bridge, "up")
         if self.kind is None:
@@ -128,13 +133,19 @@ class Hosts:
         sh("ip", "link", "set", h.link + "i", "name", "eth0", ns=h.ns)
 
     def remove(self) -> None:
-        """Stop the links, delete the namespaces and the bridge."""
+        """Stop the links, delete the namespaces and the bridge (each whatever the others do)."""
         for h in self.hosts.values():
             if h.process is not None and h.process.poll() is None:
                 h.process.terminate()
-                h.process.wait(10)
+                try:
+                    h.process.wait(10)
+                except subprocess.TimeoutExpired:
+                    h.process.kill()
+                    h.process.wait(10)
             subprocess.run(["ip", "netns", "del", h.ns], capture_output=True)
-        subprocess.run(["ip", "link", "del", self.bridge], capture_output=True)
+        if self.hosts:
+            subprocess.run(["ip", "link", "del", self.bridge], capture_output=True)
+        shutil.rmtree(self.folder, ignore_errors=True)
 
     def _control(self, h: Host, loss_pct: float | None = None) -> None:
         data = dict(h.impairment) if loss_pct is None else {**h.impairment, "loss_pct": loss_pct}
@@ -195,3 +206,17 @@ def has_netem(dev: str) -> bool:
         return False
     sh("tc", "qdisc", "del", "dev", dev, "root")
     return True
+
+
+def _namespaces() -> set[str]:
+    done = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True)
+    return {line.split()[0] for line in done.stdout.splitlines() if line.strip()}
+
+
+def _free_tag() -> int:
+    """A tag (0-249) whose namespace names no other run uses, starting from this process's."""
+    used = {n.split("-")[0].removeprefix("rv") for n in _namespaces() if n.startswith("rv")}
+    start = os.getpid() % 250
+    return next(
+        ((start + i) % 250 for i in range(250) if str((start + i) % 250) not in used), start
+    )

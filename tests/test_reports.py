@@ -34,7 +34,9 @@ def test_reports_are_numbered_kept_until_acknowledged_and_survive_a_restart(tmp_
     assert again.add("metrics/2", "k/metrics", build("other")) == (None, False)
     data, new = again.add("eval", "k/eval", build("eval"))
     assert new and data == b"eval#6"
-    assert again.ack(99) == 3 and not again.unacked and again.acked == 6  # never above high
+    # beyond the last number given: another outbox's numbers; nothing released, nothing lost
+    assert again.ack(99) == 0 and len(again.unacked) == 3
+    assert again.ack(6) == 3 and not again.unacked and again.acked == 6
 
 
 def test_a_frame_cut_short_by_a_kill_is_dropped_and_the_log_goes_on(tmp_path: Path) -> None:
@@ -50,6 +52,24 @@ def test_a_frame_cut_short_by_a_kill_is_dropped_and_the_log_goes_on(tmp_path: Pa
     assert new and data == b"b#2"
     box.close()
     assert Outbox(tmp_path, RUN, EPOCH).high == 2
+
+
+def test_a_frame_that_decodes_but_is_no_report_ends_the_log_there(tmp_path: Path) -> None:
+    import msgpack
+
+    from uav_node.outbox import _LEN
+
+    box = Outbox(tmp_path, RUN, EPOCH)
+    box.add("metrics/1", "k", build("a"))
+    box.close()
+    body = msgpack.packb(["not", "a", "report"])
+    with (tmp_path / LOG_NAME).open("ab") as f:
+        f.write(_LEN.pack(len(body)) + body)
+    box = Outbox(tmp_path, RUN, EPOCH)  # no crash at restart; the bad frame is cut off
+    assert box.high == 1 and list(box.unacked) == [1]
+    box.add("metrics/2", "k", build("b"))
+    box.close()
+    assert sorted(Outbox(tmp_path, RUN, EPOCH).unacked) == [1, 2]  # what follows is read
 
 
 def test_the_log_of_another_run_or_common_agent_is_not_sent(tmp_path: Path) -> None:

@@ -156,12 +156,8 @@ class UavNode:
         if now - self._last_status > self.opt.status_every_s:
             self._last_status = now
             self.session.put(self.keys.status(self.opt.node_id), self.status_msg())
-        if (
-            self.reporter is not None
-            and self.servers
-            and now - self._last_ack > self.opt.ack_every_s
-        ):
-            self.take_stage(self.server_stages())
+        if self.reporter and self.servers and now - self._last_ack > self.opt.ack_every_s:
+            self.take_stage(self.server_stages(), stop)
 
     def _server_presence(self, zid: str, alive: bool) -> None:
         pending = self.reporter.pending if self.reporter else 0
@@ -178,11 +174,14 @@ class UavNode:
             log.warning("server %s went away: training on, keeping %d unacknowledged reports",
                         zid, pending)  # fmt: skip
 
-    def take_stage(self, replies: list[Reply]) -> None:
-        """The server's confirmed stage and its acknowledgment of this node's reports."""
+    def take_stage(self, replies: list[Reply], stop: StopFlag) -> None:
+        """The server's confirmed stage (a confirmed "stopped" stops the node, even one that
+        missed the stop command) and its acknowledgment of this node's reports."""
         self._last_ack = time.monotonic()
         if replies:
             self.server_stage = replies[0].msg
+            if self.server_stage.stage == "stopped":
+                stop.set("server: stopped")
             if self.reporter is not None:
                 self.reporter.acknowledged(self.server_stage.acked.get(self.opt.node_id, 0))
 
@@ -408,6 +407,7 @@ class UavNode:
             self.reporter = Reporter(
                 session, Outbox(self.opt.out / "outbox", self.run_id, self.epoch)
             )
+            self.poll(stop)  # the server's token, also when the fetch came from the cache
             if self.servers:
                 self.reporter.continue_numbering(self.asked_acks())
             shared_rss = rss_bytes()  # the common buffer, its guidance, torch: shared by the UAVs
@@ -422,7 +422,7 @@ class UavNode:
             while not stop and (self.opt.serve_plans or (
                     not self.acknowledged() and time.monotonic() < deadline)):  # fmt: skip
                 self.poll(stop)
-                self.take_stage(self.server_stages())  # published stages are hints: ask
+                self.take_stage(self.server_stages(), stop)  # published stages are hints: ask
                 stop.wait(0.2)
         except NodeStopped:
             pass

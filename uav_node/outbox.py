@@ -51,6 +51,7 @@ class Outbox:
         self.high = 0  # the last number given
         self.acked = 0
         self._synced = 0.0
+        self._warned = False
         if not self._load(run, epoch):
             self.path.unlink(missing_ok=True)
         self._file = self.path.open("ab")
@@ -124,8 +125,16 @@ class Outbox:
             del self.unacked[seq]
 
     def ack(self, upto: int) -> int:
-        """The server holds every report up to ``upto``; returns how many that released."""
+        """The server holds every report up to ``upto``; returns how many that released. An
+        acknowledgment beyond the last number given is of another outbox's numbers (this one
+        lost, or behind after a power cut): it releases nothing, the reports stay to be sent."""
         before = len(self.unacked)
+        if upto > self.high:
+            if not self._warned:
+                self._warned = True
+                log.warning("the server acknowledges reports up to %d, this outbox gave 1-%d:"
+                            " keeping its reports until they are acknowledged", upto, self.high)  # fmt: skip
+            return 0
         if upto > self.acked:
             self._ack(min(upto, self.high))
             self._write({"acked": self.acked})
@@ -150,8 +159,17 @@ class Outbox:
             self._file.close()
 
 
+def _well_formed(fr: object) -> bool:
+    if not isinstance(fr, dict):
+        return False
+    if "skip" in fr or "acked" in fr:
+        return isinstance(fr.get("skip", fr.get("acked")), int)
+    return isinstance(fr.get("seq"), int) and isinstance(fr.get("name"), str) and isinstance(
+        fr.get("key"), str) and isinstance(fr.get("data"), bytes)  # fmt: skip
+
+
 def _frames(raw: bytes) -> tuple[list[dict], int]:
-    """The whole frames of a log and the byte count they fill."""
+    """The whole, well-formed frames of a log (the first: its header) and the bytes they fill."""
     frames, at = [], 0
     while at + _LEN.size <= len(raw):
         (n,) = _LEN.unpack_from(raw, at)
@@ -159,8 +177,11 @@ def _frames(raw: bytes) -> tuple[list[dict], int]:
         if end > len(raw):
             break
         try:
-            frames.append(msgpack.unpackb(raw[at + _LEN.size : end], raw=False))
+            frame = msgpack.unpackb(raw[at + _LEN.size : end], raw=False)
         except (ValueError, TypeError):  # msgpack's errors on a damaged frame
             break
+        if not (isinstance(frame, dict) if not frames else _well_formed(frame)):
+            break  # damaged from here on: cut off, the rest is sent again or redone
+        frames.append(frame)
         at = end
     return frames, at
