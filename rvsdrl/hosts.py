@@ -24,6 +24,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -65,6 +66,7 @@ class Hosts:
         if kind not in (None, "veth", "user"):
             raise ValueError(f"kind = {kind!r}: use 'veth' or 'user'")
         self.kind = kind
+        self._gen = 0
         self.tag = _free_tag() if tag is None else tag
         self.bridge = f"rvb{self.tag}"
         self.folder = Path(tempfile.mkdtemp(prefix=f"rvsdrl-hosts{self.tag}-"))
@@ -148,10 +150,20 @@ class Hosts:
         shutil.rmtree(self.folder, ignore_errors=True)
 
     def _control(self, h: Host, loss_pct: float | None = None) -> None:
+        """Tell the host's user link its delay and loss; return once it has them in force."""
+        self._gen += 1
         data = dict(h.impairment) if loss_pct is None else {**h.impairment, "loss_pct": loss_pct}
         tmp = h.control.with_suffix(".tmp")
-        tmp.write_text(json.dumps(data))
+        tmp.write_text(json.dumps({**data, "gen": self._gen}))
         os.replace(tmp, h.control)
+        if h.process is None:
+            return  # not started yet: it reads the file when it starts
+        applied = h.control.with_name(h.control.name + ".applied")
+        end = time.monotonic() + 10
+        while not (applied.exists() and applied.read_text() == str(self._gen)):
+            if time.monotonic() > end or h.process.poll() is not None:
+                raise HostsError(f"the link of {h.name} did not take its new settings")
+            time.sleep(0.02)
 
     def cut(self, name: str) -> None:
         """Cut the host's link until ``heal``."""

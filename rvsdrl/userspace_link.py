@@ -3,8 +3,8 @@ between them with a delay and a loss rate (what ``tc netem`` does, for kernels w
 
 ``python -m rvsdrl.userspace_link INSIDE OUTSIDE CONTROL`` makes the TAP devices ``INSIDE``
 (moved by the caller into a host's namespace) and ``OUTSIDE`` (put on the bridge), prints
-``ready`` and carries frames until SIGTERM. ``CONTROL`` is a JSON file ``{"delay_ms": 50,
-"loss_pct": 5}`` read again whenever it changes: ``loss_pct`` 100 cuts the link (every frame is
+``ready`` and carries frames until SIGTERM. ``CONTROL`` is a JSON file ``{"gen": 3, "delay_ms": 50,
+"loss_pct": 5}`` read again whenever its ``gen`` changes (confirmed in ``CONTROL.applied``): ``loss_pct`` 100 cuts the link (every frame is
 lost, as behind a broken cable), 0 and 0 is a plain wire. Delay is constant, so frames keep their
 order; loss is drawn per frame from a seeded generator. On exit it prints what it carried and
 lost.
@@ -37,22 +37,25 @@ def open_tap(name: str) -> int:
 
 
 class Settings:
-    """The control file's delay and loss, read again when it changes."""
+    """The control file's delay and loss, read every 0.1 s; each new generation (``gen``) is
+    confirmed in ``CONTROL.applied`` once in force, so that a caller can wait for it."""
 
     def __init__(self, path: Path) -> None:
-        self.path, self.mtime = path, 0.0
+        self.path, self.gen = path, None
         self.delay_s, self.loss = 0.0, 0.0
 
     def refresh(self) -> None:
         try:
-            mtime = self.path.stat().st_mtime
-            if mtime != self.mtime:
-                data = json.loads(self.path.read_text())
-                self.delay_s = float(data.get("delay_ms", 0)) / 1000
-                self.loss = float(data.get("loss_pct", 0)) / 100
-                self.mtime = mtime
+            data = json.loads(self.path.read_text())
         except (OSError, ValueError):
-            pass  # a half-written file: read it at the next change
+            return  # replaced atomically by the caller; a failed read is tried again
+        if data.get("gen") != self.gen:
+            self.delay_s = float(data.get("delay_ms", 0)) / 1000
+            self.loss = float(data.get("loss_pct", 0)) / 100
+            self.gen = data.get("gen")
+            applied = self.path.with_name(self.path.name + ".applied")
+            applied.with_suffix(".tmp").write_text(str(self.gen))
+            os.replace(applied.with_suffix(".tmp"), applied)
 
 
 def carry(inside: int, outside: int, settings: Settings, rng: random.Random) -> dict[str, int]:

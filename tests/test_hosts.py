@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -49,8 +48,7 @@ def test_hosts_reach_each_other_and_their_links_delay_and_break(kind: str) -> No
                 with pytest.raises(HostsError, match="netem"):  # this kernel: no tc netem
                     h.impair("b", delay_ms=50, loss_pct=0)
                 return
-            h.impair("b", delay_ms=50, loss_pct=0)
-            time.sleep(0.3)  # a user link reads its settings every 0.1 s
+            h.impair("b", delay_ms=50, loss_pct=0)  # returns once the link has it in force
             slow = rtt(h)
             # connect and echo: two round trips, each 2 × 50 ms through the delayed link
             assert slow > plain + 0.18, (plain, slow)
@@ -64,7 +62,7 @@ def test_hosts_reach_each_other_and_their_links_delay_and_break(kind: str) -> No
 def test_a_secured_swarm_on_three_hosts_loses_and_doubles_nothing_across_outages(
     tmp_path: Path,
 ) -> None:
-    result = run_drill(DrillOptions(out=tmp_path / "drill", timeout_s=90, phase_s=2.5, cut_s=4.0))
+    result = run_drill(DrillOptions(out=tmp_path / "drill", timeout_s=90, phase_s=1.5, cut_s=3.0))
     failed = [c for c in result.checks if not c[1]]
     assert result.ok and not failed, (failed, result.phases)
     assert len(result.checks) == 6
