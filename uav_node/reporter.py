@@ -24,7 +24,6 @@ class Reporter:
 
     def __init__(self, session: zenoh.Session, outbox: Outbox, resend_after_s: float = 3.0) -> None:
         self.session, self.outbox, self.resend_after_s = session, outbox, resend_after_s
-        self.resent = 0
         self.replayed = 0  # reports made again by a node resumed from an older checkpoint
 
     def _put(self, key: str, data: bytes) -> None:
@@ -49,7 +48,6 @@ class Reporter:
         for r in due:
             self._put(r.key, r.data)
         if due:
-            self.resent += len(due)
             log.info("sent again %d reports the server lacks (%d-%d)", len(due), due[0].seq,
                      due[-1].seq)  # fmt: skip
 
