@@ -30,9 +30,10 @@ from common.checkpoint import load_checkpoint
 from common.config import RunConfig
 from common.learning.agent import EnsembleDDPG
 from common.learning.stacked_mlp import _forward
+from common.roadmap import GRAPH, Roads
 from common.run_folder import load_run_config, load_swarm
 from common.sim.default_scenarios import load_scenario
-from common.sim.env import Dynamics, normalize_states
+from common.sim.env import normalize_states
 from common.sim.eval_file import read_eval_file
 from common.sim.evaluation import fly
 from common.sim.path_score import path_returns
@@ -41,6 +42,7 @@ from common.types import Outcome, PlannedPath
 
 DEFAULT_BEST = 4
 JOIN_PASSES = 4  # rounds of joining, each onto the paths found so far
+GRAPH_WHO = np.iinfo(np.int64).min  # a flight's ``who`` where it joined the common graph
 _LABELS = {int(o): o.label for o in Outcome}
 CHUNK = 16384  # flights per batched call: bounds the trace's memory (max_steps + 1 points each)
 
@@ -79,15 +81,18 @@ class Swarm:
             raise ValueError(f"{len(self.uav_ids)} UAV ids for {k} trained agents")
         self.uav_starts = scenario.start_points[self.uav_ids]
         self._tree = cKDTree(self.uav_starts) if uavs is not None else None
-        self._joins: _Joins | None = None  # the UAVs' own paths to the goal, if known
+        self._own: tuple[list, list] = ([], [])  # the UAVs' own paths to the goal, if known
+        self._graph: Roads | None = None  # the common stage's graph, if known
 
     def use_paths(self, paths: list[np.ndarray], reached: list[bool]) -> None:
         """Where each UAV flew greedily from its training start (member order) and whether it
         reached the goal: the paths a start that no policy brings home may join."""
         keep = [j for j, ok in enumerate(reached) if ok and len(paths[j]) > 1]
-        self._joins = (
-            _Joins([np.asarray(paths[j], np.float64) for j in keep], keep) if keep else None
-        )
+        self._own = ([np.asarray(paths[j], np.float64) for j in keep], keep)
+
+    def use_graph(self, verts: np.ndarray, src: np.ndarray, dst: np.ndarray) -> None:
+        """The common stage's graph (vertices, edges): the roads of the very last resort."""
+        self._graph = Roads.of_graph(verts, src, dst, self.scenario)
 
     # ---------------------------------------------------------------- loading
     @classmethod
@@ -102,7 +107,8 @@ class Swarm:
             config = load_run_config(run)
             scenario = load_scenario(run / "scenario.json")
             uavs = _try(lambda: load_swarm(run, config))
-            common = _load_common(run / "common", config)
+            found = load_checkpoint(run / "common")
+            common = None if found is None else _common_of(found[0], config)
             if uavs is None and common is None:
                 raise FileNotFoundError(f"{run}: no checkpoint of a trained swarm or agent")
             swarm = cls(scenario, config, uavs, common)
@@ -111,13 +117,18 @@ class Swarm:
                 if [u.id for u in flown] == list(range(uavs.k)):
                     swarm.use_paths([np.array(u.path) for u in flown],
                                     [u.outcome == "goal" for u in flown])  # fmt: skip
-            return swarm
-        found = load_checkpoint(run)
-        if found is None or "config" not in found[1]:
-            raise FileNotFoundError(f"{run}: not a run folder (no config.json, no checkpoint)")
-        config = RunConfig.model_validate(found[1]["config"])  # a train-common folder
-        scenario = Scenario.model_validate(found[1]["scenario"])
-        return cls(scenario, config, None, _common_of(found[0], config))
+        else:
+            found = load_checkpoint(run)
+            if found is None or "config" not in found[1]:
+                raise FileNotFoundError(f"{run}: not a run folder (no config.json, no checkpoint)")
+            config = RunConfig.model_validate(found[1]["config"])  # a train-common folder
+            scenario = Scenario.model_validate(found[1]["scenario"])
+            swarm = cls(scenario, config, None, _common_of(found[0], config))
+        if found is not None and "rrg.verts" in found[0]:
+            st = found[0]
+            swarm.use_graph(np.asarray(st["rrg.verts"]), np.asarray(st["rrg.src"]),
+                            np.asarray(st["rrg.dst"]))  # fmt: skip
+        return swarm
 
     # --------------------------------------------------------------- planning
     def check_starts(self, starts) -> np.ndarray:
@@ -176,24 +187,32 @@ class Swarm:
             pending = pending[~best.reached[pending]]
             if not len(pending) or (max_flights is not None and flown >= max_flights):
                 break
-        if kind == "best" and len(pending) and self._joins is not None:
-            self._join(pts, best, pending)  # the last resort
+        if kind == "best" and len(pending) and (self._own[0] or self._graph):
+            self._join(pts, best, pending)  # the last resorts
         return self._planned(pts, best, "uav")
 
     def _join(self, pts: np.ndarray, best: _Best, pending: np.ndarray) -> None:
         """Join the pending starts onto the UAVs' own paths and onto the paths this call has
-        already found (each pass adds the new ones, so a start joins a neighbour's plan)."""
-        members, paths = self._joins.members, self._joins.paths
-        for _ in range(JOIN_PASSES):
-            found = np.flatnonzero(best.reached)
-            roads = _Joins(paths + [best.paths[i] for i in found],
-                           members + [-1 - int(best.who[i]) if best.who[i] < 0 else int(best.who[i])
-                                      for i in found])  # fmt: skip
-            before = int(best.reached.sum())
-            best.merge(pending, roads.flights(self, pts[pending]))
-            pending = pending[~best.reached[pending]]
-            if not len(pending) or best.reached.sum() == before:
-                return
+        already found (each pass adds the new ones, so a start joins a neighbour's plan); then
+        the ones still pending onto the common stage's graph, and once more onto the found ones."""
+        paths, members = self._own
+        for graph in (False, True):
+            if graph and self._graph is not None and len(pending):
+                best.merge(pending, _joined(self, self._graph, pts[pending]))
+                pending = pending[~best.reached[pending]]
+            for _ in range(JOIN_PASSES):
+                found = np.flatnonzero(best.reached)
+                if not len(pending):
+                    return
+                if not (len(found) or paths):
+                    break
+                roads = Roads.of_paths(paths + [best.paths[i] for i in found],
+                                       members + [_member(int(best.who[i])) for i in found])  # fmt: skip
+                before = int(best.reached.sum())
+                best.merge(pending, _joined(self, roads, pts[pending]))
+                pending = pending[~best.reached[pending]]
+                if best.reached.sum() == before:
+                    break
 
     def _planned(self, pts: np.ndarray, best: _Best, label: str) -> list[PlannedPath]:
         """The kept flight of each start, re-scored by ``path_returns``."""
@@ -201,8 +220,7 @@ class Swarm:
         out = []
         for i, sc in enumerate(scores):
             who = int(best.who[i])
-            name = "common" if label == "common" else (
-                f"uav:{self.uav_ids[who]}" if who >= 0 else f"join:{self.uav_ids[-1 - who]}")  # fmt: skip
+            name = "common" if label == "common" else _name(who, self.uav_ids)
             out.append(PlannedPath(pts[i].tolist(), sc.path.tolist(), _LABELS[best.outcome[i]],
                                    float(sc.length), float(sc.ret), float(best.flown[i]), name))  # fmt: skip
         return out
@@ -304,59 +322,27 @@ def _flights(swarm: Swarm, agent: EnsembleDDPG, pts: np.ndarray, who: np.ndarray
     return _Flights(who, outcome.reshape(shape), length.reshape(shape), flown.reshape(shape), paths)
 
 
-class _Joins:
-    """The UAVs' greedy paths that reached the goal, as points to join with a straight step."""
+def _joined(swarm: Swarm, roads: Roads, pts: np.ndarray) -> _Flights:
+    """The joins of ``roads.join``, re-scored, as one flight per start (no join: never kept)."""
+    j = roads.join(swarm.scenario, swarm.config.env, pts)
+    scores = path_returns(j.paths, swarm.scenario, swarm.config.env)
+    who = np.where(j.member == GRAPH, GRAPH_WHO, -1 - j.member)
+    ret = np.where(j.joined, [x.ret for x in scores], -np.inf)
+    col = (len(pts), 1)
+    return _Flights(who.reshape(col), np.array([int(x.outcome) for x in scores], np.int8).reshape(col),
+                    np.array([x.length for x in scores]).reshape(col), ret.reshape(col),
+                    [x.path for x in scores])  # fmt: skip
 
-    CANDIDATES = 512  # nearest path points tried per start
 
-    def __init__(self, paths: list[np.ndarray], members: list[int]) -> None:
-        self.points = np.concatenate(paths)
-        sizes = [len(p) for p in paths]
-        self.member = np.repeat(members, sizes)  # who flies each path's rest (for its name)
-        self.path_of = np.repeat(np.arange(len(paths)), sizes)
-        self.index = np.concatenate([np.arange(n) for n in sizes])
-        self.members, self.paths = list(members), list(paths)
-        rest = [np.concatenate([np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1)[::-1])[::-1], [0.0]])
-                for p in paths]  # fmt: skip
-        self.rest = np.concatenate(rest)  # length from each point to the end of its path
-        self.tree = cKDTree(self.points)
+def _member(who: int) -> int:
+    """The member code (``roadmap``) of whoever flew a found path: a UAV, a join's, the graph."""
+    return who if who >= 0 else GRAPH if who == GRAPH_WHO else -1 - who
 
-    def flights(self, swarm: Swarm, pts: np.ndarray) -> _Flights:
-        """From each start: the free straight segment to a path point that makes the shortest
-        whole path, then that path's rest (no free segment: the start stays where it is)."""
-        k = min(self.CANDIDATES, len(self.points))
-        dist, idx = self.tree.query(pts, k=k)
-        dist, idx = dist.reshape(len(pts), k), idx.reshape(len(pts), k)
-        seg = self.points[idx] - pts[:, None, :]
-        dyn = Dynamics(swarm.scenario, swarm.config.env)
-        flat = dist.ravel() > 0
-        free = np.ones(dist.size, bool)
-        res = dyn.move(np.repeat(pts, k, 0)[flat], seg.reshape(-1, pts.shape[1])[flat]
-                       / dist.ravel()[flat, None], dist.ravel()[flat])  # fmt: skip
-        free[flat] = (res.outcome == Outcome.MOVED) | (res.outcome == Outcome.GOAL)
-        total = np.where(free.reshape(dist.shape), dist + self.rest[idx], np.inf)
-        choice = total.argmin(1)
-        paths, who = [], np.empty((len(pts), 1), np.int64)
-        for i, c in enumerate(choice):
-            if not np.isfinite(total[i, c]):  # no free segment: no join (never kept)
-                paths.append(pts[i : i + 1].copy())
-                who[i] = 0
-                continue
-            j = idx[i, c]
-            member, at = int(self.member[j]), int(self.index[j])
-            rest = self.paths[self.path_of[j]][at:]
-            step = swarm.config.env.step_max
-            cuts = max(1, int(np.ceil(dist[i, c] / step)))
-            lead = pts[i] + np.linspace(0, 1, cuts + 1)[:-1, None] * seg[i, c]  # steps ≤ Δs_max
-            paths.append(np.vstack([lead, rest]))
-            who[i] = -1 - member
-        scores = path_returns(paths, swarm.scenario, swarm.config.env)
-        col = (len(pts), 1)
-        joined = np.isfinite(total[np.arange(len(pts)), choice])
-        ret = np.where(joined, [x.ret for x in scores], -np.inf)
-        return _Flights(who, np.array([int(x.outcome) for x in scores], np.int8).reshape(col),
-                        np.array([x.length for x in scores]).reshape(col), ret.reshape(col),
-                        [x.path for x in scores])  # fmt: skip
+
+def _name(who: int, uav_ids: np.ndarray) -> str:
+    if who >= 0:
+        return f"uav:{uav_ids[who]}"
+    return "graph" if who == GRAPH_WHO else f"join:{uav_ids[-1 - who]}"
 
 
 def _parse_policy(policy: str, uav_ids: np.ndarray) -> tuple[str, int]:

@@ -232,6 +232,36 @@ def test_a_start_no_policy_brings_home_joins_a_uavs_own_path() -> None:
     assert not swarm.plan([0.4, 5.5])[0].policy.startswith("join")
 
 
+def test_a_start_no_uav_path_reaches_joins_the_common_graph(run: Path) -> None:
+    """Where neither a policy nor a UAV's path brings a start home, it joins the common stage's
+    graph: a free straight segment to a vertex, then the vertex's shortest graph route to the
+    goal (policy "graph"), scored as flown; the straight line past the disc is not taken."""
+    from common.config import RunConfig
+    from common.learning.agent import EnsembleDDPG
+
+    sc = small_map(3)
+    cfg = RunConfig()
+    swarm = Swarm(sc, cfg, EnsembleDDPG(3, 2, 3, cfg.agent, seed=1), None)
+    verts = np.array([[5.2, 5.2], [4.0, 5.0], [2.0, 4.5], [1.0, 3.0], [0.8, 0.7], [0.7, 0.9]])
+    swarm.use_graph(verts, np.array([0, 1, 2, 4]), np.array([1, 2, 3, 5]))  # 4-5: cut off
+    (plan,) = swarm.plan([0.6, 0.6])
+    assert plan.outcome == "goal" and plan.policy == "graph"
+    path = np.array(plan.path)
+    on_graph = [p for p in verts[:4].tolist() if p in path.tolist()]
+    assert [2.0, 4.5] in on_graph and [0.8, 0.7] not in path.tolist()
+    assert all(np.linalg.norm(np.diff(path, axis=0), axis=1) <= cfg.env.step_max + 1e-9)
+    scored = path_return(path, sc, cfg.env)
+    assert scored.ret == pytest.approx(plan.ret, rel=1e-9) and scored.outcome.label == "goal"
+    # a run folder's swarm carries its common stage's graph: a start the UAVs' policies and
+    # paths do not serve still gets a path (here: every policy and path taken away)
+    loaded = Swarm.load(run)
+    assert loaded._graph is not None and len(loaded._graph.points) > 1
+    loaded.uavs = EnsembleDDPG(3, 2, 3, cfg.agent, seed=1)
+    loaded.use_paths([], [])
+    got = loaded.plan([[1.0, 2.5], [4.5, 1.0]])
+    assert all(p.outcome == "goal" for p in got), [(p.outcome, p.policy) for p in got]
+
+
 def test_evaluate_also_flies_random_starts_the_swarm_was_not_trained_on(run: Path) -> None:
     from common.sim.map_families import GoalReach
     from common.unseen import random_free_starts, read_unseen

@@ -1,0 +1,146 @@
+"""Roads to the goal that a start joins with one straight free segment (``Swarm.plan``'s last
+resorts, where no policy brings a start home).
+
+A road is a set of points, each with a known route from it to the goal:
+
+- the UAVs' greedy paths from their training starts (``Roads.of_paths``): the rest of a path
+  from one of its points is what that UAV's deterministic greedy policy flies from there;
+- the common stage's graph (``Roads.of_graph``): from each vertex, the shortest route inside the
+  graph to a vertex in the goal region (Dijkstra over its edges, Euclidean lengths). The graph
+  grows from the goal through the free space, so it reaches where no UAV was trained.
+
+A join is the free segment to the point that makes the shortest whole path, cut into steps of at
+most Δs_max, then the point's route; the caller re-scores it with ``path_score``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+from scipy.spatial import cKDTree
+
+from common.config import EnvConfig
+from common.sim.env import Dynamics
+from common.sim.scenario import Scenario
+from common.types import Outcome
+
+GRAPH = -1  # the member code of the graph's routes (members of the UAVs' paths are ≥ 0)
+CANDIDATES = 512  # nearest road points tried per start
+
+
+@dataclass
+class Joined:
+    """Per start: the joined path (the start alone where no free segment reaches a road), whether
+    it joined, and the member code whose route it follows."""
+
+    paths: list[np.ndarray]
+    joined: np.ndarray
+    member: np.ndarray
+
+
+class Roads:
+    """Points with a route to the goal from each (``route(j)``: the points from point j on)."""
+
+    def __init__(
+        self,
+        points: np.ndarray,
+        rest: np.ndarray,
+        member: np.ndarray,
+        route: Callable[[int], np.ndarray],
+    ) -> None:
+        self.points, self.rest, self.member, self.route = points, rest, member, route
+        self.tree = cKDTree(points)
+
+    @classmethod
+    def of_paths(cls, paths: list[np.ndarray], members: list[int]) -> Roads:
+        """The points of paths that reached the goal; ``members[i]`` flies path i's rest."""
+        sizes = [len(p) for p in paths]
+        path_of = np.repeat(np.arange(len(paths)), sizes)
+        index = np.concatenate([np.arange(n) for n in sizes])
+        rest = np.concatenate([_rest_lengths(p) for p in paths])
+        return cls(
+            np.concatenate(paths),
+            rest,
+            np.repeat(np.asarray(members, np.int64), sizes),
+            lambda j: paths[path_of[j]][index[j] :],
+        )
+
+    @classmethod
+    def of_graph(
+        cls, verts: np.ndarray, src: np.ndarray, dst: np.ndarray, scenario: Scenario
+    ) -> Roads | None:
+        """The graph's vertices that reach a goal vertex, each with its shortest graph route;
+        None where no vertex lies in the goal region."""
+        verts = np.asarray(verts, np.float64)
+        goal = np.flatnonzero(scenario.in_goal(verts))
+        if not len(goal) or not len(src):
+            return None
+        w = np.linalg.norm(verts[src] - verts[dst], axis=1)
+        n = len(verts)
+        graph = coo_matrix((np.maximum(w, 1e-12), (src, dst)), shape=(n, n)).tocsr()
+        dist, pred, _ = dijkstra(
+            graph, directed=False, indices=goal, min_only=True, return_predecessors=True
+        )
+        keep = np.flatnonzero(np.isfinite(dist))
+
+        def route(j: int) -> np.ndarray:
+            v, chain = int(keep[j]), []
+            while v >= 0:
+                chain.append(v)
+                v = int(pred[v])
+            return verts[chain]
+
+        return cls(verts[keep], dist[keep], np.full(len(keep), GRAPH, np.int64), route)
+
+    def join(self, scenario: Scenario, env: EnvConfig, pts: np.ndarray) -> Joined:
+        """From each start: the free straight segment to the road point that makes the shortest
+        whole path, in steps of at most Δs_max, then that point's route."""
+        k = min(CANDIDATES, len(self.points))
+        dist, idx = self.tree.query(pts, k=k)
+        dist, idx = dist.reshape(len(pts), k), idx.reshape(len(pts), k)
+        seg = self.points[idx] - pts[:, None, :]
+        flat = dist.ravel() > 0
+        free = np.ones(dist.size, bool)
+        res = Dynamics(scenario, env).move(
+            np.repeat(pts, k, 0)[flat],
+            seg.reshape(-1, pts.shape[1])[flat] / dist.ravel()[flat, None],
+            dist.ravel()[flat],
+        )
+        free[flat] = (res.outcome == Outcome.MOVED) | (res.outcome == Outcome.GOAL)
+        total = np.where(free.reshape(dist.shape), dist + self.rest[idx], np.inf)
+        choice = total.argmin(1)
+        joined = np.isfinite(total[np.arange(len(pts)), choice])
+        paths, member = [], np.zeros(len(pts), np.int64)
+        for i, c in enumerate(choice):
+            if not joined[i]:
+                paths.append(pts[i : i + 1].copy())
+                continue
+            j = int(idx[i, c])
+            cuts = max(1, int(np.ceil(dist[i, c] / env.step_max)))
+            lead = pts[i] + np.linspace(0, 1, cuts + 1)[:-1, None] * seg[i, c]
+            paths.append(stepped(np.vstack([lead, self.route(j)]), env.step_max))
+            member[i] = self.member[j]
+        return Joined(paths, joined, member)
+
+
+def stepped(path: np.ndarray, step_max: float) -> np.ndarray:
+    """The same polyline with every segment longer than ``step_max`` cut into equal steps (the
+    SCMDP's return does not change; a flown path's steps are short enough already)."""
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    cuts = np.maximum(1, np.ceil(seg / step_max - 1e-9)).astype(int)
+    if (cuts == 1).all():
+        return path
+    parts = [path[i] + np.linspace(0, 1, c + 1)[:-1, None] * (path[i + 1] - path[i])
+             for i, c in enumerate(cuts)]  # fmt: skip
+    return np.vstack([*parts, path[-1:]])
+
+
+def _rest_lengths(p: np.ndarray) -> np.ndarray:
+    """Length from each point of a path to its end."""
+    return np.concatenate(
+        [np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1)[::-1])[::-1], [0.0]]
+    )
