@@ -50,6 +50,8 @@ def measure(run: Path, n: int, seed: int, exact_upto: int) -> dict:
             "mean_length_reaching": float(np.mean([paths[i].length for i in reached])) if reached else None,
             "length_over_exact": float(np.mean(ratios)) if ratios else None,
             "seconds": round(took, 2),
+            "by_uav_join_graph": [sum(p.policy.startswith(k) for p in paths)
+                                  for k in ("uav:", "join:", "graph")],
         }  # fmt: skip
     return row
 
@@ -67,14 +69,16 @@ def main() -> None:
     rows = [measure(run, args.starts, args.seed, args.exact_upto) for run in args.runs]
     print(
         "| map | UAVs | training starts (greedy) | random starts: default (best:4 …) | nearest UAV"
-        " | length / exact, default | seconds for 1,000, default / nearest |"
+        " | length / exact, default | default: flown / joined a UAV path / joined the graph"
+        " | seconds for 1,000, default / nearest |"
     )
-    print("|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|")
     for r in rows:
         b, n = r["best"], r["nearest"]
         ratio = f"{b['length_over_exact']:.3f}" if b["length_over_exact"] else "—"
         print(f"| {r['map']} | {r['uavs']} | {r['training_starts_completeness']:.3f} |"
               f" **{b['completeness']:.3f}** | {n['completeness']:.3f} | {ratio} |"
+              f" {' / '.join(map(str, b['by_uav_join_graph']))} |"
               f" {b['seconds']:.1f} / {n['seconds']:.1f} |")  # fmt: skip
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -71,19 +71,26 @@ class Roads:
 
     @classmethod
     def of_graph(
-        cls, verts: np.ndarray, src: np.ndarray, dst: np.ndarray, scenario: Scenario
-    ) -> Roads | None:
-        """The graph's vertices that reach a goal vertex, each with its shortest graph route;
-        None where no vertex lies in the goal region."""
+        cls, verts: np.ndarray, src: np.ndarray, dst: np.ndarray, scenario: Scenario,
+        env: EnvConfig,
+    ) -> Roads | None:  # fmt: skip
+        """The graph's vertices that reach a goal vertex along free edges, each with its
+        shortest such route; None where none does. The RRG keeps every edge it grew (those into
+        obstacles become collision transitions): only the free ones are roads."""
         verts = np.asarray(verts, np.float64)
+        src, dst = np.asarray(src, np.int64), np.asarray(dst, np.int64)
         goal = np.flatnonzero(scenario.in_goal(verts))
-        if not len(goal) or not len(src):
+        a, b = verts[src], verts[dst]
+        w = np.linalg.norm(b - a, axis=1)
+        ok = ~(scenario.in_obstacle(a) | scenario.in_goal(a)) & scenario.in_bounds(a) & (w > 0)
+        res = Dynamics(scenario, env).move(a[ok], (b[ok] - a[ok]) / w[ok, None], w[ok])
+        ok[ok] = (res.outcome == Outcome.MOVED) | (res.outcome == Outcome.GOAL)
+        if not len(goal) or not ok.any():
             return None
-        w = np.linalg.norm(verts[src] - verts[dst], axis=1)
-        n = len(verts)
-        graph = coo_matrix((np.maximum(w, 1e-12), (src, dst)), shape=(n, n)).tocsr()
+        n = len(verts)  # reversed edges: Dijkstra from the goal gives each vertex's way there
+        graph = coo_matrix((w[ok], (dst[ok], src[ok])), shape=(n, n)).tocsr()
         dist, pred, _ = dijkstra(
-            graph, directed=False, indices=goal, min_only=True, return_predecessors=True
+            graph, directed=True, indices=goal, min_only=True, return_predecessors=True
         )
         keep = np.flatnonzero(np.isfinite(dist))
 
@@ -120,7 +127,7 @@ class Roads:
                 paths.append(pts[i : i + 1].copy())
                 continue
             j = int(idx[i, c])
-            cuts = max(1, int(np.ceil(dist[i, c] / env.step_max)))
+            cuts = int(np.ceil(dist[i, c] / env.step_max))  # 0: the start is the road point
             lead = pts[i] + np.linspace(0, 1, cuts + 1)[:-1, None] * seg[i, c]
             paths.append(stepped(np.vstack([lead, self.route(j)]), env.step_max))
             member[i] = self.member[j]

@@ -12,7 +12,9 @@ re-scores every path with ``path_score.path_return``. Policies (``policy=``):
   re-scored one). Where still none does, the start *joins* the swarm's own paths: a straight
   free segment to a point of a UAV's greedy path that reached the goal (from its training start,
   ``eval.json``), then the rest of that path, which is what that UAV's greedy policy flies from
-  there (the shortest such join of the nearest points; policy ``join:J``);
+  there (the shortest such join of the nearest points; policy ``join:J``). Where still none
+  does, the start joins the common stage's graph the same way and follows a vertex's shortest
+  graph route to the goal (policy ``graph``; ``common.roadmap``);
 - ``nearest``: the nearest UAV's policy alone; ``uav:J``: UAV J's; ``common``: the common agent.
 """
 
@@ -41,7 +43,6 @@ from common.sim.scenario import Scenario
 from common.types import Outcome, PlannedPath
 
 DEFAULT_BEST = 4
-JOIN_PASSES = 4  # rounds of joining, each onto the paths found so far
 GRAPH_WHO = np.iinfo(np.int64).min  # a flight's ``who`` where it joined the common graph
 _LABELS = {int(o): o.label for o in Outcome}
 CHUNK = 16384  # flights per batched call: bounds the trace's memory (max_steps + 1 points each)
@@ -92,7 +93,7 @@ class Swarm:
 
     def use_graph(self, verts: np.ndarray, src: np.ndarray, dst: np.ndarray) -> None:
         """The common stage's graph (vertices, edges): the roads of the very last resort."""
-        self._graph = Roads.of_graph(verts, src, dst, self.scenario)
+        self._graph = Roads.of_graph(verts, src, dst, self.scenario, self.config.env)
 
     # ---------------------------------------------------------------- loading
     @classmethod
@@ -192,27 +193,14 @@ class Swarm:
         return self._planned(pts, best, "uav")
 
     def _join(self, pts: np.ndarray, best: _Best, pending: np.ndarray) -> None:
-        """Join the pending starts onto the UAVs' own paths and onto the paths this call has
-        already found (each pass adds the new ones, so a start joins a neighbour's plan); then
-        the ones still pending onto the common stage's graph, and once more onto the found ones."""
-        paths, members = self._own
-        for graph in (False, True):
-            if graph and self._graph is not None and len(pending):
-                best.merge(pending, _joined(self, self._graph, pts[pending]))
-                pending = pending[~best.reached[pending]]
-            for _ in range(JOIN_PASSES):
-                found = np.flatnonzero(best.reached)
-                if not len(pending):
-                    return
-                if not (len(found) or paths):
-                    break
-                roads = Roads.of_paths(paths + [best.paths[i] for i in found],
-                                       members + [_member(int(best.who[i])) for i in found])  # fmt: skip
-                before = int(best.reached.sum())
-                best.merge(pending, _joined(self, roads, pts[pending]))
-                pending = pending[~best.reached[pending]]
-                if best.reached.sum() == before:
-                    break
+        """Join the pending starts onto the UAVs' own paths, then the ones still pending onto
+        the common stage's graph. Only what the swarm brought from training is joined, never
+        another start's plan: a start's plan does not depend on the other starts of the call."""
+        if self._own[0]:
+            best.merge(pending, _joined(self, Roads.of_paths(*self._own), pts[pending]))
+            pending = pending[~best.reached[pending]]
+        if self._graph is not None and len(pending):
+            best.merge(pending, _joined(self, self._graph, pts[pending]))
 
     def _planned(self, pts: np.ndarray, best: _Best, label: str) -> list[PlannedPath]:
         """The kept flight of each start, re-scored by ``path_returns``."""
@@ -332,11 +320,6 @@ def _joined(swarm: Swarm, roads: Roads, pts: np.ndarray) -> _Flights:
     return _Flights(who.reshape(col), np.array([int(x.outcome) for x in scores], np.int8).reshape(col),
                     np.array([x.length for x in scores]).reshape(col), ret.reshape(col),
                     [x.path for x in scores])  # fmt: skip
-
-
-def _member(who: int) -> int:
-    """The member code (``roadmap``) of whoever flew a found path: a UAV, a join's, the graph."""
-    return who if who >= 0 else GRAPH if who == GRAPH_WHO else -1 - who
 
 
 def _name(who: int, uav_ids: np.ndarray) -> str:

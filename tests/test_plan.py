@@ -48,7 +48,7 @@ def test_plans_from_new_starts_are_scored_as_they_were_flown(run: Path) -> None:
         scored = path_return(np.array(p.path), swarm.scenario, swarm.config.env)
         assert scored.ret == pytest.approx(p.ret, rel=1e-9, abs=1e-9)
         assert p.ret == pytest.approx(p.flown_return, rel=1e-6, abs=1e-6)
-        assert p.policy.startswith("uav:")
+        assert p.policy.startswith(("uav:", "join:", "graph"))
         if p.outcome == "goal":
             assert scored.outcome.label == "goal"
 
@@ -112,14 +112,18 @@ def test_rvsdrl_plan_writes_one_entry_per_start_in_order(run: Path, tmp_path: Pa
 
 def test_best_falls_back_to_further_uavs_and_its_work_is_bounded(run: Path) -> None:
     """best:1 flies the nearest UAV first and, where it fails, the next 2, then 4, ...: it
-    reaches the goal wherever the nearest does and with max_flights = one round it is the
-    nearest UAV's plan."""
+    reaches the goal wherever the nearest does; with max_flights = one round it is the nearest
+    UAV's plan, or where that fails a join onto the swarm's paths or graph (no more flights)."""
     swarm = Swarm.load(run)
     starts = np.array([[x, y] for x in (0.4, 1.5, 2.6, 4.4) for y in (0.3, 1.8, 4.2)])
     starts = starts[~swarm.scenario.in_obstacle(starts) & ~swarm.scenario.in_goal(starts)]
     nearest = swarm.plan(starts, "nearest")
     one_round = swarm.plan(starts, "best:1", max_flights=len(starts))
-    assert [p.as_dict() for p in one_round] == [p.as_dict() for p in nearest]
+    for o, n in zip(one_round, nearest, strict=True):  # returns re-scored in another batch
+        same = (o.path, o.outcome, o.policy) == (n.path, n.outcome, n.policy)
+        assert (same and o.ret == pytest.approx(n.ret, rel=1e-12)) or (
+            n.outcome != "goal" and o.policy.startswith(("join:", "graph"))
+        )
     cascade = swarm.plan(starts, "best:1")
     every = swarm.plan(starts, "best:3")  # all three UAVs at once
     for c, n, e in zip(cascade, nearest, every, strict=True):
@@ -235,7 +239,7 @@ def test_a_start_no_policy_brings_home_joins_a_uavs_own_path() -> None:
 def test_a_start_no_uav_path_reaches_joins_the_common_graph(run: Path) -> None:
     """Where neither a policy nor a UAV's path brings a start home, it joins the common stage's
     graph: a free straight segment to a vertex, then the vertex's shortest graph route to the
-    goal (policy "graph"), scored as flown; the straight line past the disc is not taken."""
+    goal (policy "graph"), scored as flown; an edge through the disc (shorter) is no road."""
     from common.config import RunConfig
     from common.learning.agent import EnsembleDDPG
 
@@ -243,7 +247,8 @@ def test_a_start_no_uav_path_reaches_joins_the_common_graph(run: Path) -> None:
     cfg = RunConfig()
     swarm = Swarm(sc, cfg, EnsembleDDPG(3, 2, 3, cfg.agent, seed=1), None)
     verts = np.array([[5.2, 5.2], [4.0, 5.0], [2.0, 4.5], [1.0, 3.0], [0.8, 0.7], [0.7, 0.9]])
-    swarm.use_graph(verts, np.array([0, 1, 2, 4]), np.array([1, 2, 3, 5]))  # 4-5: cut off
+    a, b = np.array([0, 1, 2, 4, 4]), np.array([1, 2, 3, 5, 0])  # 4-0 runs through the disc
+    swarm.use_graph(verts, np.r_[a, b], np.r_[b, a])  # both ways, as the RRG grows them
     (plan,) = swarm.plan([0.6, 0.6])
     assert plan.outcome == "goal" and plan.policy == "graph"
     path = np.array(plan.path)
@@ -258,8 +263,12 @@ def test_a_start_no_uav_path_reaches_joins_the_common_graph(run: Path) -> None:
     assert loaded._graph is not None and len(loaded._graph.points) > 1
     loaded.uavs = EnsembleDDPG(3, 2, 3, cfg.agent, seed=1)
     loaded.use_paths([], [])
-    got = loaded.plan([[1.0, 2.5], [4.5, 1.0]])
-    assert all(p.outcome == "goal" for p in got), [(p.outcome, p.policy) for p in got]
+    far = loaded._graph.points[np.argsort(-loaded._graph.rest)[:2]]  # the farthest vertices
+    got = loaded.plan(far)
+    assert [(p.outcome, p.policy) for p in got] == [("goal", "graph")] * 2
+    assert all(
+        p.path[0] == s.tolist() and p.path[1] != p.path[0] for p, s in zip(got, far, strict=True)
+    )
 
 
 def test_evaluate_also_flies_random_starts_the_swarm_was_not_trained_on(run: Path) -> None:
