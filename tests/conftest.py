@@ -1,11 +1,20 @@
-"""Shared test helpers: random scenarios in any dimension."""
+"""Shared test helpers: random scenarios in any dimension; one CPU thread per process."""
 
 from __future__ import annotations
 
-import numpy as np
-import pytest
+import os
 
-from common.sim.scenario import Scenario
+# The tests' networks are tiny: a second torch thread only adds synchronisation, and where the
+# other core is busy (the swarm tests' own processes, a loaded machine) a two-thread training
+# took 163 s against 40 s with one. Set before torch is imported; the processes tests start
+# inherit it.
+for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from common.sim.scenario import Scenario  # noqa: E402
 
 
 def random_scenario(rng: np.random.Generator, dim: int, n_obstacles: int = 8) -> Scenario:
