@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import time
 
+from common.cli.options import set_threads
 from common.plan_service import PlanService, ask_plan
 from common.unseen import random_free_starts
 from common.wire.keys import Keys
@@ -39,7 +40,9 @@ def main() -> None:
     ap.add_argument("run", help="a run folder (rvsdrl train, launch or an experiment's run)")
     ap.add_argument("--sizes", type=int, nargs="+", default=[1, 100, 10_000])
     ap.add_argument("--repeat", type=int, default=3, help="best of this many calls")
+    ap.add_argument("--threads", type=int, default=1, help="CPU threads (torch, numba)")
     args = ap.parse_args()
+    set_threads(args.threads)  # two torch threads beside a busy core: ~15x slower plans here
     swarm = Swarm.load(args.run)
     print(f"{args.run}: {swarm.uavs.k} UAVs, {swarm.scenario.dim}-D")
     starts = {n: random_free_starts(swarm.scenario, n, seed=n) for n in args.sizes}

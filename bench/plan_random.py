@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from common.cli.options import set_threads
 from common.sim.eval_file import read_eval_file
 from common.sim.map_families import GoalReach
 from common.sim.path_score import path_return
@@ -72,7 +73,9 @@ def main() -> None:
     ap.add_argument("--exact-upto", type=int, default=20,
                     help="exact shortest lengths only on maps of at most this many obstacles"
                     " (its tangent graph takes about a second a start with 40 discs)")  # fmt: skip
+    ap.add_argument("--threads", type=int, default=1, help="CPU threads (torch, numba)")
     args = ap.parse_args()
+    set_threads(args.threads)  # two torch threads beside a busy core: ~15x slower plans here
     rows = [measure(run, args.starts, args.seed, args.exact_upto) for run in args.runs]
     print(
         "| map | UAVs | training starts (greedy) | connected to the goal"

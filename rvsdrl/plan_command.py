@@ -14,10 +14,12 @@ from common.cli.options import (
     IdentityOpt,
     SecretsOpt,
     SecurityOpt,
+    ThreadsOpt,
     console,
     fail,
     get_security,
     security_settings,
+    set_threads,
 )
 
 SHOWN_ROWS = 20  # the table lists this many starts; the summary counts them all
@@ -100,11 +102,13 @@ def plan(
     security: SecurityOpt = None,
     secrets: SecretsOpt = None,
     identity: IdentityOpt = None,
+    threads: ThreadsOpt = 1,
 ) -> None:
     """Plan paths with a trained swarm from any starts: a table, and optionally every path as
     JSON or drawn over the map. Locally from a run folder, or over Zenoh with --connect."""
     if (run is None) == (not connect):
         raise fail("give a run folder, or --connect ENDPOINT --run-id ID (not both)")
+    set_threads(threads)
     if connect:
         sec = get_security(security, secrets, identity, False)
         secured = security_settings(sec, "monitor", router=False, connect=connect)

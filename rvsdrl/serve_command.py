@@ -14,6 +14,7 @@ from common.cli.options import (
     LogLevelOpt,
     SecretsOpt,
     SecurityOpt,
+    ThreadsOpt,
     ZenohConfigOpt,
     check_endpoints,
     check_listen_free,
@@ -23,6 +24,7 @@ from common.cli.options import (
     get_security,
     keys_for,
     security_settings,
+    set_threads,
     setup_logging,
     stop_flag,
 )
@@ -56,6 +58,7 @@ def serve(
     secrets: SecretsOpt = None,
     identity: IdentityOpt = None,
     log_level: LogLevelOpt = "info",
+    threads: ThreadsOpt = 1,
 ) -> None:
     """Answer plan queries (``rvsdrl plan --connect``) from a trained run folder, and its map,
     until SIGINT or SIGTERM. Embeds a router on --listen, or joins one with --connect."""
@@ -66,6 +69,7 @@ def serve(
     from common.wire.transport import serve as serve_key
 
     setup_logging(log_level)
+    set_threads(threads)
     keys = keys_for(run_id if run_id is not None else run.resolve().name)
     check_endpoints("--listen", listen)
     check_endpoints("--connect", connect)
