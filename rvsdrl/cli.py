@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from common.cli.options import (
+    RRT_BUDGET_S,
     IdentityOpt,
     RunIdOpt,
     ScenarioOpt,
@@ -31,7 +32,6 @@ from common.cli.options import (
 from rvsdrl import plan_command, router_command, serve_command, train_commands
 from rvsdrl.config_commands import config_app
 from rvsdrl.deploy_commands import deploy_app
-from rvsdrl.report import RRT_BUDGET_S
 from rvsdrl.scenario_commands import scenario_app
 
 app = typer.Typer(

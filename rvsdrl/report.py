@@ -23,13 +23,12 @@ from pathlib import Path
 
 import numpy as np
 
+from common.cli.options import RRT_BUDGET_S
 from common.sim.default_scenarios import load_scenario
 from common.sim.drawing import draw_paths, draw_scenario, new_axes, save_figure
 from common.sim.env import normalize_states
 from common.sim.eval_file import EvalFile, read_eval_file
 from common.sim.scenario import Scenario
-
-RRT_BUDGET_S = 0.2  # OMPL RRT* seconds per start of the tables, in every command
 
 
 def read_jsonl(path: Path) -> list[dict]:

@@ -73,11 +73,11 @@ def serve(
     keys = keys_for(run_id if run_id is not None else run.resolve().name)
     check_endpoints("--listen", listen)
     check_endpoints("--connect", connect)
+    listen = None if connect else listen or [DEFAULT_SERVE_LISTEN]
     if not connect:
-        check_listen_free("--listen", listen or [DEFAULT_SERVE_LISTEN])
+        check_listen_free("--listen", listen)
     zconf = check_zenoh_config(zenoh_config)
     sec = get_security(security, secrets, identity, False)
-    listen = None if connect else listen or [DEFAULT_SERVE_LISTEN]
     secured = security_settings(sec, "ground", router=not connect, listen=listen, connect=connect)
     try:
         swarm = Swarm.load(run)
@@ -98,11 +98,9 @@ def serve(
             map_queryable = serve_key(session, keys.map, lambda q: map_msg)
             where = ", ".join(connect or listen)
             uavs = f"{swarm.uavs.k} UAVs" if swarm.uavs is not None else "the common agent"
-            console.print(f"serving plans of {run} ({uavs}) on {keys.plan} at {where}")
-            console.print(
-                f"  ask: rvsdrl plan --connect {where.split(',')[0]} --run-id"
-                f" {keys.prefix.split('/', 1)[1]} --start X,Y"
-            )
+            console.print(f"serving plans of {run} ({uavs}) on {keys.plan} at {where}\n  ask:"
+                          f" rvsdrl plan --connect {where.split(',')[0]} --run-id"
+                          f" {keys.prefix.split('/', 1)[1]} --start X,Y")  # fmt: skip
             while not stop.wait(1.0):
                 pass
             map_queryable.undeclare()

@@ -20,6 +20,7 @@ console = Console()
 err_console = Console(stderr=True)
 
 _BUILTINS = ", ".join(BUILTIN_SCENARIOS)
+RRT_BUDGET_S = 0.2  # OMPL RRT* seconds per start of the tables, in every command
 ScenarioArg = Annotated[
     str, typer.Argument(help=f"Scenario JSON/TOML file, or a built-in name: {_BUILTINS}.")
 ]
