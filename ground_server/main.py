@@ -7,7 +7,6 @@ from typing import Annotated
 
 import typer
 
-from common.checkpoint import CheckpointError
 from common.cli.options import (
     AllowOpenOpt,
     ConfigOpt,
@@ -46,7 +45,6 @@ from common.wire.transport import (
     ZenohOptions,
     stop_on_signals,
 )
-from ground_server.server import GroundServer, ServerOptions
 
 app = typer.Typer(add_completion=False)
 
@@ -125,6 +123,9 @@ def main(
         if connect
         else ZenohOptions(mode="router", listen=listen, config_file=zconf, **secured)
     )  # fmt: skip
+    from common.checkpoint import CheckpointError  # torch: after every argument is checked
+    from ground_server.server import GroundServer, ServerOptions
+
     opts = ServerOptions(out=out, keys=keys, zenoh=zopts, chunk_rows=chunk_rows, fresh=fresh,
                          stop_nodes_on_exit=stop_nodes, linger_s=linger, serve_plans=serve_plans)  # fmt: skip
     stop = StopFlag()

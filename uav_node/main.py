@@ -41,7 +41,6 @@ from common.wire.transport import (
     ZenohOptions,
     stop_on_signals,
 )
-from uav_node.node import NodeOptions, UavNode
 from uav_node.uav_ids import parse_ids
 
 app = typer.Typer(add_completion=False)
@@ -150,6 +149,8 @@ def main(
     sec = get_security(security, secrets, identity, allow_open_network, security_config)
     connect = connect or [DEFAULT_LISTEN]
     secured = security_settings(sec, name, router=False, connect=connect)
+    from uav_node.node import NodeOptions, UavNode  # torch: after every argument is checked
+
     opts = NodeOptions(
         node_id=name,
         uav_ids=ids,
