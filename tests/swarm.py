@@ -33,6 +33,17 @@ TINY = [
     "env.max_steps=20",
 ]
 
+# Nodes that train long enough for a test to act while they do (kill one, kill the server, send
+# forgeries): an episode of TINY takes milliseconds, so 400 could all be done before a check.
+# Every episode flown (no UAV stops early): the tests count them.
+LONG_EPISODES = 1000
+LONG = [
+    *TINY,
+    f"decentralized.episodes={LONG_EPISODES}",
+    "decentralized.updates_per_episode=4",
+    "decentralized.stop_patience=0",
+]
+
 
 def sets(overrides: list[str]) -> list[str]:
     return [x for o in overrides for x in ("--set", o)]

@@ -31,18 +31,10 @@ from common.wire.messages import (
 )
 from common.wire.transport import ZenohOptions, open_session, query
 from ground_server.eval_check import check_uav
-from tests.swarm import TINY, Swarm, wait_until
+from tests.swarm import LONG, LONG_EPISODES, TINY, Swarm, wait_until
 
 pytestmark = pytest.mark.timeout(300)
 BLOCK = zenoh.CongestionControl.BLOCK
-
-# the nodes train long enough that every attack lands while they do
-LONG = [
-    *TINY,
-    "decentralized.episodes=1500",
-    "decentralized.updates_per_episode=4",
-    "decentralized.stop_patience=0",
-]  # every episode flown: no UAV stops early
 
 
 @pytest.fixture
@@ -173,8 +165,8 @@ def test_a_hostile_client_cannot_write_forge_bloat_or_stop_the_swarm(swarm: Swar
         token.undeclare()
         # the forged evaluations were refused: only UAVs of nodes done training are in
         stage, _ = stage_of(s, swarm)
-        done = {0} if node_episodes(swarm, "na") == 1500 else set()
-        done |= {1, 2} if node_episodes(swarm, "nb") == 1500 else set()
+        done = {0} if node_episodes(swarm, "na") == LONG_EPISODES else set()
+        done |= {1, 2} if node_episodes(swarm, "nb") == LONG_EPISODES else set()
         assert set(stage.evaluated) <= done
 
         def refused_stop() -> bool:
@@ -189,7 +181,7 @@ def test_a_hostile_client_cannot_write_forge_bloat_or_stop_the_swarm(swarm: Swar
     for n in nodes:
         assert n.wait(60) == 0, n.text()[-3000:]
     for n in ("na", "nb"):  # never stopped by the foreign command: every episode flown
-        assert node_episodes(swarm, n) == 1500
+        assert node_episodes(swarm, n) == LONG_EPISODES
         assert "stopped" not in (swarm.tmp / f"{n}.0.log").read_text().splitlines()[-1]
     assert not (swarm.tmp / "evil").exists() and not Path("/evil").exists()
     assert sorted(p.name for p in (out / "final").iterdir()) == ["na", "nb"]

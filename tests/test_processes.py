@@ -13,7 +13,7 @@ import pytest
 
 from common.sim.eval_file import read_eval_file
 from common.wire.transport import ZenohOptions, open_session
-from tests.swarm import TINY, Swarm, wait_until
+from tests.swarm import LONG, LONG_EPISODES, TINY, Swarm, wait_until
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -61,16 +61,6 @@ def test_nodes_before_server_then_all_finish(swarm: Swarm) -> None:
     assert sorted(p.name for p in (out / "final").iterdir()) == ["n0", "n1", "n2"]
 
 
-# long enough that a restarted node is still training when the monitor looks (an episode of
-# TINY takes milliseconds: 400 could all be done before the snapshot)
-LONG = [
-    *TINY,
-    "decentralized.episodes=1500",
-    "decentralized.updates_per_episode=4",
-    "decentralized.stop_patience=0",
-]  # every episode flown: no UAV stops early
-
-
 def test_killed_node_resumes_from_its_checkpoint(swarm: Swarm) -> None:
     server = swarm.server(LONG)
     a, b = swarm.node("0", "na"), swarm.node("1-2", "nb")
@@ -109,7 +99,9 @@ def test_killed_node_resumes_from_its_checkpoint(swarm: Swarm) -> None:
         assert {u["uav_id"] for u in snap["uavs"]} == {0, 1, 2}
     assert server.wait(240) == 0, server.text()[-3000:]
     assert b2.wait(60) == 0 and a.wait(60) == 0
-    assert_every_episode_once(out, 3, 1500)  # the episodes redone after the checkpoint: once
+    assert_every_episode_once(
+        out, 3, LONG_EPISODES
+    )  # the episodes redone after the checkpoint: once
     assert "resumed from episode" in b2.text()
     assert [u.id for u in read_eval_file(out / "eval.json").uavs] == [0, 1, 2]
 
@@ -147,7 +139,7 @@ def test_nodes_survive_a_server_kill_and_rejoin(swarm: Swarm) -> None:
     for n in nodes:
         assert n.wait(60) == 0
         assert "went away" in n.text() and "is there again" in n.text()
-    assert_every_episode_once(out, 3, 1500)  # those of the outage sent again, none twice
+    assert_every_episode_once(out, 3, LONG_EPISODES)  # those of the outage sent again, none twice
 
 
 def test_a_graceful_server_stop_waits_for_every_nodes_last_report(swarm: Swarm) -> None:
@@ -163,7 +155,7 @@ def test_a_graceful_server_stop_waits_for_every_nodes_last_report(swarm: Swarm) 
         assert n.wait(30) == 0, n.text()[-3000:]
     for name, ids in (("na", [0]), ("nb", [1, 2])):
         own = [json.loads(x)["episode"] for x in (swarm.tmp / name / "train.jsonl").open()]
-        assert 20 <= own[-1] < 1500
+        assert 20 <= own[-1] < LONG_EPISODES
         assert sorted(episodes_of(out, name)) == list(range(1, own[-1] + 1))  # the last one too
         lines = [m for m in metric_lines(out) if m["node"] == name]
         assert all(m["uav_ids"] == ids for m in lines)
