@@ -82,14 +82,15 @@ class Swarm:
             raise ValueError(f"{len(self.uav_ids)} UAV ids for {k} trained agents")
         self.uav_starts = scenario.start_points[self.uav_ids]
         self._tree = cKDTree(self.uav_starts) if uavs is not None else None
-        self._own: tuple[list, list] = ([], [])  # the UAVs' own paths to the goal, if known
+        self._own: Roads | None = None  # the UAVs' own paths to the goal, if known
         self._graph: Roads | None = None  # the common stage's graph, if known
 
     def use_paths(self, paths: list[np.ndarray], reached: list[bool]) -> None:
         """Where each UAV flew greedily from its training start (member order) and whether it
         reached the goal: the paths a start that no policy brings home may join."""
         keep = [j for j, ok in enumerate(reached) if ok and len(paths[j]) > 1]
-        self._own = ([np.asarray(paths[j], np.float64) for j in keep], keep)
+        own = [np.asarray(paths[j], np.float64) for j in keep]
+        self._own = Roads.of_paths(own, keep) if keep else None
 
     def use_graph(self, verts: np.ndarray, src: np.ndarray, dst: np.ndarray) -> None:
         """The common stage's graph (vertices, edges): the roads of the very last resort."""
@@ -188,7 +189,7 @@ class Swarm:
             pending = pending[~best.reached[pending]]
             if not len(pending) or (max_flights is not None and flown >= max_flights):
                 break
-        if kind == "best" and len(pending) and (self._own[0] or self._graph):
+        if kind == "best" and len(pending) and (self._own or self._graph) is not None:
             self._join(pts, best, pending)  # the last resorts
         return self._planned(pts, best, "uav")
 
@@ -196,8 +197,8 @@ class Swarm:
         """Join the pending starts onto the UAVs' own paths, then the ones still pending onto
         the common stage's graph. Only what the swarm brought from training is joined, never
         another start's plan: a start's plan does not depend on the other starts of the call."""
-        if self._own[0]:
-            best.merge(pending, _joined(self, Roads.of_paths(*self._own), pts[pending]))
+        if self._own is not None:
+            best.merge(pending, _joined(self, self._own, pts[pending]))
             pending = pending[~best.reached[pending]]
         if self._graph is not None and len(pending):
             best.merge(pending, _joined(self, self._graph, pts[pending]))
