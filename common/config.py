@@ -186,7 +186,11 @@ class CommonStageConfig(StrictModel):
 class DecentralizedConfig(StrictModel):
     """The decentralized stage (Algorithm 1, lines 30–39; DESIGN.md §4)."""
 
-    episodes: int = Field(150, ge=0, description="N_epi: rollout episodes of every UAV.")
+    episodes: int = Field(
+        300, ge=0,
+        description="N_epi: the most rollout episodes of every UAV; the stop rules"
+        " (stop_margin, stop_patience) end a UAV's learning before, on evidence.",
+    )  # fmt: skip
     updates_per_episode: int = Field(50, ge=0, description="Agent updates after each episode.")
     warmup_transitions: int = Field(
         256, ge=1, description="Own + common transitions before updates."
@@ -235,14 +239,27 @@ class DecentralizedConfig(StrictModel):
         description="The rise of the best greedy return, relative to it, that stop_patience"
         " counts as progress.",
     )  # fmt: skip
+    stop_margin: float | None = Field(
+        0.02, ge=0,
+        description="A UAV stops learning once its kept policy reaches the goal along a path at"
+        " most (1 + stop_margin) × the graph's own shortest route from its start (the common"
+        " buffer's free transitions, joined by a free straight segment): its length has"
+        " converged to what the graph holds. None: only stop_patience stops a UAV.",
+    )  # fmt: skip
+
+    @property
+    def stops(self) -> bool:
+        """A stop rule ends a UAV's learning before ``episodes``."""
+        return bool(self.stop_patience) or self.stop_margin is not None
 
     @model_validator(mode="after")
     def _evaluated(self) -> DecentralizedConfig:
-        if self.eval_every == 0 and (self.keep_best or self.stop_patience):
+        if self.eval_every == 0 and (self.keep_best or self.stops):
             raise ValueError(
-                f"decentralized.eval_every = 0 with keep_best = {self.keep_best} and"
-                f" stop_patience = {self.stop_patience}: both act on the greedy evaluations;"
-                " set eval_every > 0, or keep_best = false and stop_patience = 0"
+                f"decentralized.eval_every = 0 with keep_best = {self.keep_best},"
+                f" stop_patience = {self.stop_patience} and stop_margin = {self.stop_margin}:"
+                " they act on the greedy evaluations; set eval_every > 0, or keep_best ="
+                " false, stop_patience = 0 and stop_margin = null"
             )
         return self
 

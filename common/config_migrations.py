@@ -28,7 +28,7 @@ SWARM_OF_COMMON = {"swarm_length_bonus": "length_bonus", "swarm_action_reg": "ac
 def saved_run_config(data: dict[str, Any]) -> dict[str, Any]:
     """A run's saved ``config.json`` data as it ran: a field it lacks was added later, with a
     default that may differ from what the run used (``agent.fourier_octaves``: 0 before;
-    ``decentralized.keep_best`` and ``stop_patience``: off before)."""
+    ``decentralized.keep_best`` and ``stop_patience``, then ``stop_margin``: off before)."""
     data = copy.deepcopy(data)
     agent = data.get("agent") if isinstance(data, dict) else None
     if isinstance(agent, dict) and "fourier_octaves" not in agent:
@@ -36,6 +36,8 @@ def saved_run_config(data: dict[str, Any]) -> dict[str, Any]:
     dec = data.get("decentralized") if isinstance(data, dict) else None
     if isinstance(dec, dict) and "keep_best" not in dec:
         dec |= {"keep_best": False, "stop_patience": 0}
+    if isinstance(dec, dict) and "stop_margin" not in dec:
+        dec["stop_margin"] = None
     return data
 
 

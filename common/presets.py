@@ -72,6 +72,7 @@ READINGS: dict[str, dict[str, dict[str, Any]]] = {
             "actor_warmup_episodes": 0,
             "keep_best": False,
             "stop_patience": 0,
+            "stop_margin": None,
         },
     },
 }

@@ -24,9 +24,9 @@ from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
 from common.config import EnvConfig
-from common.sim.env import Dynamics
+from common.sim.env import Dynamics, world_states
 from common.sim.scenario import Scenario
-from common.types import Outcome
+from common.types import Outcome, Transitions
 
 GRAPH = -1  # the member code of the graph's routes (members of the UAVs' paths are ≥ 0)
 CANDIDATES = 512  # nearest road points tried per start
@@ -102,6 +102,26 @@ class Roads:
             return verts[chain]
 
         return cls(verts[keep], dist[keep], np.full(len(keep), GRAPH, np.int64), route)
+
+    @classmethod
+    def of_transitions(cls, data: Transitions, scenario: Scenario, env: EnvConfig) -> Roads | None:
+        """The graph that a buffer of transitions spans (what a UAV node holds of the common
+        stage: its rows, not the RRG): every distinct position a vertex, every row an edge
+        from its state to its next state; ``of_graph`` keeps the free ones."""
+        both = np.ascontiguousarray(np.concatenate([data.obs, data.next_obs]))
+        if not len(both):
+            return None
+        rows = both.view(np.dtype((np.void, both.dtype.itemsize * both.shape[1]))).ravel()
+        _, first, inverse = np.unique(rows, return_index=True, return_inverse=True)
+        n = len(data.obs)
+        verts = world_states(scenario, both[first])
+        return cls.of_graph(verts, inverse[:n], inverse[n:], scenario, env)
+
+    def lengths(self, scenario: Scenario, env: EnvConfig, pts: np.ndarray) -> np.ndarray:
+        """The length of the shortest joined path from each point (NaN where none joins)."""
+        j = self.join(scenario, env, pts)
+        out = np.array([np.linalg.norm(np.diff(p, axis=0), axis=1).sum() for p in j.paths])
+        return np.where(j.joined, out, np.nan)
 
     def join(self, scenario: Scenario, env: EnvConfig, pts: np.ndarray) -> Joined:
         """From each start: the free straight segment to the road point that makes the shortest

@@ -47,6 +47,12 @@ TRAIN_KEYS = (
     "updates",
     "env_steps",
     "wall_s",
+    "kept_swarm_completeness",
+    "stopped",
+    "stopped_length",
+    "stopped_stalled",
+    "learning",
+    "stop_reason",
 )
 
 

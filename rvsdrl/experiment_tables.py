@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from common.config import ConfigError
+from common.run_folder import load_run_config
 from common.sim.default_scenarios import load_scenario
 from common.sim.eval_file import read_eval_file
 from common.unseen import UNSEEN_FILE, read_unseen
@@ -61,6 +62,22 @@ def _walls(f: Path) -> tuple[float, list[float], list[dict]]:
     return (wall_times(common)[-1] if common else 0.0), wall_times(train), train
 
 
+def stop_cell(train: list[dict], episodes: int | None) -> str:
+    """Why a run's decentralized stage ended, in a table cell: every UAV stopped (by the
+    margin to the graph's routes, by patience) or its maximum ``episodes``, with the UAVs
+    still learning (logged since the stop reasons; before, told by the episode count)."""
+    if not train:
+        return "—"
+    last = train[-1]
+    if "learning" not in last:
+        early = episodes is not None and last["episode"] < episodes
+        return f"all stopped at {last['episode']}" if early else f"max {last['episode']}"
+    if last["learning"] == 0:
+        return (f"all stopped at {last['episode']} ({last['stopped_length']} margin,"
+                f" {last['stopped_stalled']} patience)")  # fmt: skip
+    return f"max {last['episode']} ({last['learning']} learning)"
+
+
 def _groups(
     folders: list[Path], labels: dict[Path, str] | None
 ) -> dict[tuple[str, str], list[Path]]:
@@ -88,15 +105,37 @@ def _unseen_cells(folders: list[Path]) -> str:
             f" {mean_std([u['best']['completeness'] for u in got])} |")  # fmt: skip
 
 
+def _map_run(f: Path, exact: list, cols: dict[str, list], fails: dict[str, int]) -> None:
+    """One run's cells of ``maps_table``, appended to ``cols``; its failures counted."""
+    ev = read_eval_file(f / "eval.json")
+    cols["comp"].append(ev.summary.completeness)
+    for u in ev.uavs:
+        if u.outcome != "goal":
+            fails[u.outcome] = fails.get(u.outcome, 0) + 1
+    if q := [u.length / exact[u.id] for u in ev.uavs if u.outcome == "goal" and exact[u.id]]:
+        cols["ratio"].append(float(np.mean(q)))
+    if (gp := f / GRAPH_PATHS_FILE).exists():
+        g = json.loads(gp.read_text())
+        cols["g_reach"].append(float(np.mean(g["reaches"])))
+        if q := [n / e for n, e in zip(g["length"], exact, strict=True) if n and e]:
+            cols["g_ratio"].append(float(np.mean(q)))
+        gl = g["length"]
+        if both := [u.length / gl[u.id] for u in ev.uavs if u.outcome == "goal" and gl[u.id]]:
+            cols["vs_graph"].append(float(np.mean(both)))
+    common_wall, train_wall, train = _walls(f)
+    cols["walls"].append((common_wall + (train_wall[-1] if train_wall else 0.0)) / 60)
+    cols["stops"].append(stop_cell(train, load_run_config(f).decentralized.episodes))
+
+
 def maps_table(
     folders: list[Path], out: Path, rrt_budget: float, labels: dict[Path, str] | None = None
 ) -> str:
     """Per row and map: what the swarm learnt against what its own RRG knows. Greedy
     completeness, the failures' outcomes (all runs together), feasible length over the exact
     shortest, the graph's own best path from the same starts (``graph_paths.json`` of
-    ``rvsdrl diagnose``) over the exact shortest and over the swarm's, and the wall time; where
-    runs flew random starts they were not trained on (``unseen.json``), the completeness from
-    those of the nearest UAV and of the planner."""
+    ``rvsdrl diagnose``) over the exact shortest and over the swarm's, the wall time and why
+    the decentralized stage ended; where runs flew random starts they were not trained on
+    (``unseen.json``), the completeness from those of the nearest UAV and of the planner."""
     from rvsdrl.report import reference_lengths
 
     unseen = any((f / UNSEEN_FILE).exists() for f in folders)
@@ -104,45 +143,26 @@ def maps_table(
     rows = [
         "| Algorithm | Map | Runs | Greedy completeness | Failures (all runs) |"
         " Length / exact shortest | RRG reaches the goal | RRG's best path / exact shortest |"
-        " Swarm / RRG length (both reach) | Wall time (min) |" + more[0],
-        "|---|---|---|---|---|---|---|---|---|---|" + more[1],
+        " Swarm / RRG length (both reach) | Wall time (min) | Decentralized stage ended |"
+        + more[0],
+        "|---|---|---|---|---|---|---|---|---|---|---|" + more[1],
     ]
+    names = ("comp", "ratio", "g_reach", "g_ratio", "vs_graph", "walls", "stops")
     for (label, scenario), fs in _groups(folders, labels).items():
-        comp, fails, ratio, g_reach, g_ratio, vs_graph, walls = [], {}, [], [], [], [], []
+        cols: dict[str, list] = {n: [] for n in names}
+        fails: dict[str, int] = {}
         for f in fs:
-            ev = read_eval_file(f / "eval.json")
             sc = load_scenario(f / "scenario.json")
             exact = reference_lengths(sc, out / f"references_{sc.name}.json", rrt_budget)["exact"]
-            comp.append(ev.summary.completeness)
-            for u in ev.uavs:
-                if u.outcome != "goal":
-                    fails[u.outcome] = fails.get(u.outcome, 0) + 1
-            if q := [
-                u.length / exact[u.id] for u in ev.uavs if u.outcome == "goal" and exact[u.id]
-            ]:
-                ratio.append(float(np.mean(q)))
-            if (gp := f / GRAPH_PATHS_FILE).exists():
-                g = json.loads(gp.read_text())
-                g_reach.append(float(np.mean(g["reaches"])))
-                if q := [n / e for n, e in zip(g["length"], exact, strict=True) if n and e]:
-                    g_ratio.append(float(np.mean(q)))
-                gl = g["length"]
-                both = [u.length / gl[u.id] for u in ev.uavs if u.outcome == "goal" and gl[u.id]]
-                if both:
-                    vs_graph.append(float(np.mean(both)))
-            common_wall, train_wall, _ = _walls(f)
-            walls.append((common_wall + (train_wall[-1] if train_wall else 0.0)) / 60)
-        failures = (
-            ", ".join(
-                f"{n} {FAILURE_NAMES.get(o, o)}"
-                for o, n in sorted(fails.items(), key=lambda x: -x[1])
-            )
-            or "none"
+            _map_run(f, exact, cols, fails)
+        failures = ", ".join(
+            f"{n} {FAILURE_NAMES.get(o, o)}" for o, n in sorted(fails.items(), key=lambda x: -x[1])
         )
         rows.append(
-            f"| {label} | {scenario} | {len(fs)} | {mean_std(comp)} | {failures} |"
-            f" {mean_std(ratio)} | {mean_std(g_reach, '{:.2f}')} | {mean_std(g_ratio)} |"
-            f" {mean_std(vs_graph)} | {mean_std(walls, '{:.1f}')} |"
+            f"| {label} | {scenario} | {len(fs)} | {mean_std(cols['comp'])} | {failures or 'none'} |"
+            f" {mean_std(cols['ratio'])} | {mean_std(cols['g_reach'], '{:.2f}')} |"
+            f" {mean_std(cols['g_ratio'])} | {mean_std(cols['vs_graph'])} |"
+            f" {mean_std(cols['walls'], '{:.1f}')} | {'; '.join(cols['stops'])} |"
             + (_unseen_cells(fs) if unseen else "")
         )
     return "\n".join(rows) + "\n"

@@ -211,9 +211,9 @@ def train(
     if stop:
         where = "the common stage" if stage is None else f"episode {stage.episodes}"
         raise stopped(stop, f"checkpoint of {where} in {out}")
-    if stage.episodes < cfg.decentralized.episodes:
-        console.print(f"every UAV stopped learning (decentralized.stop_patience) by episode"
-                      f" {stage.episodes} of {cfg.decentralized.episodes}")  # fmt: skip
+    if cfg.common.enabled:
+        console.print(f"common stage: the {common_iterations(cfg):,} iterations of its budget")
+    console.print(f"decentralized stage: {stage.stop_reason()}")
     print_eval(ev)
     console.print(f"wrote {out / 'eval.json'}")
     evaluate_unseen_starts(out, unseen)

@@ -42,6 +42,7 @@ LONG = [
     f"decentralized.episodes={LONG_EPISODES}",
     "decentralized.updates_per_episode=4",
     "decentralized.stop_patience=0",
+    "decentralized.stop_margin=null",
 ]
 
 

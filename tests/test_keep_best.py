@@ -120,5 +120,6 @@ def test_keep_best_needs_greedy_evaluations() -> None:
             "decentralized.eval_every=0",
             "decentralized.keep_best=false",
             "decentralized.stop_patience=0",
+            "decentralized.stop_margin=null",
         ],
     )

@@ -17,6 +17,7 @@ Folder layout of a run: ``common/`` (common-stage checkpoint and ``common.jsonl`
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -39,6 +40,8 @@ from common.sim.eval_file import EvalFile, write_eval_file
 from common.sim.evaluation import fly, step_transitions
 from common.sim.scenario import Scenario, save_scenario
 from common.types import Guidance, Outcome
+
+log = logging.getLogger(__name__)
 
 Metrics = dict[str, Any]
 OnStep = Callable[[Metrics], None] | None
@@ -174,6 +177,8 @@ def run_common_stage(
         on_start=lambda: precision.record(out, stage.agent),
         tensorboard=out / "tensorboard" if config.tensorboard else None,
     )
+    if stage.iteration >= common_iterations(config):
+        log.info("common stage: the %d iterations of its budget", stage.iteration)
     return stage
 
 
@@ -241,12 +246,15 @@ def decentralized_episode(stage: DecentralizedStage) -> Metrics:
     m |= {"rollout_s": round(t1 - t0, 4), "update_s": round(t2 - t1, 4)}
     if dc.eval_every and (stage.episodes % dc.eval_every == 0 or stage.episodes == dc.episodes):
         m |= stage.greedy_metrics()
-        stage.judge(np.array(m["greedy_completeness"]), np.array(m["greedy_return"]))
+        stage.judge(*(np.array(m[f"greedy_{x}"]) for x in ("completeness", "return", "length")))
         m |= {
             "kept_swarm_completeness": float(np.clip(stage.best_completeness, 0, 1).mean()),
             "stopped": int(stage.stopped.sum()),
             "eval_s": round(time.perf_counter() - t2, 4),
-        }
+        } | stage.stop_counts()
+    if stage.complete:
+        m["stop_reason"] = stage.stop_reason()
+        log.info("decentralized stage: %s", m["stop_reason"])
     return m
 
 

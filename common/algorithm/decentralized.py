@@ -22,6 +22,7 @@ from common.learning import precision
 from common.learning.agent import EnsembleDDPG
 from common.learning.replay import MixedReplay, SwarmReplay
 from common.learning.transition_store import TransitionStore
+from common.roadmap import Roads
 from common.sim.eval_file import EvalFile, eval_file_from_rollout
 from common.sim.evaluation import Rollout, fly, step_transitions
 from common.sim.scenario import Scenario
@@ -36,11 +37,22 @@ DECENTRALIZED_DROP = (
     "decentralized.keep_best",
     "decentralized.stop_patience",
     "decentralized.stop_tol",
+    "decentralized.stop_margin",
     "agent.device",
     "agent.precision",
     "tensorboard",
 )
-KEPT = ("best_completeness", "best_return", "kept_at", "calm", "stopped_at")  # per-UAV arrays
+# per-UAV arrays of the keep-best state and the stop rules
+KEPT = (
+    "best_completeness",
+    "best_return",
+    "best_length",
+    "kept_at",
+    "calm",
+    "stopped_at",
+    "stop_why",
+)
+LENGTH, STALLED = 1, 2  # ``stop_why``: within stop_margin of the graph's route; stop_patience
 TRAIN_LOG = "train.jsonl"
 
 
@@ -99,9 +111,24 @@ class DecentralizedStage:
         self.best_completeness = np.full(k, -1.0)
         self.best_return = np.full(k, -np.inf)
         self.kept_at = np.full(k, -1, np.int64)  # episode of the kept networks; -1: none yet
+        self.best_length = np.full(k, np.inf)  # the kept greedy paths' length (sum over M)
         self.calm = np.zeros(k, np.int64)  # evaluations in a row without progress
         self.stopped_at = np.full(k, -1, np.int64)  # episode it stopped learning; -1: learning
+        self.stop_why = np.zeros(k, np.int8)  # LENGTH or STALLED once stopped
         self.kept: list[torch.Tensor] | None = None
+        self.route = self._graph_routes(common)
+
+    def _graph_routes(self, common: TransitionStore | None) -> np.ndarray:
+        """Per agent, the graph's shortest route from its starts (summed; NaN: none, or no
+        stop_margin): what stop_margin compares the kept greedy paths with."""
+        k, m, d = self.starts.shape
+        if self.config.decentralized.stop_margin is None or common is None:
+            return np.full(k, np.nan)
+        roads = Roads.of_transitions(common.view(), self.scenario, self.config.env)
+        if roads is None:
+            return np.full(k, np.nan)
+        flat = roads.lengths(self.scenario, self.config.env, self.starts.reshape(-1, d))
+        return flat.reshape(k, m).sum(1)
 
     @property
     def stopped(self) -> np.ndarray:
@@ -109,8 +136,8 @@ class DecentralizedStage:
 
     @property
     def done(self) -> bool:
-        """Every UAV has stopped learning (stop_patience): the stage ends before its episodes."""
-        return bool(self.config.decentralized.stop_patience and self.stopped.all())
+        """Every UAV has stopped learning (a stop rule): the stage ends before its episodes."""
+        return bool(self.config.decentralized.stops and self.stopped.all())
 
     @property
     def complete(self) -> bool:
@@ -131,10 +158,12 @@ class DecentralizedStage:
     def progress(self) -> int:
         return self.episodes
 
-    def judge(self, completeness: np.ndarray, returns: np.ndarray) -> None:
-        """After a greedy evaluation: keep the networks of each UAV that flew its best yet, stop
-        the UAVs without progress for stop_patience evaluations (they take their kept networks
-        back), and at the end of the stage give every UAV its kept networks."""
+    def judge(self, completeness: np.ndarray, returns: np.ndarray, lengths: np.ndarray) -> None:
+        """After a greedy evaluation (per agent: share of its starts reached, mean return, path
+        length summed): keep the networks of each UAV that flew its best yet; stop those whose
+        kept paths reach the goal within stop_margin of the graph's routes, or without progress
+        for stop_patience evaluations (they take their kept networks back); at the end of the
+        stage give every UAV its kept networks."""
         dc = self.config.decentralized
         learning = ~self.stopped
         same = completeness == self.best_completeness
@@ -150,11 +179,21 @@ class DecentralizedStage:
             self.kept_at[better] = self.episodes
         self.best_completeness = np.where(better, completeness, self.best_completeness)
         self.best_return = np.where(better, returns, self.best_return)
+        self.best_length = np.where(better, lengths, self.best_length)
         self.calm = np.where(learning, np.where(progress, 0, self.calm + 1), self.calm)
-        stop = np.zeros_like(learning)
-        if dc.stop_patience:
-            stop = learning & (self.best_completeness >= 1.0) & (self.calm >= dc.stop_patience)
-            self.stopped_at[stop] = self.episodes
+        home = learning & (self.best_completeness >= 1.0)
+        close = np.zeros_like(learning)
+        if dc.stop_margin is not None:
+            with np.errstate(invalid="ignore"):
+                close = home & (self.best_length <= (1.0 + dc.stop_margin) * self.route)
+        stalled = (
+            home & ~close & (self.calm >= dc.stop_patience)
+            if dc.stop_patience
+            else np.zeros_like(learning)
+        )
+        stop = close | stalled
+        self.stopped_at[stop] = self.episodes
+        self.stop_why[close], self.stop_why[stalled] = LENGTH, STALLED
         # those that stop take their kept networks back, at the end every UAV; not the ones
         # whose kept networks are the ones just evaluated
         ending = np.ones_like(stop) if self.complete else stop
@@ -173,7 +212,37 @@ class DecentralizedStage:
             "greedy_swarm_return": float(roll.returns.mean()),
             "greedy_swarm_completeness": float(goal.mean()),
             "greedy_mean_step": float(roll.step_lengths.mean()),  # the actors' Δs (issue 27)
+            "greedy_length": roll.lengths.reshape(k, -1).sum(1).tolist(),
         }
+
+    def stop_counts(self) -> dict[str, int]:
+        """UAVs stopped by each rule, and those still learning."""
+        return {
+            "stopped_length": int((self.stop_why == LENGTH).sum()),
+            "stopped_stalled": int((self.stop_why == STALLED).sum()),
+            "learning": int((~self.stopped).sum()),
+        }
+
+    def stop_reason(self) -> str:
+        """Why the stage ended (or where it stands), in words, for the log and the summary."""
+        dc, c = self.config.decentralized, self.stop_counts()
+        rules = (
+            f"{c['stopped_length']} with paths within {dc.stop_margin:.0%} of the graph's"
+            f" routes, {c['stopped_stalled']} no longer improving"
+            if dc.stop_margin is not None
+            else f"{c['stopped_stalled']} no longer improving"
+        )
+        if self.done:
+            return f"every UAV stopped learning by episode {self.episodes}: {rules}"
+        away = int((~self.stopped & (self.best_completeness < 1.0)).sum())
+        if self.episodes >= dc.episodes:
+            return (
+                f"the maximum of {dc.episodes} episodes (decentralized.episodes):"
+                f" {c['learning']} UAVs still learning, {away} of them not at the goal; {rules}"
+            )
+        return (
+            f"episode {self.episodes} of at most {dc.episodes}: {c['learning']} learning; {rules}"
+        )
 
     def bytes_per_uav(self) -> dict[str, float]:
         """What each UAV holds alone: its replay's priorities, ranks and own rows, and its
@@ -236,8 +305,9 @@ class DecentralizedStage:
             }
             rep.load_state_dict(part)
         if "kept.calm" in state:  # written before keep_best: nothing kept yet
-            for k in KEPT:
-                setattr(self, k, state[f"kept.{k}"].numpy().copy())
+            for k in KEPT:  # best_length and stop_why: absent before stop_margin
+                if f"kept.{k}" in state:
+                    setattr(self, k, state[f"kept.{k}"].numpy().copy())
             self.kept = state.get("kept.networks")
         self.rng.bit_generator.state = meta["rng"]
         self.episodes, self.updates, self.env_steps = (
