@@ -82,7 +82,8 @@ class Roads:
         goal = np.flatnonzero(scenario.in_goal(verts))
         a, b = verts[src], verts[dst]
         w = np.linalg.norm(b - a, axis=1)
-        ok = ~(scenario.in_obstacle(a) | scenario.in_goal(a)) & scenario.in_bounds(a) & (w > 0)
+        inner = ~(scenario.in_obstacle(verts) | scenario.in_goal(verts)) & scenario.in_bounds(verts)
+        ok = inner[src] & (w > 0)  # an edge leaves a free vertex outside the goal
         res = Dynamics(scenario, env).move(a[ok], (b[ok] - a[ok]) / w[ok, None], w[ok])
         ok[ok] = (res.outcome == Outcome.MOVED) | (res.outcome == Outcome.GOAL)
         if not len(goal) or not ok.any():

@@ -16,6 +16,8 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+IN_OBSTACLE_CELLS = 1 << 22  # point-obstacle pairs per pass of in_obstacle (~100 MB in 3-D)
+
 
 class ScenarioError(ValueError):
     """A scenario that breaks a rule of FORMATS.md; the message names the field and the value."""
@@ -108,8 +110,15 @@ class Scenario(BaseModel):
         """Boolean mask of points inside (or on) any obstacle ball; points has shape (..., d)."""
         if not self.obstacles:
             return np.zeros(points.shape[:-1], dtype=bool)
-        diff = points[..., None, :] - self.obstacle_centers
-        return (np.einsum("...md,...md->...m", diff, diff) <= self.obstacle_radii**2).any(-1)
+        flat = np.asarray(points).reshape(-1, self.dim)
+        out = np.empty(len(flat), dtype=bool)
+        rows = max(1, IN_OBSTACLE_CELLS // len(self.obstacles))  # points × obstacles at a time
+        for i in range(0, len(flat), rows):
+            diff = flat[i : i + rows, None, :] - self.obstacle_centers
+            out[i : i + rows] = (
+                np.einsum("nmd,nmd->nm", diff, diff) <= self.obstacle_radii**2
+            ).any(-1)
+        return out.reshape(np.shape(points)[:-1])
 
     def in_goal(self, points: np.ndarray, tol: float = 0.0) -> np.ndarray:
         """Boolean mask of points inside (or on) the goal ball, grown by ``tol``."""
