@@ -155,6 +155,29 @@ class Roads:
         return Joined(paths, joined, member)
 
 
+def straightened(path: np.ndarray, scenario: Scenario, env: EnvConfig) -> np.ndarray:
+    """The path with every corner cut where the straight segment is free: from each kept point
+    on, the farthest later point it sees (a free sweep, or one that enters the goal), then
+    cut into steps of at most Δs_max. A path of one point is returned as it is."""
+    path = np.asarray(path, np.float64)
+    dyn, out, i = Dynamics(scenario, env), [path[0]], 0
+    while i < len(path) - 1:
+        ahead = path[i + 1 :]
+        seg = ahead - path[i]
+        w = np.linalg.norm(seg, axis=1)
+        res = dyn.move(
+            np.repeat(path[i : i + 1], len(ahead), 0), seg / np.maximum(w, 1e-12)[:, None], w
+        )
+        free = (res.outcome == Outcome.MOVED) | (res.outcome == Outcome.GOAL) | (w == 0)
+        free[0] = True  # the path's own step
+        k = int(np.flatnonzero(free).max())
+        out.append(res.next_state[k] if res.outcome[k] == Outcome.GOAL else ahead[k])
+        i += k + 1
+        if res.outcome[k] == Outcome.GOAL:
+            break
+    return stepped(np.array(out), env.step_max)
+
+
 def stepped(path: np.ndarray, step_max: float) -> np.ndarray:
     """The same polyline with every segment longer than ``step_max`` cut into equal steps (the
     SCMDP's return does not change; a flown path's steps are short enough already)."""

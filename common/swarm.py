@@ -16,6 +16,10 @@ re-scores every path with ``path_score.path_return``. Policies (``policy=``):
   does, the start joins the common stage's graph the same way and follows a vertex's shortest
   graph route to the goal (policy ``graph``; ``common.roadmap``);
 - ``nearest``: the nearest UAV's policy alone; ``uav:J``: UAV J's; ``common``: the common agent.
+
+``straighten=True`` cuts every corner of a reaching plan where the straight segment is free
+(``roadmap.straightened``): the policies' paths wiggle, and a planner's user wants the short
+path; the plan is re-scored as always.
 """
 
 from __future__ import annotations
@@ -32,7 +36,7 @@ from common.checkpoint import load_checkpoint
 from common.config import RunConfig
 from common.learning.agent import EnsembleDDPG
 from common.learning.stacked_mlp import _forward
-from common.roadmap import GRAPH, Roads
+from common.roadmap import GRAPH, Roads, straightened
 from common.run_folder import load_run_config, load_swarm
 from common.sim.default_scenarios import load_scenario
 from common.sim.env import normalize_states
@@ -155,10 +159,15 @@ class Swarm:
         return pts
 
     def plan(
-        self, starts, policy: str = "best", max_flights: int | None = None
+        self,
+        starts,
+        policy: str = "best",
+        max_flights: int | None = None,
+        straighten: bool = False,
     ) -> list[PlannedPath]:
         """A path from each start (one point, a list, an array), flown by ``policy``;
-        ``max_flights`` bounds the flights of ``best:N``'s later rounds (a served query)."""
+        ``max_flights`` bounds the flights of ``best:N``'s later rounds (a served query);
+        ``straighten``: each reaching path with its corners cut where the cut is free."""
         pts = self.check_starts(starts)
         kind, arg = _parse_policy(policy, self.uav_ids)
         if kind == "common":
@@ -169,7 +178,7 @@ class Swarm:
                 np.arange(len(pts)),
                 _flights(self, self.common, pts, np.zeros((len(pts), 1), np.int64)),
             )
-            return self._planned(pts, best, "common")
+            return self._planned(pts, best, "common", straighten)
         if self.uavs is None:
             raise ValueError("this run holds the common agent only: use policy 'common'")
         k = self.uavs.k
@@ -191,7 +200,7 @@ class Swarm:
                 break
         if kind == "best" and len(pending) and (self._own or self._graph) is not None:
             self._join(pts, best, pending)  # the last resorts
-        return self._planned(pts, best, "uav")
+        return self._planned(pts, best, "uav", straighten)
 
     def _join(self, pts: np.ndarray, best: _Best, pending: np.ndarray) -> None:
         """Join the pending starts onto the UAVs' own paths, then the ones still pending onto
@@ -203,9 +212,16 @@ class Swarm:
         if self._graph is not None and len(pending):
             best.merge(pending, _joined(self, self._graph, pts[pending]))
 
-    def _planned(self, pts: np.ndarray, best: _Best, label: str) -> list[PlannedPath]:
-        """The kept flight of each start, re-scored by ``path_returns``."""
-        scores = path_returns(best.paths, self.scenario, self.config.env)
+    def _planned(
+        self, pts: np.ndarray, best: _Best, label: str, straighten: bool
+    ) -> list[PlannedPath]:
+        """The kept flight of each start (straightened if asked), re-scored by ``path_returns``."""
+        paths = best.paths
+        if straighten:
+            sc, env = self.scenario, self.config.env
+            paths = [straightened(p, sc, env) if ok else p
+                     for p, ok in zip(paths, best.reached, strict=True)]  # fmt: skip
+        scores = path_returns(paths, self.scenario, self.config.env)
         out = []
         for i, sc in enumerate(scores):
             who = int(best.who[i])

@@ -79,6 +79,13 @@ def plan(
             " path to the goal), nearest, uav:J or common."
         ),
     ] = "best",
+    straighten: Annotated[
+        bool,
+        typer.Option(
+            help="Cut every corner of a reaching path where the straight segment is free (the"
+            " policies' paths wiggle); not with --connect."
+        ),
+    ] = False,
     out: Annotated[
         Path | None, typer.Option("--out", "-o", help="paths.json (every path) or paths.png.")
     ] = None,
@@ -109,6 +116,8 @@ def plan(
     if (run is None) == (not connect):
         raise fail("give a run folder, or --connect ENDPOINT --run-id ID (not both)")
     set_threads(threads)
+    if connect and straighten:
+        raise fail("--straighten plans locally only: a served swarm answers its flown paths")
     if connect:
         sec = get_security(security, secrets, identity, False)
         secured = security_settings(sec, "monitor", router=False, connect=connect)
@@ -123,7 +132,7 @@ def plan(
         raise fail(str(err)) from None
     pts = _starts(start, starts, random, seed, swarm.scenario)
     try:
-        paths = swarm.plan(pts, policy)
+        paths = swarm.plan(pts, policy, straighten=straighten)
     except ValueError as err:
         raise fail(str(err)) from None
     _show(swarm.scenario, paths, out)

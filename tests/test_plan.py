@@ -290,3 +290,38 @@ def test_evaluate_also_flies_random_starts_the_swarm_was_not_trained_on(run: Pat
     nearest = [p.outcome == "goal" for p in swarm.plan(starts, "nearest")]
     assert got["nearest"]["completeness"] == sum(nearest) / 200
     assert got["best"]["completeness"] >= got["nearest"]["completeness"]
+
+
+def test_a_straightened_path_cuts_every_free_corner_and_keeps_clear_of_the_disc() -> None:
+    from common.config import RunConfig
+    from common.roadmap import straightened
+
+    sc, env = small_map(3), RunConfig().env
+    # a zigzag below the disc (centre (3, 3), radius 0.8), then up its right side to the goal
+    zigzag = np.array([[0.5, 0.8], [1.0, 1.4], [1.5, 0.8], [2.0, 1.4], [2.5, 0.8], [3.0, 1.4],
+                       [4.3, 1.6], [4.6, 3.0], [5.0, 4.4], [5.2, 5.2]])  # fmt: skip
+    got = straightened(zigzag, sc, env)
+    seg = np.diff(got, axis=0)
+    length = np.linalg.norm(seg, axis=1)
+    assert np.allclose(got[0], zigzag[0]) and (length <= env.step_max + 1e-9).all()
+    assert length.sum() < 0.85 * np.linalg.norm(np.diff(zigzag, axis=0), axis=1).sum()
+    scored = path_return(got, sc, env)
+    assert scored.outcome.label == "goal", "every cut is free and the last one enters the goal"
+    assert np.linalg.norm(got[-1] - sc.goal_center) == pytest.approx(sc.goal.radius, abs=1e-6)
+    # the corner at the disc stays: no straight line from the start to the goal is free
+    assert len(got) > 2 and not np.allclose(seg[0] / length[0], seg[-1] / length[-1])
+    assert straightened(zigzag[:1], sc, env).shape == (1, 2)
+
+
+def test_plans_straightened_on_request_are_never_longer(run: Path) -> None:
+    swarm = Swarm.load(run)
+    flown = swarm.plan(NEW_STARTS)
+    cut = swarm.plan(NEW_STARTS, straighten=True)
+    for f, c in zip(flown, cut, strict=True):
+        assert c.outcome == f.outcome and c.path[0] == f.path[0]
+        if f.outcome == "goal":
+            assert c.length <= f.length + 1e-9
+            scored = path_return(np.array(c.path), swarm.scenario, swarm.config.env)
+            assert scored.ret == pytest.approx(c.ret, rel=1e-9) and scored.outcome.label == "goal"
+        else:
+            assert c.path == f.path
