@@ -214,6 +214,7 @@ def report(spec: ExperimentSpec, rrt_budget: float = 0.2) -> list[Path]:
     """Tables and pictures of the kept results (value maps only where the run folders with
     their checkpoints exist); written into RESULTS/ and returned."""
     from rvsdrl.report import learning_curves, rrg_picture, table, value_map
+    from rvsdrl.step_analysis import step_curves
 
     done = [r for r in grid(spec) if finished(spec.results / r.name)]
     if not done:
@@ -222,6 +223,8 @@ def report(spec: ExperimentSpec, rrt_budget: float = 0.2) -> list[Path]:
     labels = {spec.results / r.name: r.label for r in done}
     out = spec.results
     files = [table(folders, out, rrt_budget, labels), learning_curves(folders, out, labels)]
+    if (steps := step_curves(folders, out, labels)) is not None:
+        files.append(steps)
     extra = out / "table_extra.md"
     extra.write_text(extra_table(folders, labels))
     files.append(extra)

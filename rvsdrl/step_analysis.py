@@ -144,3 +144,39 @@ def write_step_analysis(run: Path, out: Path, n_states: int = 4) -> list[Path]:
     (out / "steps.json").write_text(json.dumps(data, indent=1))
     title = f"{run.name}: {data['map']}, reading {data['reading']}"
     return [out / "steps.json", draw(data, out / "steps.png", title)]
+
+
+def step_curves(runs: list[Path], out: Path, labels: dict[Path, str] | None = None) -> Path | None:
+    """``OUT/step_curves.png``: the greedy paths' mean step Δs over training (the actors' step
+    length), one panel per map, one colour per row, one curve per run (seeds may part ways:
+    one hovers, another flies); None where no run logged it (``greedy_mean_step``, logged
+    since issue 27)."""
+    import matplotlib.pyplot as plt
+
+    from common.sim.drawing import save_figure
+    from rvsdrl.report import by_episode, read_jsonl
+
+    panels: dict[str, dict[str, list[list[dict]]]] = {}
+    for run in runs:
+        log = [m for m in read_jsonl(run / "train.jsonl") if "greedy_mean_step" in m]
+        if log:
+            name = (labels or {}).get(run) or run.name
+            panels.setdefault(load_scenario(run / "scenario.json").name, {}).setdefault(
+                name, []
+            ).append(log)
+    if not panels:
+        return None
+    fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 5.5), squeeze=False)
+    colours = plt.get_cmap("tab20").colors
+    for ax, (scenario, rows) in zip(axes[0], sorted(panels.items()), strict=True):
+        for i, (name, logs) in enumerate(sorted(rows.items())):
+            for j, log in enumerate(logs):  # each run its own curve: seeds may part ways
+                ep, step, _ = by_episode([log], "greedy_mean_step")
+                ax.plot(ep, step, ["-", "--", ":"][i // 20 % 3], marker="o", ms=2, lw=1,
+                        color=colours[i % 20], label=f"{name} ({len(logs)})" if j == 0 else None)  # fmt: skip
+        ax.set(title=scenario, xlabel="decentralized episode", yscale="log",
+               ylabel="mean step Δs of the greedy paths")  # fmt: skip
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize="xx-small")
+    fig.tight_layout()
+    return save_figure(fig, out / "step_curves.png")
