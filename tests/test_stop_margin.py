@@ -127,3 +127,15 @@ def test_old_run_configs_read_as_they_ran_without_the_margin() -> None:
 def test_algorithm1_as_written_has_no_stop_rule(reading: str) -> None:
     cfg = build_config(RunConfig, overrides=[f"reading={reading}"])
     assert cfg.decentralized.stop_margin is None and not cfg.decentralized.stops
+
+
+def test_the_maps_table_says_why_each_stage_ended() -> None:
+    from rvsdrl.experiment_tables import stop_cell
+
+    done = {"episode": 70, "learning": 0, "stopped_length": 21, "stopped_stalled": 79}
+    assert stop_cell([done], 300) == "all stopped at 70 (21 margin, 79 patience)"
+    assert stop_cell([{**done, "episode": 300, "learning": 2}], 300) == "max 300 (2 learning)"
+    # logged before the stop reasons: told by the episode count against the maximum
+    assert stop_cell([{"episode": 60}], 150) == "all stopped at 60"
+    assert stop_cell([{"episode": 150}], 150) == "max 150"
+    assert stop_cell([], 150) == "—"
