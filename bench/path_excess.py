@@ -16,14 +16,10 @@ from pathlib import Path
 import numpy as np
 
 from common.algorithm.common_stage import CommonStage
-from common.roadmap import Roads, straightened
+from common.roadmap import Roads, path_length, straightened
 from common.run_folder import load_run_config
 from common.sim.default_scenarios import load_scenario
 from common.sim.eval_file import read_eval_file
-
-
-def _length(p: np.ndarray) -> float:
-    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
 
 
 def excess(run: Path) -> dict:
@@ -41,8 +37,8 @@ def excess(run: Path) -> dict:
         if u.outcome != "goal" or not np.isfinite(routes[u.id]):
             continue
         path = np.array(u.path)
-        flown.append(_length(path) / routes[u.id])
-        straight.append(_length(straightened(path, sc, cfg.env)) / routes[u.id])
+        flown.append(path_length(path) / routes[u.id])
+        straight.append(path_length(straightened(path, sc, cfg.env)) / routes[u.id])
     f, s = np.array(flown), np.array(straight)
     return {
         "run": str(run),

@@ -121,7 +121,7 @@ class Roads:
     def lengths(self, scenario: Scenario, env: EnvConfig, pts: np.ndarray) -> np.ndarray:
         """The length of the shortest joined path from each point (NaN where none joins)."""
         j = self.join(scenario, env, pts)
-        out = np.array([np.linalg.norm(np.diff(p, axis=0), axis=1).sum() for p in j.paths])
+        out = np.array([path_length(p) for p in j.paths])
         return np.where(j.joined, out, np.nan)
 
     def join(self, scenario: Scenario, env: EnvConfig, pts: np.ndarray) -> Joined:
@@ -176,6 +176,11 @@ def straightened(path: np.ndarray, scenario: Scenario, env: EnvConfig) -> np.nda
         if res.outcome[k] == Outcome.GOAL:
             break
     return stepped(np.array(out), env.step_max)
+
+
+def path_length(path: np.ndarray) -> float:
+    """The length of a polyline (N, d)."""
+    return float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
 
 
 def stepped(path: np.ndarray, step_max: float) -> np.ndarray:
