@@ -18,6 +18,7 @@ from common.wire.messages import Drop
 from ground_server.eval_check import check_uav
 
 FOLDER = "evals"
+STOP_SUFFIX = ".stop.txt"  # beside <node>.json: why its decentralized stage ended
 
 
 class Evaluations:
@@ -37,8 +38,9 @@ class Evaluations:
         with self._lock:
             return [self.uavs[i] for i in sorted(self.uavs)]
 
-    def take(self, node: str, evaluation: dict) -> tuple[Drop, str] | None:
-        """Check and keep ``node``'s evaluation; None if taken, else why not."""
+    def take(self, node: str, evaluation: dict, stop_reason: str = "") -> tuple[Drop, str] | None:
+        """Check and keep ``node``'s evaluation (and why its stage ended); None if taken, else
+        why not."""
         try:
             ev = EvalFile.model_validate(evaluation)
         except ValueError as err:
@@ -53,6 +55,7 @@ class Evaluations:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, self.folder / f"{node}.json")
+        (self.folder / f"{node}{STOP_SUFFIX}").write_text(stop_reason)
         with self._lock:
             self.uavs.update({u.id: u for u in ev.uavs})
         return None
@@ -66,6 +69,11 @@ class Evaluations:
                 continue  # torn by a crash before the replace: that node is asked again
             self.uavs.update({u.id: u for u in ev.uavs})
         return len(self.uavs)
+
+    def why_stopped(self) -> dict[str, str]:
+        """Each node's words for why its decentralized stage ended (kept with its evaluation)."""
+        paths = sorted(self.folder.glob(f"*{STOP_SUFFIX}")) if self.folder.exists() else []
+        return {p.name.removesuffix(STOP_SUFFIX): p.read_text() for p in paths}
 
     def forget(self) -> None:
         """A fresh run: the kept evaluations are of another common agent."""

@@ -17,8 +17,11 @@ from common.sim.eval_file import EvalFile
 METRICS_LOG = "metrics.jsonl"
 
 
-def summary_table(ev: EvalFile, n_uavs: int) -> str:
-    """A Markdown summary of the swarm's evaluation."""
+def summary_table(
+    ev: EvalFile, n_uavs: int, why_stopped: dict[str, str], common_iterations: int
+) -> str:
+    """A Markdown summary of the swarm's evaluation and why each stage ended (the nodes'
+    words, as each logged them)."""
     s = ev.summary
     feasible = "—" if s.mean_length_feasible is None else f"{s.mean_length_feasible:.3f}"
     lines = [
@@ -28,7 +31,13 @@ def summary_table(ev: EvalFile, n_uavs: int) -> str:
         "|---|---|---|---|",
         f"| {len(ev.uavs)} / {n_uavs} | {s.completeness:.3f} | {s.mean_return:.2f} | {feasible} |",
         "",
-    ]
+        "## Why each stage ended",
+        "",
+        f"- common stage (this server): the {common_iterations:,} iterations of its budget",
+        *(f"- decentralized stage of node {n}: {why or 'not reported'}"
+          for n, why in sorted(why_stopped.items())),
+        "",
+    ]  # fmt: skip
     return "\n".join(lines)
 
 

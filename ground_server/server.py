@@ -293,7 +293,7 @@ class GroundServer:
             log.info("serving plans of the swarm on %s", self.keys.plan)
 
     def _take_eval(self, key: str, msg: EvalMsg) -> None:
-        if (refused := self.evals.take(msg.node, msg.evaluation)) is not None:
+        if (refused := self.evals.take(msg.node, msg.evaluation, msg.stop_reason)) is not None:
             self.inbox.drop(key, *refused)
 
     def pull_missing_evals(self) -> None:
@@ -310,7 +310,9 @@ class GroundServer:
                       reading=self.config.reading.value,
                       uavs=uavs, summary=summarize(uavs))  # fmt: skip
         write_eval_file(ev, self.opt.out / "eval.json")
-        (self.opt.out / "summary.md").write_text(summary_table(ev, self.n_uavs))
+        (self.opt.out / "summary.md").write_text(
+            summary_table(ev, self.n_uavs, self.evals.why_stopped(), common_iterations(self.config))
+        )
         self.persist_reports()
         write_swarm_curve(self.opt.out)
         assemble_swarm(self.opt.out, self.n_uavs)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import signal
 import subprocess
 import sys
@@ -57,7 +58,11 @@ def test_nodes_before_server_then_all_finish(swarm: Swarm) -> None:
     assert_every_episode_once(out, 3, 6)
     assert NO_DROPS + "; episodes received twice (dropped): 0" in server.text()  # normal start/exit
     assert all(NO_DROPS in n.text() for n in nodes)
-    assert "| 3 / 3 |" in (out / "summary.md").read_text()
+    summary = (out / "summary.md").read_text()
+    assert "| 3 / 3 |" in summary
+    assert "common stage (this server): the 150 iterations of its budget" in summary
+    for n in ("n0", "n1", "n2"):  # each node's own words for its stage's end
+        assert re.search(rf"decentralized stage of node {n}: (every UAV|the maximum of)", summary)
     assert sorted(p.name for p in (out / "final").iterdir()) == ["n0", "n1", "n2"]
 
 

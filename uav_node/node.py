@@ -347,6 +347,7 @@ class UavNode:
         node, rep = self.opt.node_id, self.reporter
         self._eval_msg = rep.send("eval", self.keys.evaluation(node), lambda seq: self._msg(
             EvalMsg, node=node, seq=seq, epoch=self.epoch, evaluation=ev.model_dump(by_alias=True),
+            stop_reason=st.stop_reason(),
         ))  # fmt: skip
         self._weights_msg = rep.send("weights", self.keys.final_weights(node), lambda seq: self._msg(
             FinalWeightsMsg, node=node, seq=seq, epoch=self.epoch, uav_ids=self.opt.uav_ids,

@@ -365,6 +365,9 @@ class EvalMsg(Message):
     seq: Seq = Field(0, description=SEQ_DOC)
     epoch: Epoch = Field("", description="The common agent the evaluated UAVs trained from.")
     evaluation: dict[str, Any] = Field(description="docs/FORMATS.md evaluation of its UAVs.")
+    stop_reason: str = Field(
+        "", max_length=400, description="Why its decentralized stage ended, in words."
+    )
 
 
 class FinalWeightsMsg(_WeightsMessage, Message):
