@@ -83,7 +83,8 @@ class PlanService:
             self._reply(q, error="no trained swarm yet: ask again when training has ended")
             return
         try:
-            paths = swarm.plan(req.starts.numpy(), req.policy, max_flights=MAX_FLIGHTS)
+            paths = swarm.plan(req.starts.numpy(), req.policy, max_flights=MAX_FLIGHTS,
+                               straighten=req.straighten)  # fmt: skip
         except ValueError as err:  # a start in an obstacle, a bad policy: the user's to fix
             self._reply(q, error=str(err))
             return
@@ -105,14 +106,20 @@ class PlanService:
 
 
 def ask_plan(
-    session: zenoh.Session, key: str, run: str, starts, policy: str = "best", timeout: float = 60.0
+    session: zenoh.Session,
+    key: str,
+    run: str,
+    starts,
+    policy: str = "best",
+    timeout: float = 60.0,
+    straighten: bool = False,
 ) -> list[PlannedPath]:
-    """The plans of a served swarm for ``starts`` (one point or many); ``PlanError`` says why
-    there are none."""
+    """The plans of a served swarm for ``starts`` (one point or many; ``straighten``: corners
+    cut where free, as ``Swarm.plan``); ``PlanError`` says why there are none."""
     pts = np.asarray(starts, dtype=np.float64)
     pts = pts[None] if pts.ndim == 1 else pts
     try:
-        req = PlanRequestMsg(run=run, starts=Array.of(pts), policy=policy)
+        req = PlanRequestMsg(run=run, starts=Array.of(pts), policy=policy, straighten=straighten)
     except ValueError as err:
         raise PlanError(f"not a plan query: {err}") from None
     replies = query(session, key, PlanReplyMsg, run, timeout=timeout, payload=encode(req))

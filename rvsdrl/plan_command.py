@@ -83,7 +83,7 @@ def plan(
         bool,
         typer.Option(
             help="Cut every corner of a reaching path where the straight segment is free (the"
-            " policies' paths wiggle); not with --connect."
+            " policies' paths wiggle); with --connect the serving process does it."
         ),
     ] = False,
     out: Annotated[
@@ -116,13 +116,11 @@ def plan(
     if (run is None) == (not connect):
         raise fail("give a run folder, or --connect ENDPOINT --run-id ID (not both)")
     set_threads(threads)
-    if connect and straighten:
-        raise fail("--straighten plans locally only: a served swarm answers its flown paths")
     if connect:
         sec = get_security(security, secrets, identity, False)
         secured = security_settings(sec, "monitor", router=False, connect=connect)
         _plan_remote(connect, run_id, node, timeout, start, starts, random, seed, policy, out,
-                     secured)  # fmt: skip
+                     secured, straighten)  # fmt: skip
         return
     from common.swarm import Swarm
 
@@ -159,7 +157,7 @@ def _show(scenario, paths, out: Path | None) -> None:
 
 
 def _plan_remote(connect, run_id, node, timeout, start, starts, random, seed, policy, out,
-                 secured) -> None:  # fmt: skip
+                 secured, straighten) -> None:  # fmt: skip
     """``plan --connect``: the map (for --random and pictures) and the plans, over Zenoh (as
     the monitor: a query is a read)."""
     from common.cli.options import check_endpoints, keys_for
@@ -178,7 +176,7 @@ def _plan_remote(connect, run_id, node, timeout, start, starts, random, seed, po
             maps = query(session, keys.map, MapMsg, keys.prefix, timeout=min(timeout, 5.0))
             scenario = Scenario.model_validate(maps[0].msg.scenario) if maps else None
             pts = _starts(start, starts, random, seed, scenario)
-            paths = ask_plan(session, key, keys.prefix, pts, policy, timeout)
+            paths = ask_plan(session, key, keys.prefix, pts, policy, timeout, straighten)
     except (ZenohOpenError, PlanError, ValueError) as err:
         raise fail(str(err)) from None
     if out is not None and out.suffix.lower() == ".png" and scenario is None:

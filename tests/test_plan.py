@@ -154,6 +154,10 @@ def test_a_plan_query_over_loopback_returns_the_local_plans(run: Path) -> None:
             for a, b in zip(local, remote, strict=True):  # float64 as raw bytes: bit-identical
                 assert np.array_equal(np.array(a.path), np.array(b.path))
         assert ask(NEW_STARTS[0])[0].as_dict() == swarm.plan(NEW_STARTS[0])[0].as_dict()
+        cut = ask_plan(client, keys.plan, keys.prefix, NEW_STARTS, timeout=10, straighten=True)
+        assert [p.as_dict() for p in cut] == [
+            p.as_dict() for p in swarm.plan(NEW_STARTS, straighten=True)
+        ]
         with pytest.raises(PlanError, match="inside an obstacle"):
             ask([3.0, 3.0])
         with pytest.raises(PlanError, match="use best"):
@@ -163,7 +167,7 @@ def test_a_plan_query_over_loopback_returns_the_local_plans(run: Path) -> None:
         reply = [r.ok.payload.to_bytes() for r in got if r.ok is not None]
         assert len(reply) == 1 and b"not_msgpack" in reply[0]
         assert service.dropped[Drop.NOT_MSGPACK] == 1
-        assert service.answered == 5  # four policies and one point; refusals are not answers
+        assert service.answered == 6  # 4 policies, 1 point, 1 straightened; refusals are not
         service.close()
 
 
