@@ -210,6 +210,45 @@ def paper_table() -> str:
     return "\n".join(rows) + "\n"
 
 
+def _paper_order(ours: dict[str, float]) -> tuple[int, int, int]:
+    """Of the pairs of these variants that the paper's completeness orders, how many ours
+    order the same way, tie, and reverse."""
+    paper = {v: float(c.split(" ")[0]) for v, (_, c, _) in PAPER_TABLE_II.items()}
+    held = tied = reversed_ = 0
+    for a in ours:
+        for b in ours:
+            if a in paper and b in paper and paper[a] > paper[b]:
+                held += ours[a] > ours[b]
+                tied += ours[a] == ours[b]
+                reversed_ += ours[a] < ours[b]
+    return held, tied, reversed_
+
+
+def ordering_table(folders: list[Path]) -> str:
+    """The paper's ordering of the variants by completeness, checked per reading: the RRG
+    variants of each reading beside the baselines (which have one reading)."""
+    by: dict[tuple[str, str], list[float]] = {}
+    for f in folders:
+        by.setdefault(_label(f), []).append(read_eval_file(f / "eval.json").summary.completeness)
+    readings = sorted({r for v, r in by if v.startswith("rvsddpg")})
+    rows = [
+        "| Reading | Ours, by greedy completeness (mean over runs) | Paper's pairs: same order"
+        " | tied | reversed |",
+        "|---|---|---|---|---|",
+    ]
+    for reading in readings:
+        ours = {v: float(np.mean(c)) for (v, r), c in by.items()
+                if r == reading or not v.startswith("rvsddpg")}  # fmt: skip
+        order = sorted(ours, key=lambda v: -ours[v])
+        held, tied, rev = _paper_order(ours)
+        cells = ", ".join(f"{v} {ours[v]:.3f}" for v in order)
+        rows.append(f"| {reading} | {cells} | {held} of {held + tied + rev} | {tied} | {rev} |")
+    paper = sorted(PAPER_TABLE_II, key=lambda v: -float(PAPER_TABLE_II[v][1].split(" ")[0]))
+    cells = ", ".join(f"{v} {PAPER_TABLE_II[v][1].split(' ')[0]}" for v in paper)
+    rows.append(f"| the paper | {cells} | | | |")
+    return "\n".join(rows) + "\n"
+
+
 def report(spec: ExperimentSpec, rrt_budget: float = 0.2) -> list[Path]:
     """Tables and pictures of the kept results (value maps only where the run folders with
     their checkpoints exist); written into RESULTS/ and returned."""
@@ -235,7 +274,9 @@ def report(spec: ExperimentSpec, rrt_budget: float = 0.2) -> list[Path]:
     if spec.paper_table:
         paper = out / "table_paper.md"
         paper.write_text(paper_table())
-        files.append(paper)
+        order = out / "table_order.md"
+        order.write_text(ordering_table(folders))
+        files += [paper, order]
     graphs: set[str] = set()  # one RRG per map: the variants and readings of a seed share it
     for r in grid(spec):
         run_folder = spec.out / r.name

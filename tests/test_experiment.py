@@ -13,7 +13,7 @@ import pytest
 from common.config import ConfigError
 from common.sim.eval_file import read_eval_file
 from rvsdrl.experiment import grid, load_spec
-from rvsdrl.experiment_tables import _walls
+from rvsdrl.experiment_tables import _paper_order, _walls
 from tests.swarm import TINY, TINY_SCENARIO
 
 pytestmark = pytest.mark.timeout(400)
@@ -88,6 +88,15 @@ def test_a_grid_runs_once_keeps_its_results_and_regenerates_its_tables(tmp_path:
     assert "Hand-written text stays." in doc and "<!-- BEGIN experiment tiny-grid -->" in doc
     assert "| rvsddpg (as_written) | tiny | 1 |" in doc and "learning_curves.png" in doc
     assert "0.939 ± 0.073" in doc  # the paper's Table II beside ours
+    ours = {n.split("-tiny")[0]: read_eval_file(tmp_path / "kept" / n / "eval.json")
+            for n in names}  # fmt: skip
+    base = ours["ddpg-vs-guided"].summary.completeness
+    for reading in ("as_written", "guided"):  # the paper: rvsddpg 0.939 > ddpg-vs 0.313
+        c = ours[f"rvsddpg-{reading}"].summary.completeness
+        counts = f"{int(c > base)} of 1 | {int(c == base)} | {int(c < base)} |"
+        row = next(x for x in doc.splitlines() if x.startswith(f"| {reading} | "))
+        assert row.endswith(counts), row
+    assert "| the paper | rvsddpg 0.939, ddpg-fs-0.6 0.912, ddpg-fs-2 0.646," in doc
 
     again = experiment(str(spec_file))  # everything finished: nothing runs again
     assert again.returncode == 0 and "3 finished, 0 to run" in again.stdout
@@ -185,3 +194,10 @@ def test_wall_time_adds_up_the_segments_of_a_resumed_run() -> None:
 
     log = [{"wall_s": w} for w in (1.0, 2.0, 5.0, 0.5, 3.0)]  # resumed after the third line
     assert wall_times(log) == [1.0, 2.0, 5.0, 5.5, 8.0]
+
+
+def test_the_papers_ordering_is_checked_pair_by_pair() -> None:
+    """Pairs the paper's completeness orders (rvsddpg 0.939 > ddpg-fs-0.6 0.912 > rvsddpg-fd
+    0.268): held where ours order them the same way, tied, or reversed."""
+    assert _paper_order({"rvsddpg": 1.0, "ddpg-fs-0.6": 0.5, "rvsddpg-fd": 0.5}) == (2, 1, 0)
+    assert _paper_order({"ddpg-vs": 1.0, "rvsddpg": 0.0, "not-a-variant": 2.0}) == (0, 0, 1)
