@@ -155,11 +155,48 @@ class Roads:
         return Joined(paths, joined, member)
 
 
+SHORTCUT_ROUNDS, SHORTCUT_PAIRS = 48, 128  # on the hard tuning maps' paths: 1.006–1.008 × exact
+
+
 def straightened(path: np.ndarray, scenario: Scenario, env: EnvConfig) -> np.ndarray:
-    """The path with every corner cut where the straight segment is free: from each kept point
-    on, the farthest later point it sees (a free sweep, or one that enters the goal), then
-    cut into steps of at most Δs_max. A path of one point is returned as it is."""
-    path = np.asarray(path, np.float64)
+    """The path pulled taut where it is free to: first from each kept point the cut to the
+    farthest later point it sees (a free sweep, or one that enters the goal), then rounds of
+    random shortcuts (each round draws pairs of points along the path, anywhere on its
+    segments, and takes the free chord that saves most; seeded, so a path's result is
+    reproducible), then in steps of at most Δs_max. Never longer than the path; a path of one
+    point is returned as it is."""
+    path = _cut_corners(np.asarray(path, np.float64), scenario, env)
+    return stepped(_shortcuts(path, Dynamics(scenario, env)), env.step_max)
+
+
+def _shortcuts(path: np.ndarray, dyn: Dynamics) -> np.ndarray:
+    """``SHORTCUT_ROUNDS`` rounds of the best free chord between random points of the path."""
+    rng = np.random.default_rng(0)
+    for _ in range(SHORTCUT_ROUNDS if len(path) > 2 else 0):
+        cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+        t = np.sort(rng.uniform(0.0, cum[-1], (SHORTCUT_PAIRS, 2)), axis=1)
+        (a, ia), (b, ib) = _along(path, cum, t[:, 0]), _along(path, cum, t[:, 1])
+        w = np.linalg.norm(b - a, axis=1)
+        ok = np.flatnonzero(w > 1e-9)
+        res = dyn.move(a[ok], (b - a)[ok] / w[ok, None], w[ok])
+        save = np.zeros(len(t))
+        save[ok] = np.where(res.outcome == Outcome.MOVED, (t[ok, 1] - t[ok, 0]) - w[ok], 0.0)
+        k = int(np.argmax(save))
+        if save[k] > 1e-9:
+            path = np.vstack([path[: ia[k] + 1], a[k], b[k], path[ib[k] + 1 :]])
+    return path
+
+
+def _along(path: np.ndarray, cum: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The points at arc lengths ``t`` of the polyline, and the segment each lies on."""
+    i = np.clip(np.searchsorted(cum, t, side="right") - 1, 0, len(path) - 2)
+    seg = cum[i + 1] - cum[i]
+    f = np.divide(t - cum[i], seg, out=np.zeros_like(t), where=seg > 0)
+    return path[i] + f[:, None] * (path[i + 1] - path[i]), i
+
+
+def _cut_corners(path: np.ndarray, scenario: Scenario, env: EnvConfig) -> np.ndarray:
+    """The first cuts of ``straightened``: from each kept point the farthest later point it sees."""
     dyn, out, i = Dynamics(scenario, env), [path[0]], 0
     while i < len(path) - 1:
         ahead = path[i + 1 :]
@@ -175,7 +212,7 @@ def straightened(path: np.ndarray, scenario: Scenario, env: EnvConfig) -> np.nda
         i += k + 1
         if res.outcome[k] == Outcome.GOAL:
             break
-    return stepped(np.array(out), env.step_max)
+    return np.array(out)
 
 
 def path_length(path: np.ndarray) -> float:

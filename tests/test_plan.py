@@ -317,6 +317,24 @@ def test_a_straightened_path_cuts_every_free_corner_and_keeps_clear_of_the_disc(
     assert straightened(zigzag[:1], sc, env).shape == (1, 2)
 
 
+def test_a_wide_detour_is_pulled_taut_round_the_disc() -> None:
+    """A path that passes the disc 0.7 away (1.32 × the exact shortest) comes out within 3 % of
+    the exact shortest, which wraps an arc of the disc that chords can only circumscribe: the
+    cuts start and end anywhere on the path's segments, not only at its points."""
+    from common.config import RunConfig
+    from common.roadmap import path_length, straightened
+    from rvsdrl.reference import exact_shortest_2d
+
+    sc, env = small_map(3), RunConfig().env
+    wide = np.array([[0.5, 0.8], [4.5, 1.0], [5.1, 5.0]])
+    exact = exact_shortest_2d(sc, wide[0]).length
+    assert path_length(wide) > 1.3 * exact
+    got = straightened(wide, sc, env)
+    assert path_length(got) < 1.03 * exact
+    assert path_return(got, sc, env).outcome.label == "goal"
+    assert np.array_equal(got, straightened(wide, sc, env))  # seeded: the same every time
+
+
 def test_plans_straightened_on_request_are_never_longer(run: Path) -> None:
     swarm = Swarm.load(run)
     flown = swarm.plan(NEW_STARTS)
