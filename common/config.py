@@ -307,10 +307,11 @@ class GuidanceConfig(StrictModel):
         16, ge=1, description="Graph vertices nearest to s' tried by own_targets = 'graph'."
     )
     length_bonus: float = Field(
-        0.1, ge=0,
-        description="Actor-only bonus per unit of the step-length output, common agent. In the"
-        " SCMDP a step of length → 0 is ε-optimal in every direction (Q(s, ℓ→0, d) → V(s)), so the"
-        " return cannot prefer fewer steps; this breaks the tie without touching reward or return.",
+        0.0, ge=0,
+        description="Actor-only bonus per unit of the step-length output, common agent (0 ="
+        " off). In the SCMDP the return cannot prefer a step length, so a bootstrapped critic's"
+        " bias decides it (issue 27: Δs_min); the graph's critic targets remove that bias, and"
+        " with them the bonus doubles the greedy steps and lengthens the paths.",
     )  # fmt: skip
     action_reg: float = Field(
         0.0,
@@ -318,7 +319,7 @@ class GuidanceConfig(StrictModel):
         description="Actor loss penalty on its pre-tanh outputs squared, common agent (0 = off).",
     )
     swarm_length_bonus: float = Field(
-        0.3, ge=0, description="length_bonus of the UAVs' agents (decentralized stage)."
+        0.0, ge=0, description="length_bonus of the UAVs' agents (decentralized stage)."
     )
     swarm_action_reg: float = Field(
         0.02, ge=0,
