@@ -30,6 +30,9 @@ def test_ddpg_learns_to_reach_the_goal_in_1d() -> None:
             "decentralized.warmup_transitions=64",
             "env.max_steps=30",
             "seed=0",
+            # no graph here: without its critic targets the step length is the bootstrapped
+            # critic's bias to decide (Δs_min, docs/RESULTS.md, issue 27); the bonus decides it
+            "guidance.length_bonus=0.1",
         ],
     )
     agent = EnsembleDDPG(1, 1, 2, cfg.agent, seed=0, terms=cfg.common_terms())
