@@ -307,11 +307,11 @@ class GuidanceConfig(StrictModel):
         16, ge=1, description="Graph vertices nearest to s' tried by own_targets = 'graph'."
     )
     length_bonus: float = Field(
-        0.0, ge=0,
-        description="Actor-only bonus per unit of the step-length output, common agent (0 ="
-        " off). In the SCMDP the return cannot prefer a step length, so a bootstrapped critic's"
-        " bias decides it (issue 27: Δs_min); the graph's critic targets remove that bias, and"
-        " with them the bonus doubles the greedy steps and lengthens the paths.",
+        0.1, ge=0,
+        description="Actor-only bonus per unit of the step-length output, common agent. In the"
+        " SCMDP the return cannot prefer a step length, so without it nothing makes a path fit"
+        " env.max_steps (off: steps of ~0.25 and shorter paths on the tuning maps, but routes"
+        " of 21-26 on a 3-wall maze run out of steps: docs/RESULTS.md).",
     )  # fmt: skip
     action_reg: float = Field(
         0.0,
@@ -319,7 +319,7 @@ class GuidanceConfig(StrictModel):
         description="Actor loss penalty on its pre-tanh outputs squared, common agent (0 = off).",
     )
     swarm_length_bonus: float = Field(
-        0.0, ge=0, description="length_bonus of the UAVs' agents (decentralized stage)."
+        0.3, ge=0, description="length_bonus of the UAVs' agents (decentralized stage)."
     )
     swarm_action_reg: float = Field(
         0.02, ge=0,

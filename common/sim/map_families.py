@@ -195,6 +195,8 @@ SUITE: dict[str, list[MapSpec]] = {
         # hard (issue 26): every start far from the goal and its straight line blocked
         MapSpec("dense", 2, seed=111, obstacles=40, starts="far"),
         MapSpec("maze", 2, seed=112, obstacles=2, starts="far"),
+        # long routes (21-26 on the held-out 3-wall maze): what max_steps has to hold
+        MapSpec("maze", 2, seed=113, obstacles=3, starts="far"),
         MapSpec("cup", 2, seed=114, obstacles=6, starts="far", extent=(16.0, 10.0)),
         MapSpec("walls", 3, seed=116, obstacles=2, starts="far"),
     ],
