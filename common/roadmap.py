@@ -165,8 +165,8 @@ def straightened(path: np.ndarray, scenario: Scenario, env: EnvConfig) -> np.nda
     segments, and takes the free chord that saves most; seeded, so a path's result is
     reproducible), then in steps of at most Δs_max. Never longer than the path; a path of one
     point is returned as it is."""
-    path = _cut_corners(np.asarray(path, np.float64), scenario, env)
-    return stepped(_shortcuts(path, Dynamics(scenario, env)), env.step_max)
+    dyn = Dynamics(scenario, env)
+    return stepped(_shortcuts(_cut_corners(np.asarray(path, np.float64), dyn), dyn), env.step_max)
 
 
 def _shortcuts(path: np.ndarray, dyn: Dynamics) -> np.ndarray:
@@ -195,9 +195,9 @@ def _along(path: np.ndarray, cum: np.ndarray, t: np.ndarray) -> tuple[np.ndarray
     return path[i] + f[:, None] * (path[i + 1] - path[i]), i
 
 
-def _cut_corners(path: np.ndarray, scenario: Scenario, env: EnvConfig) -> np.ndarray:
+def _cut_corners(path: np.ndarray, dyn: Dynamics) -> np.ndarray:
     """The first cuts of ``straightened``: from each kept point the farthest later point it sees."""
-    dyn, out, i = Dynamics(scenario, env), [path[0]], 0
+    out, i = [path[0]], 0
     while i < len(path) - 1:
         ahead = path[i + 1 :]
         seg = ahead - path[i]

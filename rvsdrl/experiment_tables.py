@@ -210,10 +210,13 @@ def paper_table() -> str:
     return "\n".join(rows) + "\n"
 
 
+PAPER_COMPLETENESS = {v: float(c.split(" ")[0]) for v, (_, c, _) in PAPER_TABLE_II.items()}
+
+
 def _paper_order(ours: dict[str, float]) -> tuple[int, int, int]:
     """Of the pairs of these variants that the paper's completeness orders, how many ours
     order the same way, tie, and reverse."""
-    paper = {v: float(c.split(" ")[0]) for v, (_, c, _) in PAPER_TABLE_II.items()}
+    paper = PAPER_COMPLETENESS
     held = tied = reversed_ = 0
     for a in ours:
         for b in ours:
@@ -243,8 +246,8 @@ def ordering_table(folders: list[Path]) -> str:
         held, tied, rev = _paper_order(ours)
         cells = ", ".join(f"{v} {ours[v]:.3f}" for v in order)
         rows.append(f"| {reading} | {cells} | {held} of {held + tied + rev} | {tied} | {rev} |")
-    paper = sorted(PAPER_TABLE_II, key=lambda v: -float(PAPER_TABLE_II[v][1].split(" ")[0]))
-    cells = ", ".join(f"{v} {PAPER_TABLE_II[v][1].split(' ')[0]}" for v in paper)
+    paper = sorted(PAPER_COMPLETENESS, key=lambda v: -PAPER_COMPLETENESS[v])
+    cells = ", ".join(f"{v} {PAPER_COMPLETENESS[v]:.3f}" for v in paper)
     rows.append(f"| the paper | {cells} | | | |")
     return "\n".join(rows) + "\n"
 
