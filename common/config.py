@@ -303,6 +303,12 @@ class GuidanceConfig(StrictModel):
         description="The behaviour term also on own rows, towards the graph's best step from the"
         " row's state (needs own_targets = 'graph').",
     )
+    own_behaviour_length: bool = Field(
+        True,
+        description="With own_behaviour: pull the step length too, towards the lookahead step's,"
+        " which ends at a graph vertex within reach (short where the graph is dense); False: the"
+        " direction only.",
+    )
     lookahead_neighbours: int = Field(
         16, ge=1, description="Graph vertices nearest to s' tried by own_targets = 'graph'."
     )

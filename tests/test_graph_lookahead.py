@@ -150,3 +150,25 @@ def test_own_rows_get_graph_targets_and_actions(tmp_path: Path) -> None:
     b = boot.replay.sample(64, boot.rng)
     t_boot, _, _ = boot.guide.targets(b)
     assert np.isnan(t_boot[boot.replay.own_rows(b) >= 0]).all()
+
+    direction = small_config(
+        "decentralized.warmup_transitions=1",
+        "guidance.own_behaviour=true",
+        "guidance.own_behaviour_length=false",
+    )
+    only = DecentralizedStage(
+        sc,
+        direction,
+        common.agent.replicate(2),
+        sc.start_points[:, None, :],
+        store,
+        seed=1,
+        guidance=guidance,
+    )
+    decentralized_episode(only)
+    o = only.replay.sample(64, only.rng)
+    _, a_dir, _ = only.guide.targets(o)
+    mine = only.replay.own_rows(o) >= 0
+    _, best = look(world_states(sc, o.data.obs[mine]))
+    assert np.isnan(a_dir[mine][:, 0]).all()  # the step length is left to the actor's loss
+    np.testing.assert_allclose(a_dir[mine][:, 1:], best[:, 1:], atol=1e-4)

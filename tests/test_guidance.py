@@ -34,6 +34,24 @@ def test_behaviour_term_pulls_the_actor_to_the_given_actions(rng) -> None:
     assert np.abs(act[1] - target).max() > 0.2
 
 
+def test_a_nan_length_guides_the_direction_only(rng) -> None:
+    """A behaviour target whose step length is NaN (guidance.own_behaviour_length = false)
+    pulls the direction outputs and leaves the length output to the rest of the loss."""
+    agents = [EnsembleDDPG(1, 2, 3, AgentConfig(hidden=[16, 16]), seed=0) for _ in range(2)]
+    target = np.array([0.5, -0.3, 0.8], np.float32)
+    for _ in range(400):
+        batch = random_batch(rng, 1, 64)
+        bc = np.broadcast_to(target, (1, 64, 3)).copy()
+        agents[0].update(batch, GuideOutput(None, bc, 50.0))
+        bc[..., 0] = np.nan
+        agents[1].update(batch, GuideOutput(None, bc, 50.0))
+    obs = rng.uniform(-1, 1, (1, 100, 2)).astype(np.float32)
+    full, direction = agents[0].act(obs)[0], agents[1].act(obs)[0]
+    assert np.abs(full - target).mean() < 0.05
+    assert np.abs(direction[:, 1:] - target[1:]).mean() < 0.05
+    assert np.abs(direction[:, 0] - target[0]).mean() > 0.2
+
+
 def test_guidance_rows_map_common_indices_only() -> None:
     g = Guidance(np.arange(4, dtype=np.float32), np.arange(12, dtype=np.float32).reshape(4, 3))
     target, action = g.at(np.array([[0, 3, -1, 7]]))

@@ -37,6 +37,7 @@ COMMON_DROP = (
     "common.checkpoint_every",
     "guidance.own_targets",
     "guidance.own_behaviour",
+    "guidance.own_behaviour_length",
     "guidance.lookahead_neighbours",
     "guidance.swarm_length_bonus",
     "guidance.swarm_action_reg",

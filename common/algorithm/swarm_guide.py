@@ -74,6 +74,8 @@ class SwarmGuide:
         self._own_value.append(v)
         if self.config.guidance.own_behaviour:
             _, act_g = self.lookahead(world_states(self.scenario, t.obs))
+            if not self.config.guidance.own_behaviour_length:
+                act_g[:, 0] = np.nan  # the behaviour term then skips the length output
             self._own_action.append(act_g)
 
     def targets(self, batch: Batch) -> GuideOutput:

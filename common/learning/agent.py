@@ -290,9 +290,10 @@ class EnsembleDDPG:
             loss_k = loss_k + cfg.bc_weight * ((pi - act) ** 2).mean((1, 2))
         if graph_bc:
             target_a = self._tensor(bc_actions)
-            ok = torch.isfinite(target_a[..., 0])
-            diff = torch.where(ok[..., None], pi - torch.nan_to_num(target_a), torch.zeros_like(pi))
-            loss_k = loss_k + bc_weight * (diff**2).sum(-1).sum(1) / ok.sum(1).clamp_min(1)
+            given = torch.isfinite(target_a)  # per output: a NaN length guides the direction only
+            diff = torch.where(given, pi - torch.nan_to_num(target_a), torch.zeros_like(pi))
+            rows = given.any(-1).sum(1).clamp_min(1)
+            loss_k = loss_k + bc_weight * (diff**2).sum(-1).sum(1) / rows
         if terms.length_bonus > 0:  # tie-break towards longer steps (the return is unchanged)
             loss_k = loss_k - terms.length_bonus * pi[..., 0].mean(1)
         if terms.action_reg > 0:  # keeps the actor out of tanh saturation, where it cannot learn
