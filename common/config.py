@@ -299,9 +299,11 @@ class GuidanceConfig(StrictModel):
         " then the graph's best path (common/algorithm/graph_lookahead.py).",
     )
     own_behaviour: bool = Field(
-        False,
+        True,
         description="The behaviour term also on own rows, towards the graph's best step from the"
-        " row's state (needs own_targets = 'graph').",
+        " row's state (needs own_targets = 'graph'): without it nothing guides the actor where"
+        " the UAV flies off the graph's vertices (a gap's mouth, a corner), and on the hard"
+        " tuning maps the paths were 2-5 % longer and UAVs were lost at narrow passages.",
     )
     own_behaviour_length: bool = Field(
         True,
