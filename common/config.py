@@ -306,10 +306,11 @@ class GuidanceConfig(StrictModel):
         " tuning maps the paths were 2-5 % longer and UAVs were lost at narrow passages.",
     )
     own_behaviour_length: bool = Field(
-        True,
+        False,
         description="With own_behaviour: pull the step length too, towards the lookahead step's,"
-        " which ends at a graph vertex within reach (short where the graph is dense); False: the"
-        " direction only.",
+        " which ends at a graph vertex within reach and so is short where the graph is dense"
+        " (greedy steps of 0.16-0.26: long routes then do not fit env.max_steps); False: the"
+        " direction only, the length left to the actor's loss and its length bonus.",
     )
     lookahead_neighbours: int = Field(
         16, ge=1, description="Graph vertices nearest to s' tried by own_targets = 'graph'."

@@ -109,6 +109,7 @@ def test_own_rows_get_graph_targets_and_actions(tmp_path: Path) -> None:
         "decentralized.warmup_transitions=1",
         "decentralized.updates_per_episode=2",
         "guidance.own_behaviour=true",
+        "guidance.own_behaviour_length=true",
     )
     common = run_common_stage(sc, cfg, tmp_path)
     store, guidance = common.replay.store, common.guide.rows()
