@@ -4,7 +4,6 @@ paper's Table II beside ours, per-map tables, the extra columns, and the block o
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 from pathlib import Path
@@ -255,6 +254,7 @@ def ordering_table(folders: list[Path]) -> str:
 def report(spec: ExperimentSpec, rrt_budget: float = 0.2) -> list[Path]:
     """Tables and pictures of the kept results (value maps only where the run folders with
     their checkpoints exist); written into RESULTS/ and returned."""
+    from common.checkpoint import CheckpointCorrupt
     from rvsdrl.report import learning_curves, rrg_picture, table, value_map
     from rvsdrl.step_analysis import step_curves
 
@@ -291,8 +291,10 @@ def report(spec: ExperimentSpec, rrt_budget: float = 0.2) -> list[Path]:
                 graphs.add(r.scenario)
                 files.append(rrg)
             continue
-        with contextlib.suppress(FileNotFoundError):  # no checkpoints: the table stands
+        try:
             files.append(value_map(run_folder, out, label=r.name))
+        except (FileNotFoundError, CheckpointCorrupt):  # no usable checkpoint: the table stands
+            files += [p for p in (out / f"value_map_{r.name}.png",) if p.exists()]
         if r.scenario not in graphs and (rrg := rrg_picture(run_folder, out, label=r.name)):
             graphs.add(r.scenario)
             files.append(rrg)

@@ -101,6 +101,12 @@ def test_a_grid_runs_once_keeps_its_results_and_regenerates_its_tables(tmp_path:
     again = experiment(str(spec_file))  # everything finished: nothing runs again
     assert again.returncode == 0 and "3 finished, 0 to run" in again.stdout
 
+    for state in (tmp_path / "runs").glob("*/decentralized/state-*.pt"):
+        state.unlink()  # a finished run's UAV states deleted to free the disk: the tables stand
+    pruned = experiment(str(spec_file), "--report-only")
+    assert pruned.returncode == 0, pruned.stdout[-3000:] + pruned.stderr[-3000:]
+    assert (tmp_path / "kept" / "table.md").read_text() == table
+
     shutil.rmtree(tmp_path / "runs")  # a fresh clone: the kept results alone
     (tmp_path / "kept" / "table.md").unlink()
     only = experiment(str(spec_file), "--report-only")
