@@ -113,15 +113,14 @@ def test_own_rows_get_graph_targets_and_actions(tmp_path: Path) -> None:
     )
     common = run_common_stage(sc, cfg, tmp_path)
     store, guidance = common.replay.store, common.guide.rows()
-    dec = DecentralizedStage(
-        sc,
-        cfg,
-        common.agent.replicate(2),
-        sc.start_points[:, None, :],
-        store,
-        seed=1,
-        guidance=guidance,
-    )
+
+    def stage(config) -> DecentralizedStage:  # two UAVs from the common agent, seed 1
+        return DecentralizedStage(
+            sc, config, common.agent.replicate(2), sc.start_points[:, None, :], store,
+            seed=1, guidance=guidance,
+        )  # fmt: skip
+
+    dec = stage(cfg)
     for _ in range(3):
         decentralized_episode(dec)
     batch = dec.replay.sample(64, dec.rng)
@@ -137,15 +136,7 @@ def test_own_rows_get_graph_targets_and_actions(tmp_path: Path) -> None:
     np.testing.assert_allclose(action[own], best, atol=1e-4)
 
     plain = small_config("guidance.own_targets=bootstrap")
-    boot = DecentralizedStage(
-        sc,
-        plain,
-        common.agent.replicate(2),
-        sc.start_points[:, None, :],
-        store,
-        seed=1,
-        guidance=guidance,
-    )
+    boot = stage(plain)
     assert boot.guide.lookahead is None
     decentralized_episode(boot)
     b = boot.replay.sample(64, boot.rng)
@@ -157,15 +148,7 @@ def test_own_rows_get_graph_targets_and_actions(tmp_path: Path) -> None:
         "guidance.own_behaviour=true",
         "guidance.own_behaviour_length=false",
     )
-    only = DecentralizedStage(
-        sc,
-        direction,
-        common.agent.replicate(2),
-        sc.start_points[:, None, :],
-        store,
-        seed=1,
-        guidance=guidance,
-    )
+    only = stage(direction)
     decentralized_episode(only)
     o = only.replay.sample(64, only.rng)
     _, a_dir, _ = only.guide.targets(o)
