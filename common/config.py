@@ -51,7 +51,12 @@ class EnvConfig(StrictModel):
         None, gt=0, description="D_ref normaliser of ρ; None = the arena diagonal."
     )
     gamma_fixed: float = Field(0.99, gt=0, lt=1, description="γ of the fixed-discount variants.")
-    max_steps: int = Field(100, ge=1, description="Episode truncation (not terminal: bootstrap).")
+    max_steps: int = Field(100, ge=1, description="Episode truncation (no terminal): the fewest.")
+    route_step: float | None = Field(
+        0.2, gt=0, description="The budget follows the map: ⌈L / route_step⌉ steps where that"
+        " exceeds max_steps, L the map's longest route to the goal (common/sim/routes.py), so"
+        " that long routes fit at steps of route_step; None: max_steps alone. Not the paper's.",
+    )  # fmt: skip
     timeout_terminal: bool = Field(
         False,
         description="Off the DESIGN reading: store the step that reaches max_steps as terminal"

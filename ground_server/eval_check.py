@@ -14,6 +14,7 @@ import numpy as np
 from common.config import EnvConfig, StepMode
 from common.sim.eval_file import EvalUAV
 from common.sim.path_score import path_return
+from common.sim.routes import episode_steps
 from common.sim.scenario import Scenario
 from common.types import Outcome
 
@@ -31,15 +32,16 @@ def check_uav(uav: EvalUAV, scenario: Scenario, env: EnvConfig) -> str | None:
     if path.ndim != 2 or path.shape[1] != scenario.dim or not np.isfinite(path).all():
         return f"uav {uav.id}: the path is not a finite ({scenario.dim}-D) polyline"
     steps = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    budget = episode_steps(scenario, env)
     longest = env.fixed_step if env.step_mode is StepMode.FIXED else env.step_max
-    if len(steps) > env.max_steps or (len(steps) and steps.max() > longest * (1 + RTOL)):
+    if len(steps) > budget or (len(steps) and steps.max() > longest * (1 + RTOL)):
         return f"uav {uav.id}: {len(steps)} steps, longest {steps.max(initial=0):.4g} > {longest}"
     try:
         score = path_return(path, scenario, env)
     except ValueError as err:
         return f"uav {uav.id}: {err}"
     outcome = score.outcome.label
-    if score.outcome == Outcome.MOVED and score.steps == env.max_steps:
+    if score.outcome == Outcome.MOVED and score.steps == budget:
         outcome = "max_steps"  # truncated in free space
     if outcome != uav.outcome:
         return f"uav {uav.id}: claims {uav.outcome}, the path ends in {outcome}"

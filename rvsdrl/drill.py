@@ -36,7 +36,7 @@ SMALL = [
     "guidance.backup_every=50", "decentralized.episodes=100000",
     "decentralized.updates_per_episode=4", "decentralized.warmup_transitions=10",
     "decentralized.stop_patience=0", "decentralized.stop_margin=null", "agent.hidden=[16, 16]",
-    "agent.batch_size=32", "env.max_steps=20",
+    "agent.batch_size=32", "env.max_steps=20", "env.route_step=null",
 ]  # fmt: skip
 NODES = {"node-0": "0", "node-1": "1-2"}
 PORT = 7447

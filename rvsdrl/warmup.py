@@ -27,6 +27,7 @@ TINY_BUDGET = [
     "decentralized.eval_every=1",
     "agent.batch_size=32",
     "env.max_steps=20",
+    "env.route_step=null",
 ]
 
 

@@ -31,6 +31,7 @@ TINY = [
     "agent.hidden=[16, 16]",
     "agent.batch_size=32",
     "env.max_steps=20",
+    "env.route_step=null",
 ]
 
 # Nodes that train long enough for a test to act while they do (kill one, kill the server, send

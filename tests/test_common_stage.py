@@ -140,6 +140,7 @@ def test_the_online_common_stage_learns_from_the_swarm_alone_and_resumes(tmp_pat
         "common.online_updates_per_episode=8",
         "common.checkpoint_every=5",
         "env.max_steps=15",
+        "env.route_step=null",
     )
     assert common_iterations(cfg) == 30  # 120 iterations × 2 updates / 8 per episode
     straight = run_common_stage(sc, cfg, tmp_path / "a")

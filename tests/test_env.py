@@ -46,7 +46,7 @@ def test_finished_uavs_stay_finished_until_reset() -> None:
         goal={"center": [5, 8], "radius": 1},
         starts=[[5, 4.5], [5, 5.5], [1, 1]],
     )
-    env = SwarmEnv(sc, EnvConfig(max_steps=3))
+    env = SwarmEnv(sc, EnvConfig(max_steps=3, route_step=None))
     up, down, right = [1, 0, 1], [1, 0, -1], [-0.9, 1, 0]  # long step up/down, short step right
     step = env.step(np.array([up, down, right], float))
     assert step.result.outcome.tolist() == [Outcome.MOVED, Outcome.MOVED, Outcome.MOVED]

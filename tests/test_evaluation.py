@@ -35,7 +35,7 @@ def test_hand_made_policy_has_known_outcomes(tmp_path: Path) -> None:
         goal={"center": [1, 9], "radius": 0.5},
         starts=[[1, 1], [1, 5], [1, 2], [4, 9]],
     )
-    cfg = EnvConfig(max_steps=7)
+    cfg = EnvConfig(max_steps=7, route_step=None)
     right, left, creep_up = [1, 1, 0], [1, -1, 0], [-1, 0, 1]  # Δs = 2, 2, 0.01
     roll = fly(sc, cfg, Scripted([right, right, creep_up, left]), sc.start_points[:, None, :])
     labels = [int(o) for o in roll.outcome]

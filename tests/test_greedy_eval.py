@@ -29,6 +29,7 @@ def test_greedy_metrics_every_eval_every_episodes_and_after_the_last() -> None:
             "decentralized.updates_per_episode=2",
             "decentralized.warmup_transitions=20",
             "env.max_steps=10",
+            "env.route_step=null",
             "decentralized.episodes=7",
             "decentralized.eval_every=3",
             "decentralized.keep_best=false",

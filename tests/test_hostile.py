@@ -250,7 +250,7 @@ def test_the_server_rescoring_accepts_flown_paths_and_refuses_forged_ones(tmp_pa
 
     swarm = Swarm(tmp_path)
     sc = load_scenario(str(swarm.scenario))
-    env = EnvConfig(max_steps=30)
+    env = EnvConfig(max_steps=30, route_step=None)
     agent = EnsembleDDPG(3, 2, 3, AgentConfig(hidden=[16, 16]), seed=0)
     roll = fly(sc, env, agent, sc.start_points[:, None, :], np.random.default_rng(0))
     flown = eval_file_from_rollout(roll, sc.start_points, "tiny", "rvsddpg").uavs

@@ -26,6 +26,7 @@ BASE = [
     "decentralized.updates_per_episode=2",
     "decentralized.warmup_transitions=20",
     "env.max_steps=10",
+    "env.route_step=null",
     "decentralized.eval_every=2",
 ]
 

@@ -29,6 +29,7 @@ def test_ddpg_learns_to_reach_the_goal_in_1d() -> None:
             "decentralized.updates_per_episode=30",
             "decentralized.warmup_transitions=64",
             "env.max_steps=30",
+            "env.route_step=null",
             "seed=0",
             # no graph here: without its critic targets the step length is the bootstrapped
             # critic's bias to decide (Δs_min, docs/RESULTS.md, issue 27); the bonus decides it

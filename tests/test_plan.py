@@ -30,7 +30,7 @@ NEW_STARTS = [[1.0, 2.5], [4.5, 1.0], [0.6, 5.0], [2.0, 0.4]]  # none is a train
 @pytest.fixture(scope="module")
 def run(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("plan") / "run"
-    cfg = variant_config("rvsddpg", overrides=[*TINY, "env.max_steps=30"])
+    cfg = variant_config("rvsddpg", overrides=[*TINY, "env.max_steps=30", "env.route_step=null"])
     run_training(small_map(3), cfg, out)
     return out
 

@@ -21,6 +21,7 @@ TINY = [  # a swarm trained just enough to have a checkpoint, an RRG and an eval
     "decentralized.updates_per_episode=1",
     "decentralized.warmup_transitions=8",
     "env.max_steps=8",
+    "env.route_step=null",
 ]
 
 

@@ -102,7 +102,7 @@ def test_without_a_margin_or_a_common_buffer_only_patience_stops() -> None:
 def test_the_stage_ends_at_its_maximum_and_says_so_in_its_log(tmp_path: Path) -> None:
     sets = ["decentralized.episodes=4", "decentralized.eval_every=2",
             "decentralized.warmup_transitions=5", "decentralized.updates_per_episode=2",
-            "agent.batch_size=8", "env.max_steps=5"]  # fmt: skip
+            "agent.batch_size=8", "env.max_steps=5", "env.route_step=null"]  # fmt: skip
     stage = run_decentralized_stage(stage_of(*sets), tmp_path)
     lines = [json.loads(x) for x in (tmp_path / "train.jsonl").read_text().splitlines()]
     assert [r["episode"] for r in lines] == [1, 2, 3, 4]

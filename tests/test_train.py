@@ -28,6 +28,7 @@ TINY = [
     "decentralized.updates_per_episode=3",
     "decentralized.warmup_transitions=32",
     "env.max_steps=15",
+    "env.route_step=null",
 ]
 
 
@@ -182,6 +183,7 @@ def test_timeout_terminal_option_marks_truncated_steps_terminal() -> None:
                 *TINY,
                 f"env.timeout_terminal={flag}",
                 "env.max_steps=2",
+                "env.route_step=null",
                 "decentralized.updates_per_episode=0",
             ],
         )

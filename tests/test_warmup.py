@@ -140,6 +140,7 @@ def test_each_uav_starts_learning_when_its_own_buffer_is_warm() -> None:
             "decentralized.updates_per_episode=3",
             "decentralized.warmup_transitions=25",
             "env.max_steps=10",
+            "env.route_step=null",
             "seed=0",
         ],
     )

@@ -14,6 +14,7 @@ import numpy as np
 from common.config import EnvConfig, StepMode
 from common.sim.kernels import decode_actions, step_batch
 from common.sim.reward import RewardModel
+from common.sim.routes import episode_steps
 from common.sim.scenario import Scenario
 from common.types import Outcome, StepResult
 
@@ -111,6 +112,7 @@ class SwarmEnv:
         self.dynamics = Dynamics(scenario, config)
         self.scenario = scenario
         self.config = config
+        self.max_steps = episode_steps(scenario, config)
         self.starts = np.array(
             scenario.start_points if starts is None else starts, dtype=np.float64
         )
@@ -151,7 +153,7 @@ class SwarmEnv:
         self.reward_sums += reward
         self.lengths += length
         self.steps += active
-        truncated = active & ~terminal & (self.steps >= self.config.max_steps)
+        truncated = active & ~terminal & (self.steps >= self.max_steps)
         outcome[truncated] = Outcome.MAX_STEPS
         self.positions = nxt
         self.outcome = outcome

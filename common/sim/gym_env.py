@@ -19,6 +19,7 @@ import numpy as np
 
 from common.config import EnvConfig
 from common.sim.env import Dynamics, normalize_states
+from common.sim.routes import episode_steps
 from common.sim.scenario import Scenario
 from common.types import Outcome
 
@@ -44,6 +45,7 @@ class UavEnv(gym.Env):
         self.config = EnvConfig.model_validate(config) if isinstance(config, dict) else (
             config or EnvConfig())  # fmt: skip
         self.dynamics = Dynamics(scenario, self.config)
+        self.max_steps = episode_steps(scenario, self.config)
         d = scenario.dim
         self.observation_space = gym.spaces.Box(-1.0, 1.0, shape=(d,), dtype=np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(d + 1,), dtype=np.float32)
@@ -101,7 +103,7 @@ class UavEnv(gym.Env):
         self._steps += 1
         self._trail.append(self._pos.copy())
         terminated = bool(res.terminal[0])
-        truncated = not terminated and self._steps >= self.config.max_steps
+        truncated = not terminated and self._steps >= self.max_steps
         outcome = Outcome.MAX_STEPS if truncated else Outcome(int(res.outcome[0]))
         info = {
             "discount": float(res.discount[0]),

@@ -197,6 +197,9 @@ SUITE: dict[str, list[MapSpec]] = {
         MapSpec("maze", 2, seed=112, obstacles=2, starts="far"),
         # long routes (21-26 on the held-out 3-wall maze): what max_steps has to hold
         MapSpec("maze", 2, seed=113, obstacles=3, starts="far"),
+        # routes beyond the held-out ones (up to 33): what a step budget that follows the map
+        # (env.route_step) is chosen on
+        MapSpec("maze", 2, seed=117, obstacles=4, starts="far"),
         MapSpec("cup", 2, seed=114, obstacles=6, starts="far", extent=(16.0, 10.0)),
         MapSpec("walls", 3, seed=116, obstacles=2, starts="far"),
     ],
