@@ -11,7 +11,7 @@ from common.config import EnvConfig
 from common.sim.env import SwarmEnv
 from common.sim.eval_file import EvalUAV
 from common.sim.path_score import path_return
-from common.sim.routes import episode_steps, longest_route
+from common.sim.routes import budget_words, episode_steps, longest_route
 from common.sim.scenario import Scenario
 from ground_server.eval_check import check_uav
 
@@ -55,6 +55,10 @@ def test_the_budget_is_max_steps_unless_the_routes_need_more() -> None:
     assert episode_steps(sc, EnvConfig(max_steps=10, route_step=0.2)) == need > 10
     assert episode_steps(sc, EnvConfig(max_steps=500, route_step=0.2)) == 500
     assert episode_steps(sc, EnvConfig(max_steps=10, route_step=None)) == 10
+    assert budget_words(sc, EnvConfig(max_steps=10, route_step=0.2)).startswith(
+        f"{need} steps (the map's"
+    )
+    assert budget_words(sc, EnvConfig(max_steps=500)) == "500 steps (env.max_steps)"
 
 
 def test_the_env_and_the_servers_check_use_the_same_budget() -> None:

@@ -38,6 +38,7 @@ from common.learning.run_loop import run_resumable
 from common.learning.transition_store import TransitionStore
 from common.sim.eval_file import EvalFile, write_eval_file
 from common.sim.evaluation import fly, step_transitions
+from common.sim.routes import budget_words
 from common.sim.scenario import Scenario, save_scenario
 from common.types import Guidance, Outcome
 
@@ -278,6 +279,7 @@ def run_decentralized_stage(
 
     def started() -> None:
         precision.record(folder, stage.agent)
+        log.info("episodes of up to %s", budget_words(stage.scenario, stage.config.env))
         if on_start is not None:
             on_start()
 

@@ -102,3 +102,11 @@ def episode_steps(scenario: Scenario, env: EnvConfig) -> int:
     if env.route_step is None:
         return env.max_steps
     return max(env.max_steps, math.ceil(map_route(scenario) / env.route_step))
+
+
+def budget_words(scenario: Scenario, env: EnvConfig) -> str:
+    """The step budget and where it comes from, for a log line."""
+    n = episode_steps(scenario, env)
+    if n == env.max_steps:
+        return f"{n} steps (env.max_steps)"
+    return f"{n} steps (the map's longest route, {map_route(scenario):.1f}, at {env.route_step})"
