@@ -27,6 +27,7 @@ from common.cli.options import (
     stopped,
 )
 from common.memory import read_memory
+from common.sim.routes import budget_words
 from common.unseen import UNSEEN_STARTS
 
 UnseenOpt = Annotated[
@@ -213,6 +214,7 @@ def train(
         raise stopped(stop, f"checkpoint of {where} in {out}")
     if cfg.common.enabled:
         console.print(f"common stage: the {common_iterations(cfg):,} iterations of its budget")
+    console.print(f"decentralized stage: episodes of up to {budget_words(sc, cfg.env)}")
     console.print(f"decentralized stage: {stage.stop_reason()}")
     print_eval(ev)
     console.print(f"wrote {out / 'eval.json'}")

@@ -58,6 +58,8 @@ def test_a_grid_runs_once_keeps_its_results_and_regenerates_its_tables(tmp_path:
     ]
     res = experiment(str(spec_file))
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    log = (tmp_path / "runs" / f"{names[0]}.log").read_text()
+    assert "episodes of up to 20 steps (env.max_steps)" in log  # the budget and its source
     for name in names:
         kept = tmp_path / "kept" / name
         assert {p.name for p in kept.iterdir()} >= {
