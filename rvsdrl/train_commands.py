@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import numpy as np
 import typer
@@ -29,6 +29,11 @@ from common.cli.options import (
 from common.memory import read_memory
 from common.sim.routes import budget_words
 from common.unseen import UNSEEN_STARTS
+
+if TYPE_CHECKING:
+    from common.config import RunConfig
+    from common.sim.eval_file import EvalFile
+    from common.sim.scenario import Scenario
 
 UnseenOpt = Annotated[
     int,
@@ -212,13 +217,20 @@ def train(
     if stop:
         where = "the common stage" if stage is None else f"episode {stage.episodes}"
         raise stopped(stop, f"checkpoint of {where} in {out}")
+    print_run_end(sc, cfg, stage.stop_reason(), ev, out)
+    evaluate_unseen_starts(out, unseen)
+
+
+def print_run_end(sc: Scenario, cfg: RunConfig, stop_reason: str, ev: EvalFile, out: Path) -> None:
+    """What ended each stage, the step budget, and the greedy evaluation."""
+    from common.algorithm.algorithm1 import common_iterations
+
     if cfg.common.enabled:
         console.print(f"common stage: the {common_iterations(cfg):,} iterations of its budget")
     console.print(f"decentralized stage: episodes of up to {budget_words(sc, cfg.env)}")
-    console.print(f"decentralized stage: {stage.stop_reason()}")
+    console.print(f"decentralized stage: {stop_reason}")
     print_eval(ev)
     console.print(f"wrote {out / 'eval.json'}")
-    evaluate_unseen_starts(out, unseen)
 
 
 def evaluate_unseen_starts(run: Path, n: int) -> None:
