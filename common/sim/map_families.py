@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from common.sim import hard_maps
+from common.sim.grid import ball_boxes
 from common.sim.scenario import Scenario
 
 KINDS = ("discs", "walls", "dense", "maze", "cup")
@@ -44,12 +45,13 @@ class GoalReach:
         axes = [sc.low[i] + self.h * (np.arange(n) + 0.5) for i, n in enumerate(self.shape)]
         pts = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, d)
         half = 0.5 * self.h * math.sqrt(d)
-        free = np.ones(len(pts), bool)
-        for c, r in zip(sc.obstacle_centers, sc.obstacle_radii, strict=True):
-            free &= np.linalg.norm(pts - c, axis=1) > r + half
         shape = self.shape
-        labels, _ = ndimage.label(free.reshape(shape))
-        goal_labels = np.unique(labels[sc.in_goal(pts).reshape(shape) & free.reshape(shape)])
+        free = np.ones(shape, bool)  # centre farther than r + half from every ball
+        for box, sq, grown in ball_boxes(sc.low, self.h, shape, sc.obstacle_centers,
+                                         sc.obstacle_radii + half):  # fmt: skip
+            free[box] &= np.sqrt(sq) > grown
+        labels, _ = ndimage.label(free)
+        goal_labels = np.unique(labels[sc.in_goal(pts).reshape(shape) & free])
         self.reach = np.isin(labels, goal_labels[goal_labels > 0])
 
     def __call__(self, points: np.ndarray) -> np.ndarray:

@@ -14,6 +14,7 @@ import math
 import numpy as np
 
 from common.config import EnvConfig
+from common.sim.grid import ball_boxes
 from common.sim.scenario import Scenario
 
 GRID_CELLS = 100_000  # cells of the distance grid (200 × 200 in 2-D, 46³ in 3-D)
@@ -80,18 +81,9 @@ def longest_route(scenario: Scenario) -> float:
 def _covered(
     scenario: Scenario, centres: np.ndarray, radii, h: float, shape: tuple[int, ...]
 ) -> np.ndarray:
-    """The grid cells whose centre lies in one of the balls, each ball over its own box."""
+    """The grid cells whose centre lies in one of the balls."""
     out = np.zeros(shape, bool)
-    top = np.array(shape)
-    for c, r in zip(centres, radii, strict=True):
-        lo = np.clip(np.floor((c - r - scenario.low) / h).astype(int), 0, top)
-        hi = np.clip(np.ceil((c + r - scenario.low) / h).astype(int) + 1, 0, top)
-        if np.any(hi <= lo):
-            continue
-        axes = [scenario.low[i] + h * (np.arange(lo[i], hi[i]) + 0.5) for i in range(len(c))]
-        sq = sum(np.square(a - c[i]).reshape([-1 if j == i else 1 for j in range(len(c))])
-                 for i, a in enumerate(axes))  # fmt: skip
-        box = tuple(slice(a, b) for a, b in zip(lo, hi, strict=True))
+    for box, sq, r in ball_boxes(scenario.low, h, shape, centres, radii):
         out[box] |= sq <= r * r
     return out
 
