@@ -91,6 +91,14 @@ def steps(
     states: Annotated[
         int, typer.Option(min=1, max=8, help="States (the first UAVs' starts) to draw.")
     ] = 4,
+    failing: Annotated[
+        bool,
+        typer.Option(
+            "--failing",
+            help="Draw the UAVs whose greedy path missed the goal (eval.json), where it ended,"
+            " instead of the first UAVs' starts: why a UAV hovers there.",
+        ),
+    ] = False,
 ) -> None:
     """Q against the step length along the greedy direction at a few states, beside the
     reference value (the step, then the exact shortest path), and the swarm's greedy step
@@ -98,7 +106,7 @@ def steps(
     from rvsdrl.step_analysis import write_step_analysis
 
     try:
-        files = write_step_analysis(run, out or run, states)
+        files = write_step_analysis(run, out or run, states, failing)
     except (FileNotFoundError, ValueError) as err:
         raise fail(str(err)) from None
     for f in files:

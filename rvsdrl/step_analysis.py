@@ -22,6 +22,7 @@ from common.learning.agent import EnsembleDDPG
 from common.run_folder import load_run_config, load_swarm
 from common.sim.default_scenarios import load_scenario
 from common.sim.env import Dynamics, normalize_states
+from common.sim.eval_file import read_eval_file
 from common.sim.path_score import path_return
 from common.sim.scenario import Scenario
 from common.swarm import _load_common
@@ -70,7 +71,19 @@ def reference_q(scenario: Scenario, dynamics: Dynamics, state, direction, length
     return out
 
 
-def analyse(run: Path, n_states: int = 4) -> dict:
+def picked_states(run: Path, scenario: Scenario, k: int, n: int, failing: bool) -> list:
+    """``(uav, state, where)``: the first ``n`` UAVs at their starts, or with ``failing`` the
+    first ``n`` UAVs whose greedy path in ``eval.json`` missed the goal, where it ended."""
+    if not failing:
+        return [(j, scenario.start_points[j], "its start") for j in range(min(n, k))]
+    missed = [u for u in read_eval_file(run / "eval.json").uavs if u.outcome != "goal"]
+    if not missed:
+        raise ValueError(f"{run}: every UAV's greedy path reaches the goal (eval.json)")
+    return [(u.id, np.asarray(u.path[-1], np.float64), f"its path's end ({u.outcome})")
+            for u in missed[:n]]  # fmt: skip
+
+
+def analyse(run: Path, n_states: int = 4, failing: bool = False) -> dict:
     """The curves of the picture, as numbers."""
     config = load_run_config(run)
     scenario = load_scenario(run / "scenario.json")
@@ -79,8 +92,7 @@ def analyse(run: Path, n_states: int = 4) -> dict:
     common = _load_common(run / "common", config)
     lengths = np.linspace(config.env.step_min, config.env.step_max, STEPS)
     states = []
-    for j in range(min(n_states, uavs.k)):
-        s = scenario.start_points[j]
+    for j, s, where in picked_states(run, scenario, uavs.k, n_states, failing):
         d = greedy_direction(uavs, j, scenario, s)
         actions = dyn.encode(np.repeat(d[None], STEPS, 0), lengths)
         greedy = uavs.act(np.repeat(normalize_states(scenario, s[None])[None], uavs.k, 0)
@@ -88,7 +100,8 @@ def analyse(run: Path, n_states: int = 4) -> dict:
         step = config.env.step_min + 0.5 * (np.clip(greedy, -1, 1) + 1) * (
             config.env.step_max - config.env.step_min)  # fmt: skip
         states.append({
-            "uav": j, "state": s.tolist(), "direction": d.tolist(), "greedy_step": float(step),
+            "uav": j, "state": s.tolist(), "where": where, "direction": d.tolist(),
+            "greedy_step": float(step),
             "q_uav": critic_q(uavs, j, scenario, s, actions).tolist(),
             "q_common": None if common is None else critic_q(common, 0, scenario, s, actions).tolist(),
             "reference": reference_q(scenario, dyn, s, d, lengths).tolist(),
@@ -120,7 +133,8 @@ def draw(data: dict, out: Path, title: str) -> Path:
             ax.plot(x, ref, "k--", label="reference: the step, then the exact shortest path")
         ax.axvline(st["greedy_step"], color="tab:red", lw=0.8, label="the actor's Δs")
         ax.set(xlabel="step length Δs", ylabel="Q(s, (Δs, d)), d = the actor's direction",
-               title=f"UAV {st['uav']} at its start {np.round(st['state'], 2).tolist()}")  # fmt: skip
+               title=f"UAV {st['uav']} at {st.get('where', 'its start')}"
+                     f" {np.round(st['state'], 2).tolist()}")  # fmt: skip
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize="x-small")
     ax = axes[-1]
@@ -137,9 +151,10 @@ def draw(data: dict, out: Path, title: str) -> Path:
     return save_figure(fig, out)
 
 
-def write_step_analysis(run: Path, out: Path, n_states: int = 4) -> list[Path]:
+def write_step_analysis(run: Path, out: Path, n_states: int = 4, failing: bool = False
+                        ) -> list[Path]:  # fmt: skip
     """``OUT/steps.json`` and ``OUT/steps.png`` of ``run``."""
-    data = analyse(run, n_states)
+    data = analyse(run, n_states, failing)
     out.mkdir(parents=True, exist_ok=True)
     (out / "steps.json").write_text(json.dumps(data, indent=1))
     title = f"{run.name}: {data['map']}, reading {data['reading']}"

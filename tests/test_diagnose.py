@@ -67,3 +67,40 @@ def test_the_graph_path_starts_at_the_start_and_ends_in_the_goal(tmp_path: Path)
         if f.graph_reaches_goal:
             assert sc.in_goal(gp[-1:], sc.stored_tol)[0]
             assert f.graph_length == np.linalg.norm(np.diff(gp, axis=0), axis=1).sum()
+
+
+def test_steps_draws_q_against_the_step_at_starts_or_where_failing_uavs_ended(
+    tmp_path: Path,
+) -> None:
+    """``rvsdrl steps``: Q(s, (Δs, d)) over Δs_min..Δs_max at the first UAVs' starts, or with
+    ``--failing`` at the ends of the greedy paths that missed the goal."""
+    run = tmp_path / "run"
+    sc = small_map(6)
+    run_training(sc, build_config(RunConfig, overrides=TINY), run)
+    failing = [u for u in read_eval_file(run / "eval.json").uavs if u.outcome != "goal"]
+    assert failing, "the tiny budget leaves failures to look at"
+    from rvsdrl.step_analysis import write_step_analysis
+
+    write_step_analysis(run, tmp_path / "starts")  # the first UAVs' starts, in this process
+    res = subprocess.run(  # the command, at the failing UAVs
+        [sys.executable, "-m", "rvsdrl.cli", "steps", str(run), "-o", str(tmp_path / "failing"),
+         "--failing", "--states", "2"],
+        capture_output=True, text=True, timeout=240,
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr[-2000:]
+    for out in ("starts", "failing"):
+        assert (tmp_path / out / "steps.png").stat().st_size > 0
+    starts = json.loads((tmp_path / "starts" / "steps.json").read_text())
+    assert [s["uav"] for s in starts["states"]] == [0, 1, 2, 3]
+    for s in starts["states"]:
+        np.testing.assert_allclose(s["state"], sc.start_points[s["uav"]])
+    ends = json.loads((tmp_path / "failing" / "steps.json").read_text())
+    assert [s["uav"] for s in ends["states"]] == [u.id for u in failing[:2]]
+    for s, u in zip(ends["states"], failing, strict=False):
+        assert s["state"] == u.path[-1] and u.outcome in s["where"]
+    lengths = np.array(ends["lengths"])
+    assert lengths[0] == 0.01 and lengths[-1] == 2.0 and np.all(np.diff(lengths) > 0)
+    for s in starts["states"] + ends["states"]:
+        assert len(s["q_uav"]) == len(lengths) and np.isfinite(s["q_uav"]).all()
+        assert 0.01 - 1e-9 <= s["greedy_step"] <= 2.0 + 1e-9
+        assert abs(np.linalg.norm(s["direction"]) - 1) < 1e-6
