@@ -1,6 +1,7 @@
 """``rvsdrl steps RUN``: why the UAVs' step length goes where it goes (issue 27).
 
-At a few states (the first UAVs' starts) the trained critics' ``Q(s, (Δs, d))`` against the
+At a few states (the first UAVs' starts, or with ``--failing`` where the greedy paths that missed
+the goal ended) the trained critics' ``Q(s, (Δs, d))`` against the
 step length Δs along the greedy direction ``d`` (the actor's own), each UAV's critic and the
 common agent's, beside a reference: the step as the environment pays it, then the exact
 shortest path from where it ends, scored by ``path_return`` (2-D disc maps). In the SCMDP a
