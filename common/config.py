@@ -53,7 +53,7 @@ class EnvConfig(StrictModel):
     gamma_fixed: float = Field(0.99, gt=0, lt=1, description="γ of the fixed-discount variants.")
     max_steps: int = Field(100, ge=1, description="Episode truncation (no terminal): the fewest.")
     route_step: float | None = Field(
-        0.15, gt=0, description="The budget follows the map: ⌈L / route_step⌉ steps where that"
+        0.2, gt=0, description="The budget follows the map: ⌈L / route_step⌉ steps where that"
         " exceeds max_steps, L the map's longest route to the goal (common/sim/routes.py), so"
         " that long routes fit at steps of route_step; None: max_steps alone. Not the paper's.",
     )  # fmt: skip
@@ -321,11 +321,11 @@ class GuidanceConfig(StrictModel):
         16, ge=1, description="Graph vertices nearest to s' tried by own_targets = 'graph'."
     )
     length_bonus: float = Field(
-        0.0, ge=0,
-        description="Actor-only bonus per unit of the step-length output, common agent (0 ="
-        " off). The SCMDP's return cannot prefer a step length; with a fixed env.max_steps the"
-        " bonus made long routes fit, at the cost of longer paths. Off since env.route_step"
-        " sizes the budget to the map (docs/RESULTS.md).",
+        0.1, ge=0,
+        description="Actor-only bonus per unit of the step-length output, common agent. In the"
+        " SCMDP the return cannot prefer a step length, so without it nothing makes a path fit"
+        " env.max_steps (off: steps of ~0.25 and shorter paths on the tuning maps, but routes"
+        " of 21-26 on a 3-wall maze run out of steps: docs/RESULTS.md).",
     )  # fmt: skip
     action_reg: float = Field(
         0.0,
@@ -333,7 +333,7 @@ class GuidanceConfig(StrictModel):
         description="Actor loss penalty on its pre-tanh outputs squared, common agent (0 = off).",
     )
     swarm_length_bonus: float = Field(
-        0.0, ge=0, description="length_bonus of the UAVs' agents (decentralized stage)."
+        0.3, ge=0, description="length_bonus of the UAVs' agents (decentralized stage)."
     )
     swarm_action_reg: float = Field(
         0.02, ge=0,
