@@ -98,9 +98,11 @@ def test_steps_draws_q_against_the_step_at_starts_or_where_failing_uavs_ended(
     assert [s["uav"] for s in ends["states"]] == [u.id for u in failing[:2]]
     for s, u in zip(ends["states"], failing, strict=False):
         assert s["state"] == u.path[-1] and u.outcome in s["where"]
+    env = build_config(RunConfig, overrides=TINY).env
     lengths = np.array(ends["lengths"])
-    assert lengths[0] == 0.01 and lengths[-1] == 2.0 and np.all(np.diff(lengths) > 0)
+    assert lengths[0] == env.step_min and lengths[-1] == env.step_max
+    assert np.all(np.diff(lengths) > 0)
     for s in starts["states"] + ends["states"]:
         assert len(s["q_uav"]) == len(lengths) and np.isfinite(s["q_uav"]).all()
-        assert 0.01 - 1e-9 <= s["greedy_step"] <= 2.0 + 1e-9
+        assert env.step_min - 1e-9 <= s["greedy_step"] <= env.step_max + 1e-9
         assert abs(np.linalg.norm(s["direction"]) - 1) < 1e-6
