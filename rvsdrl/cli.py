@@ -89,7 +89,7 @@ def steps(
         ),
     ] = None,
     states: Annotated[
-        int, typer.Option(min=1, max=8, help="States (the first UAVs' starts) to draw.")
+        int, typer.Option(min=1, max=8, help="States to draw: UAVs, first ones first.")
     ] = 4,
     failing: Annotated[
         bool,
