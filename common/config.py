@@ -36,7 +36,9 @@ from common.types import ActorTerms
 class EnvConfig(StrictModel):
     """Constants of the SCMDP task (DESIGN.md §2)."""
 
-    step_min: float = Field(0.01, gt=0, description="Δs_min > 0 (Theorem 2 needs it). Paper: 0.01.")
+    step_min: float = Field(
+        0.01, gt=0, description="Δs_min > 0 (Theorem 2). Paper: 0.01; guided: presets.READINGS."
+    )
     step_max: float = Field(2.0, gt=0, description="Δs_max ≥ Δs_min. Paper: 2.")
     gamma0: float = Field(0.99, gt=0, lt=1, description="Baseline discount γ0 ∈ (0, 1) of eq. 15.")
     kappa: float = Field(
@@ -55,7 +57,7 @@ class EnvConfig(StrictModel):
     route_step: float | None = Field(
         0.2, gt=0, description="The budget follows the map: ⌈L / route_step⌉ steps where that"
         " exceeds max_steps, L the map's longest route to the goal (common/sim/routes.py), so"
-        " that long routes fit at steps of route_step; None: max_steps alone. Not the paper's.",
+        " that long routes fit at steps of route_step; None: max_steps alone. Guided: presets.",
     )  # fmt: skip
     timeout_terminal: bool = Field(
         False,
@@ -321,20 +323,17 @@ class GuidanceConfig(StrictModel):
         16, ge=1, description="Graph vertices nearest to s' tried by own_targets = 'graph'."
     )
     length_bonus: float = Field(
-        0.1, ge=0,
-        description="Actor-only bonus per unit of the step-length output, common agent. In the"
-        " SCMDP the return cannot prefer a step length, so without it nothing makes a path fit"
-        " env.max_steps (off: steps of ~0.25 and shorter paths on the tuning maps, but routes"
-        " of 21-26 on a 3-wall maze run out of steps: docs/RESULTS.md).",
+        0.0, ge=0,
+        description="Actor-only bonus per unit of the step-length output, common agent (0 ="
+        " off). The SCMDP's return cannot prefer a step length; the guided reading's floor on"
+        " the step (env.step_min) settles it instead, with shorter paths (docs/RESULTS.md).",
     )  # fmt: skip
     action_reg: float = Field(
         0.0,
         ge=0,
         description="Actor loss penalty on its pre-tanh outputs squared, common agent (0 = off).",
     )
-    swarm_length_bonus: float = Field(
-        0.3, ge=0, description="length_bonus of the UAVs' agents (decentralized stage)."
-    )
+    swarm_length_bonus: float = Field(0.0, ge=0, description="length_bonus of the UAVs' agents.")
     swarm_action_reg: float = Field(
         0.02, ge=0,
         description="action_reg of the UAVs' agents: keeps the step-length output out of tanh"
@@ -350,7 +349,8 @@ class RunConfig(StrictModel):
         Reading.GUIDED,
         description="'as_written': Algorithm 1 literally (bootstrapped targets, the plain DDPG"
         " actor loss, one buffer B ∪ own: the fields of presets.READINGS); 'guided': with the"
-        " project's graph guidance and actor terms (the defaults of those fields).",
+        " project's graph guidance and actor terms (the defaults of those fields) and a floor"
+        " on the step (env.step_min, env.route_step).",
     )  # fmt: skip
     additions: list[str] = Field(
         [],

@@ -50,9 +50,12 @@ VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
 
 # 'as_written': Algorithm 1 literally: no graph guidance, no actor terms beyond DDPG's (the
 # plain actor loss −Q), networks of the raw position, one buffer B_j = B ∪ own (line 33),
-# every UAV learning for all its episodes. 'guided': the defaults of those fields.
+# every UAV learning for all its episodes. 'guided': the defaults of those fields, and a
+# floor on the step: the SCMDP's return cannot prefer a step length, and at the paper's
+# Δs_min = 0.01 the critics' errors drive the actors there (docs/RESULTS.md, issue 27); a
+# floor of 0.15 and a budget for routes at that step fly every hard map (issue 26).
 READINGS: dict[str, dict[str, dict[str, Any]]] = {
-    "guided": {},
+    "guided": {"env": {"step_min": 0.15, "route_step": 0.15}},
     "as_written": {
         "guidance": {
             "graph_targets": False,

@@ -115,6 +115,24 @@ def test_reading_as_written_sets_the_preset_fields_and_refuses_contradictions() 
         build_config(RunConfig, overrides=["reading=literally"])
 
 
+def test_guided_reading_floors_the_step_and_as_written_keeps_the_papers() -> None:
+    """The guided reading's step floor (presets.READINGS) fills env.step_min and route_step
+    for every variant; as_written keeps the paper's Δs_min; a run's own value wins."""
+    from common.config import EnvConfig, RunConfig
+
+    paper = EnvConfig()
+    assert paper.step_min == 0.01
+    for variant in ("rvsddpg", "ddpg-vs"):
+        cfg = build_config(RunConfig, overrides=[f"variant={variant}"])
+        assert (cfg.env.step_min, cfg.env.route_step) == (0.15, 0.15)
+        assert cfg.guidance.length_bonus == cfg.guidance.swarm_length_bonus == 0.0
+    written = build_config(RunConfig, overrides=["reading=as_written"])
+    assert (written.env.step_min, written.env.route_step) == (paper.step_min, paper.route_step)
+    own = build_config(RunConfig, overrides=["env.step_min=0.01"])
+    assert (own.env.step_min, own.env.route_step) == (0.01, 0.15)
+    assert RunConfig.model_validate(own.model_dump(mode="json")) == own
+
+
 def test_as_written_with_named_additions_changes_only_those_fields() -> None:
     from common.config import Reading, RunConfig
 
