@@ -342,6 +342,13 @@ def experiment(
         int | None,
         typer.Option(min=1, help="Threads for all runs together (the file's `threads` if unset)."),
     ] = None,
+    prune: Annotated[
+        bool,
+        typer.Option(
+            help="After the report, delete the UAVs' checkpoints of every finished run whose"
+            " results are kept (frees GBs a run; the run can no longer be planned from)."
+        ),
+    ] = False,
 ) -> None:
     """Run a grid of trainings side by side (finished runs skipped, unfinished resumed), keep
     their small results and regenerate the tables, pictures and document block."""
@@ -367,6 +374,8 @@ def experiment(
     doc = tables.write_document(spec, files)
     for f in [*files, *([doc] if doc else [])]:
         console.print(f"wrote {f}")
+    if prune:
+        console.print(f"pruned {ex.prune(spec) / 2**30:.1f} GiB of finished runs' checkpoints")
     if not report_only and failed:
         raise typer.Exit(1)
 

@@ -156,6 +156,21 @@ def finished(folder: Path) -> bool:
     return (folder / "eval.json").is_file()
 
 
+def prune(spec: ExperimentSpec) -> int:
+    """Delete the UAVs' checkpoints (``decentralized/state-*.pt``, 1.5-2.7 GB a run at the
+    default budget) of every finished run whose small results are kept; returns the bytes
+    freed. The tables and the pictures already drawn stand; the run can no longer be drawn
+    again, planned from or diagnosed (its common stage's checkpoint stays, for the RRG)."""
+    freed = 0
+    for run in grid(spec):
+        if not (finished(spec.out / run.name) and finished(spec.results / run.name)):
+            continue
+        for state in (spec.out / run.name / "decentralized").glob("state-*.pt"):
+            freed += state.stat().st_size
+            state.unlink()
+    return freed
+
+
 def _scenario_file(spec: ExperimentSpec, scenario: str) -> Path:
     """The map a run flies (its first ``uavs`` starts), written once into OUT/maps/."""
     sc = load_scenario(scenario).model_copy(update={"name": map_name(scenario)})

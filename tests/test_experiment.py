@@ -103,11 +103,16 @@ def test_a_grid_runs_once_keeps_its_results_and_regenerates_its_tables(tmp_path:
     again = experiment(str(spec_file))  # everything finished: nothing runs again
     assert again.returncode == 0 and "3 finished, 0 to run" in again.stdout
 
-    for state in (tmp_path / "runs").glob("*/decentralized/state-*.pt"):
-        state.unlink()  # a finished run's UAV states deleted to free the disk: the tables stand
-    pruned = experiment(str(spec_file), "--report-only")
+    states = list((tmp_path / "runs").glob("*/decentralized/state-*.pt"))
+    assert len(states) >= len(names)
+    freed = experiment(str(spec_file), "--report-only", "--prune")  # the disk freed
+    assert freed.returncode == 0, freed.stdout[-3000:] + freed.stderr[-3000:]
+    assert "pruned" in freed.stdout and not any(s.exists() for s in states)
+    assert all((tmp_path / "runs" / n / "common").is_dir() for n in names)
+    pruned = experiment(str(spec_file), "--report-only")  # the tables and pictures stand
     assert pruned.returncode == 0, pruned.stdout[-3000:] + pruned.stderr[-3000:]
     assert (tmp_path / "kept" / "table.md").read_text() == table
+    assert "value_map_rvsddpg-guided-tiny-s0.png" in (tmp_path / "RESULTS.md").read_text()
 
     shutil.rmtree(tmp_path / "runs")  # a fresh clone: the kept results alone
     (tmp_path / "kept" / "table.md").unlink()
