@@ -210,6 +210,9 @@ def _read_json(path: Path) -> dict[str, Any] | None:
     return value if isinstance(value, dict) else None
 
 
+STATE_GLOB = "state-*.pt"  # the state files save_checkpoint writes
+
+
 def save_checkpoint(folder: Path, state: dict[str, Any], meta: dict[str, Any]) -> None:
     """Write ``state`` (tensors / numpy arrays, nested dicts) and ``meta`` (JSON) to ``folder``."""
     global _saves
@@ -226,7 +229,7 @@ def save_checkpoint(folder: Path, state: dict[str, Any], meta: dict[str, Any]) -
         _atomic_write(folder / PREVIOUS, lambda p: p.write_text(json.dumps(old, indent=1)))
     _atomic_write(folder / MANIFEST, lambda p: p.write_text(json.dumps(manifest, indent=1)))
     keep = {name, old["state_file"] if old else None}
-    for f in folder.glob("state-*.pt"):
+    for f in folder.glob(STATE_GLOB):
         if f.name not in keep:
             f.unlink(missing_ok=True)
     (folder / LEGACY_STATE).unlink(missing_ok=True)
@@ -238,9 +241,19 @@ def drop_previous(folder: Path) -> None:
     if manifest is None or manifest.get("format") != FORMAT:
         return
     (folder / PREVIOUS).unlink(missing_ok=True)
-    for f in folder.glob("state-*.pt"):
+    for f in folder.glob(STATE_GLOB):
         if f.name != manifest["state_file"]:
             f.unlink(missing_ok=True)
+
+
+def delete_states(folder: Path) -> int:
+    """Delete every state file of the checkpoint in ``folder`` (its manifest stays, so a load
+    then fails as a missing file); returns the bytes freed."""
+    freed = 0
+    for f in folder.glob(STATE_GLOB):
+        freed += f.stat().st_size
+        f.unlink()
+    return freed
 
 
 def checkpoint_bytes(folder: Path) -> int:

@@ -161,14 +161,13 @@ def prune(spec: ExperimentSpec) -> int:
     default budget) of every finished run whose small results are kept; returns the bytes
     freed. The tables and the pictures already drawn stand; the run can no longer be drawn
     again, planned from or diagnosed (its common stage's checkpoint stays, for the RRG)."""
-    freed = 0
-    for run in grid(spec):
-        if not (finished(spec.out / run.name) and finished(spec.results / run.name)):
-            continue
-        for state in (spec.out / run.name / "decentralized").glob("state-*.pt"):
-            freed += state.stat().st_size
-            state.unlink()
-    return freed
+    from common.checkpoint import delete_states
+
+    return sum(
+        delete_states(spec.out / run.name / "decentralized")
+        for run in grid(spec)
+        if finished(spec.out / run.name) and finished(spec.results / run.name)
+    )
 
 
 def _scenario_file(spec: ExperimentSpec, scenario: str) -> Path:
