@@ -15,11 +15,7 @@ re-scores every path with ``path_score.path_return``. Policies (``policy=``):
   there (the shortest such join of the nearest points; policy ``join:J``). Where still none
   does, the start joins the common stage's graph the same way and follows a vertex's shortest
   graph route to the goal (policy ``graph``; ``common.roadmap``);
-- ``nearest``: the nearest UAV's policy alone; ``sight``: the policy alone of the UAV whose own
-  reaching path the start joins best (a free straight segment to a point of it, the shortest
-  whole path; ``Roads.join``), the nearest UAV's where it sees none: behind a wall the nearest
-  training start is often on the other side, and its policy flies into the wall;
-  ``uav:J``: UAV J's; ``common``: the common agent.
+- ``nearest``: the nearest UAV's policy alone; ``uav:J``: UAV J's; ``common``: the common agent.
 
 ``straighten=True`` cuts every corner of a reaching plan where the straight segment is free
 (``roadmap.straightened``): the policies' paths wiggle, and a planner's user wants the short
@@ -188,8 +184,8 @@ class Swarm:
         k = self.uavs.k
         if kind == "uav":
             order, n = np.full((len(pts), 1), arg, np.int64), 1
-        elif kind in ("nearest", "sight"):
-            order, n = self._single(pts, kind).reshape(-1, 1), 1
+        elif kind == "nearest":
+            order, n = self._tree.query(pts, k=1)[1].reshape(-1, 1).astype(np.int64), 1
         else:  # best:N, then the next 2N, 4N, ... nearest where none brought it home
             n = min(arg, k)
             order = self._tree.query(pts, k=k)[1].reshape(len(pts), k).astype(np.int64)
@@ -234,28 +230,20 @@ class Swarm:
                                    float(sc.length), float(sc.ret), float(best.flown[i]), name))  # fmt: skip
         return out
 
-    def _single(self, pts: np.ndarray, kind: str) -> np.ndarray:
-        """The member flying each start for the one-UAV policies ``nearest`` and ``sight``."""
-        who = self._tree.query(pts, k=1)[1].reshape(-1).astype(np.int64)
-        if kind == "sight" and self._own is not None:
-            j = self._own.join(self.scenario, self.config.env, pts)
-            who = np.where(j.joined, j.member, who)
-        return who
-
     def act(self, positions, policy: str = "nearest") -> np.ndarray:
-        """One greedy step's action (N, d+1) at each position (``nearest``, ``sight``,
-        ``uav:J`` or ``common``)."""
+        """One greedy step's action (N, d+1) at each position (``nearest``, ``uav:J`` or
+        ``common``)."""
         pts = self.check_starts(positions)
         kind, arg = _parse_policy(policy, self.uav_ids)
         if kind == "best":
-            raise ValueError("act takes one policy: 'nearest', 'sight', 'uav:J' or 'common'")
+            raise ValueError("act takes one policy: 'nearest', 'uav:J' or 'common'")
         agent = self.common if kind == "common" else self.uavs
         if agent is None:
             raise ValueError(f"this run has no agent for policy {policy!r}")
         if kind == "common":
             who = np.zeros(len(pts), np.int64)
         else:
-            who = np.full(len(pts), arg) if kind == "uav" else self._single(pts, kind)
+            who = np.full(len(pts), arg) if kind == "uav" else self._tree.query(pts)[1]
         obs = _normalized(self.scenario, pts)[:, None, :]
         return _Gathered(agent, who).act(obs)[:, 0]
 
@@ -359,9 +347,9 @@ def _name(who: int, uav_ids: np.ndarray) -> str:
 
 def _parse_policy(policy: str, uav_ids: np.ndarray) -> tuple[str, int]:
     """The policy's kind and argument: N of best:N, the member flying uav:J."""
-    m = re.fullmatch(r"(best)(?::(\d+))?|(nearest|sight|common)|uav:(\d+)", policy.strip())
+    m = re.fullmatch(r"(best)(?::(\d+))?|(nearest|common)|uav:(\d+)", policy.strip())
     if m is None:
-        raise ValueError(f"policy {policy!r}: use best[:N], nearest, sight, uav:J or common")
+        raise ValueError(f"policy {policy!r}: use best[:N], nearest, uav:J or common")
     if m[1]:
         n = int(m[2]) if m[2] else DEFAULT_BEST
         if n < 1:

@@ -1,7 +1,6 @@
 """Starts a swarm was not trained on: random free starts that reach the goal, flown by the
-nearest UAV's policy, by the policy of the UAV whose own path the start sees (``sight``) and by
-the planner's default (``best``), reported beside the training starts' greedy completeness
-(``RUN/unseen.json``).
+nearest UAV's policy and by the planner's default (``best``), reported beside the training
+starts' greedy completeness (``RUN/unseen.json``).
 
 The starts are uniform in the box, outside obstacles and the goal, and connected to the goal
 (``GoalReach``: a start walled off from the goal is not a failure of the swarm). Seeded: the
@@ -21,7 +20,7 @@ from common.sim.scenario import Scenario
 
 UNSEEN_FILE = "unseen.json"
 UNSEEN_STARTS = 1000
-POLICIES = ("nearest", "sight", "best")
+POLICIES = ("nearest", "best")
 
 
 def random_free_starts(
@@ -68,7 +67,6 @@ def read_unseen(run: Path) -> dict[str, Any] | None:
 
 def unseen_line(result: dict[str, Any]) -> str:
     """One line for a summary: the completeness of each policy."""
-    sight = f"UAV in sight {result['sight']['completeness']:.3f}, " if "sight" in result else ""
     return (f"{result['starts']:,} random starts not trained on: nearest UAV "
-            f"{result['nearest']['completeness']:.3f}, {sight}planner (best) "
+            f"{result['nearest']['completeness']:.3f}, planner (best) "
             f"{result['best']['completeness']:.3f}")  # fmt: skip

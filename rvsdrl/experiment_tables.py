@@ -15,7 +15,7 @@ from common.config import ConfigError
 from common.run_folder import load_run_config
 from common.sim.default_scenarios import load_scenario
 from common.sim.eval_file import read_eval_file
-from common.unseen import read_unseen
+from common.unseen import UNSEEN_FILE, read_unseen
 from rvsdrl.diagnose import GRAPH_PATHS_FILE
 from rvsdrl.experiment import ExperimentSpec, finished, grid
 from rvsdrl.report import mean_std, read_jsonl
@@ -94,18 +94,14 @@ FAILURE_NAMES = {
 }
 
 
-def _unseen_head(sight: bool) -> tuple[str, str]:
-    """The random starts' columns: the nearest UAV, the UAV in sight (runs that flew it), the
-    planner."""
-    mid = (" Random starts: UAV in sight |", "---|") if sight else ("", "")
-    return (f" Random starts: nearest UAV |{mid[0]} Random starts: planner |", f"---|{mid[1]}---|")
+UNSEEN_HEAD = (" Random starts: nearest UAV | Random starts: planner |", "---|---|")
 
 
-def _unseen_cells(folders: list[Path], sight: bool) -> str:
-    """The random starts' completeness of each policy, over the runs that flew them."""
+def _unseen_cells(folders: list[Path]) -> str:
+    """The random starts' completeness, nearest UAV and planner, over the runs that flew them."""
     got = [u for f in folders if (u := read_unseen(f)) is not None]
-    cell = lambda k: f" {mean_std([u[k]['completeness'] for u in got if k in u])} |"  # noqa: E731
-    return cell("nearest") + (cell("sight") if sight else "") + cell("best")
+    return (f" {mean_std([u['nearest']['completeness'] for u in got])} |"
+            f" {mean_std([u['best']['completeness'] for u in got])} |")  # fmt: skip
 
 
 def _map_run(f: Path, exact: list, cols: dict[str, list], fails: dict[str, int]) -> None:
@@ -141,9 +137,8 @@ def maps_table(
     (``unseen.json``), the completeness from those of the nearest UAV and of the planner."""
     from rvsdrl.report import reference_lengths
 
-    flown = [u for f in folders if (u := read_unseen(f)) is not None]
-    unseen, sight = bool(flown), any("sight" in u for u in flown)
-    more = _unseen_head(sight) if unseen else ("", "")
+    unseen = any((f / UNSEEN_FILE).exists() for f in folders)
+    more = UNSEEN_HEAD if unseen else ("", "")
     rows = [
         "| Algorithm | Map | Runs | Greedy completeness | Failures (all runs) |"
         " Length / exact shortest | RRG reaches the goal | RRG's best path / exact shortest |"
@@ -167,7 +162,7 @@ def maps_table(
             f" {mean_std(cols['ratio'])} | {mean_std(cols['g_reach'], '{:.2f}')} |"
             f" {mean_std(cols['g_ratio'])} | {mean_std(cols['vs_graph'])} |"
             f" {mean_std(cols['walls'], '{:.1f}')} | {'; '.join(cols['stops'])} |"
-            + (_unseen_cells(fs, sight) if unseen else "")
+            + (_unseen_cells(fs) if unseen else "")
         )
     return "\n".join(rows) + "\n"
 

@@ -76,8 +76,7 @@ def plan(
         typer.Option(
             help="best[:N] (the shortest reaching path of the N nearest UAVs' policies; where"
             " none reaches the goal, the next 2N, 4N, ..., then a straight join onto a UAV's own"
-            " path to the goal), nearest, sight (the UAV whose own path the start sees best),"
-            " uav:J or common."
+            " path to the goal), nearest, uav:J or common."
         ),
     ] = "best",
     straighten: Annotated[

@@ -240,32 +240,6 @@ def test_a_start_no_policy_brings_home_joins_a_uavs_own_path() -> None:
     assert not swarm.plan([0.4, 5.5])[0].policy.startswith("join")
 
 
-def test_sight_flies_the_uav_whose_own_path_the_start_sees() -> None:
-    """Behind the disc, the nearest training start (3.8, 3.8) is on the far side; ``sight`` flies
-    UAV 1, whose own path the start sees and joins best; where it sees no UAV's path, the
-    nearest UAV flies it."""
-    from common.config import RunConfig
-    from common.learning.agent import EnsembleDDPG
-    from common.sim.scenario import Scenario
-
-    sc = Scenario(name="sight", dim=2, bounds=[(0, 6), (0, 6)],
-                  obstacles=[{"center": [3, 3], "radius": 0.8}],
-                  goal={"center": [5.2, 5.2], "radius": 0.5},
-                  starts=[[3.8, 3.8], [0.5, 4.5], [5.5, 0.5]])  # fmt: skip
-    cfg = RunConfig()
-    swarm = Swarm(sc, cfg, EnsembleDDPG(3, 2, 3, cfg.agent, seed=1), None)
-    paths = [np.array([[3.8, 3.8], [5.0, 5.0]]), np.array([[0.5, 4.5], [2.5, 5.0], [4.8, 5.1]]),
-             np.array([[5.5, 0.5], [5.4, 4.75]])]  # fmt: skip
-    start = [2.1, 2.1]
-    assert swarm.plan(start, "sight")[0].policy == "uav:0"  # no paths known: the nearest
-    swarm.use_paths(paths, [True, True, True])
-    assert swarm.plan(start, "nearest")[0].policy == "uav:0"
-    assert swarm.plan(start, "sight")[0].policy == "uav:1"  # 7.2 via UAV 1's path, 8.0 via 2's
-    assert (swarm.act(start, "sight") == swarm.act(start, "uav:1")).all()
-    swarm.use_paths(paths, [True, False, False])  # UAV 0's path alone, behind the disc
-    assert swarm.plan(start, "sight")[0].policy == "uav:0"
-
-
 def test_a_start_no_uav_path_reaches_joins_the_common_graph(run: Path) -> None:
     """Where neither a policy nor a UAV's path brings a start home, it joins the common stage's
     graph: a free straight segment to a vertex, then the vertex's shortest graph route to the
@@ -315,11 +289,10 @@ def test_evaluate_also_flies_random_starts_the_swarm_was_not_trained_on(run: Pat
     assert res.returncode == 0, res.stderr
     assert "200 random starts not trained on: nearest UAV" in res.stdout
     got = read_unseen(run)
-    assert got["starts"] == 200 and set(got) >= {"nearest", "sight", "best"}
+    assert got["starts"] == 200 and set(got) >= {"nearest", "best"}
     swarm = Swarm.load(run)
-    for policy in ("nearest", "sight"):
-        reached = [p.outcome == "goal" for p in swarm.plan(starts, policy)]
-        assert got[policy]["completeness"] == sum(reached) / 200
+    nearest = [p.outcome == "goal" for p in swarm.plan(starts, "nearest")]
+    assert got["nearest"]["completeness"] == sum(nearest) / 200
     assert got["best"]["completeness"] >= got["nearest"]["completeness"]
 
 

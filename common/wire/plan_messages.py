@@ -19,9 +19,7 @@ class PlanRequestMsg(Message):
 
     kind: ClassVar[str] = "plan_request"
     starts: Array = Field(description=f"(N, d) float64, N ≤ {MAX_PLAN_STARTS}.")
-    policy: str = Field(
-        "best", max_length=32, description="best[:N], nearest, sight, uav:J or common."
-    )
+    policy: str = Field("best", max_length=32, description="best[:N], nearest, uav:J or common.")
     straighten: bool = Field(False, description="Cut each reaching plan's corners where free.")
 
     @model_validator(mode="after")
