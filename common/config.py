@@ -110,8 +110,9 @@ class AgentConfig(StrictModel):
     target_noise: float = Field(0.0, ge=0, description="TD3 target policy smoothing std (0 = off).")
     target_noise_clip: float = Field(0.5, ge=0, description="Clip of the target smoothing noise.")
     actor_delay: int = Field(1, ge=1, description="Critic updates per actor update (TD3: 2).")
-    bc_weight: float = Field(
-        0.0, ge=0, description="TD3+BC behaviour term weight in the actor loss (0 = plain DDPG)."
+    bc_weight: float = Field(0.0, ge=0, description="TD3+BC behaviour term weight (0: DDPG).")
+    target_max: float | None = Field(
+        None, description="Clip every critic target at this (no return exceeds env.c_goal)."
     )
     noise_std_length: float | None = Field(
         None, ge=0, description="Exploration noise of the step-length output; None = noise_std."
@@ -176,9 +177,7 @@ class CommonStageConfig(StrictModel):
     )  # fmt: skip
     iterations: int = Field(20_000, ge=1, description="N_inc: RRG iterations (one vertex each).")
     updates_per_iteration: int = Field(2, ge=0, description="Agent updates after each iteration.")
-    warmup_transitions: int = Field(
-        2_000, ge=0, description="Transitions collected before the first update."
-    )
+    warmup_transitions: int = Field(2_000, ge=0, description="Transitions before the 1st update.")
     zeta: float | None = Field(None, gt=0, description="ζ_RRG; None = Karaman–Frazzoli bound.")
     zeta_scale: float = Field(1.0, gt=0, description="Multiplies the Karaman–Frazzoli bound.")
     sample_margin: float = Field(
