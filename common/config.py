@@ -112,7 +112,7 @@ class AgentConfig(StrictModel):
     actor_delay: int = Field(1, ge=1, description="Critic updates per actor update (TD3: 2).")
     bc_weight: float = Field(0.0, ge=0, description="TD3+BC behaviour term weight (0: DDPG).")
     target_max: float | None = Field(
-        None, description="Clip every critic target at this (no return exceeds env.c_goal)."
+        None, description="Clip Q' in the critic target at this (no return exceeds c_goal)."
     )
     noise_std_length: float | None = Field(
         None, ge=0, description="Exploration noise of the step-length output; None = noise_std."

@@ -90,21 +90,25 @@ def test_critic_target_uses_per_transition_discount_and_terminal(rng) -> None:
 
 
 def test_critic_targets_are_clipped_at_target_max(rng) -> None:
-    """No return exceeds c_goal: with ``target_max`` a target above it is cut to it, one below
-    is left as it is."""
-    cfg = AgentConfig(hidden=[8], critic_lr=1e-9, actor_lr=1e-9, target_max=0.5)
-    agent = EnsembleDDPG(1, 2, 3, cfg)
+    """No return exceeds c_goal: with ``target_max`` the next state's value Q' is cut to it
+    before it is discounted (a target then stays below it), a lower one is left as it is."""
+    cfg = AgentConfig(hidden=[8], critic_lr=1e-9, actor_lr=1e-9)
     batch = random_batch(rng, 1, 64)
     d = batch.data
     with torch.no_grad():
-        nxt = agent.features(torch.as_tensor(d.next_obs))
-        q_next = agent.critic_targets[0](torch.cat([nxt, agent.actor_target(nxt)], -1))
-        obs = agent.features(torch.as_tensor(d.obs))
-        q = agent.critics[0](torch.cat([obs, torch.as_tensor(d.action)], -1)).squeeze(-1).numpy()
-    y = d.reward + (~d.terminal) * d.discount * q_next.squeeze(-1).numpy()
-    assert (y > 0.5).any() and (y < 0.5).any()
+        plain = EnsembleDDPG(1, 2, 3, cfg)
+        nxt = plain.features(torch.as_tensor(d.next_obs))
+        q_next = plain.critic_targets[0](torch.cat([nxt, plain.actor_target(nxt)], -1))
+        obs = plain.features(torch.as_tensor(d.obs))
+        q = plain.critics[0](torch.cat([obs, torch.as_tensor(d.action)], -1)).squeeze(-1).numpy()
+    q_next = q_next.squeeze(-1).numpy()
+    bound = float(np.median(q_next))  # half the next values above it, half below
+    agent = EnsembleDDPG(1, 2, 3, cfg.model_copy(update={"target_max": bound}))  # same weights
+    y = d.reward + (~d.terminal) * d.discount * np.minimum(q_next, bound)
     stats = agent.update(batch)
-    np.testing.assert_allclose(stats.td_error, np.minimum(y, 0.5) - q, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(stats.td_error, y - q, rtol=1e-5, atol=1e-6)
+    unclipped = d.reward + (~d.terminal) * d.discount * q_next - q
+    assert not np.allclose(stats.td_error, unclipped, atol=1e-4)
 
 
 def test_replicate_copies_the_common_agent(rng) -> None:

@@ -234,8 +234,8 @@ class EnsembleDDPG:
     @torch.no_grad()
     def _critic_target(self, batch: Batch, targets: np.ndarray | None) -> torch.Tensor:
         """``y = r + (1 − terminal)·γ_k·Q'(s', μ'(s'))``: the TD target of eq. 9 with the step's
-        own γ_k (eq. 15), the minimum of the target critics with TD3, at most ``target_max``;
-        ``targets`` replace it where they are finite."""
+        own γ_k (eq. 15), the minimum of the target critics with TD3, Q' at most
+        ``target_max``; ``targets`` replace it where they are finite."""
         cfg, d = self.config, batch.data
         rew, nxt = self._tensor(d.reward), self.features(self._tensor(d.next_obs))
         disc, term = self._tensor(d.discount), self._tensor(d.terminal)
@@ -248,9 +248,9 @@ class EnsembleDDPG:
         q_next = self.critic_targets[0](nxt_in).squeeze(-1)
         for c in self.critic_targets[1:]:
             q_next = torch.minimum(q_next, c(nxt_in).squeeze(-1))
+        if cfg.target_max is not None:  # no state is worth more than the largest return:
+            q_next = q_next.clamp(max=cfg.target_max)  # then going on is worth less than arriving
         y = rew + (~term).float() * disc * q_next
-        if cfg.target_max is not None:  # over-valued continuations must not outbid the goal
-            y = y.clamp(max=cfg.target_max)
         if targets is not None:
             fixed = self._tensor(targets)
             y = torch.where(torch.isfinite(fixed), fixed, y)
