@@ -24,6 +24,17 @@ def random_batch(rng, k: int, b: int, d: int = 2) -> Batch:
     return Batch(t, rng.uniform(0.2, 1, (k, b)).astype(np.float32), np.zeros((k, b), np.int64))
 
 
+def next_and_current_q(agent: EnsembleDDPG, batch: Batch) -> tuple[np.ndarray, np.ndarray]:
+    """Agent 0's target value Q'(s', μ'(s')) and its critic's Q(s, a) on ``batch``."""
+    d = batch.data
+    with torch.no_grad():
+        nxt = agent.features(torch.as_tensor(d.next_obs))  # the networks' view of s'
+        q_next = agent.critic_targets[0](torch.cat([nxt, agent.actor_target(nxt)], -1))
+        obs = agent.features(torch.as_tensor(d.obs))
+        q = agent.critics[0](torch.cat([obs, torch.as_tensor(d.action)], -1))
+    return q_next.squeeze(-1).numpy(), q.squeeze(-1).numpy()
+
+
 def take(batch: Batch, j: int) -> Batch:
     return batch.of_agents(np.array([j]))
 
@@ -75,15 +86,7 @@ def test_critic_target_uses_per_transition_discount_and_terminal(rng) -> None:
     agent = EnsembleDDPG(1, 2, 3, cfg)
     batch = random_batch(rng, 1, 32)
     d = batch.data
-    with torch.no_grad():
-        nxt = agent.features(torch.as_tensor(d.next_obs))  # the networks' view of s'
-        q_next = (
-            agent.critic_targets[0](torch.cat([nxt, agent.actor_target(nxt)], -1))
-            .squeeze(-1)
-            .numpy()
-        )
-        obs = agent.features(torch.as_tensor(d.obs))
-        q = agent.critics[0](torch.cat([obs, torch.as_tensor(d.action)], -1)).squeeze(-1).numpy()
+    q_next, q = next_and_current_q(agent, batch)
     expected_td = d.reward + (~d.terminal) * d.discount * q_next - q
     stats = agent.update(batch)
     np.testing.assert_allclose(stats.td_error, expected_td, rtol=1e-5, atol=1e-6)
@@ -95,13 +98,7 @@ def test_critic_targets_are_clipped_at_target_max(rng) -> None:
     cfg = AgentConfig(hidden=[8], critic_lr=1e-9, actor_lr=1e-9)
     batch = random_batch(rng, 1, 64)
     d = batch.data
-    with torch.no_grad():
-        plain = EnsembleDDPG(1, 2, 3, cfg)
-        nxt = plain.features(torch.as_tensor(d.next_obs))
-        q_next = plain.critic_targets[0](torch.cat([nxt, plain.actor_target(nxt)], -1))
-        obs = plain.features(torch.as_tensor(d.obs))
-        q = plain.critics[0](torch.cat([obs, torch.as_tensor(d.action)], -1)).squeeze(-1).numpy()
-    q_next = q_next.squeeze(-1).numpy()
+    q_next, q = next_and_current_q(EnsembleDDPG(1, 2, 3, cfg), batch)
     bound = float(np.median(q_next))  # half the next values above it, half below
     agent = EnsembleDDPG(1, 2, 3, cfg.model_copy(update={"target_max": bound}))  # same weights
     y = d.reward + (~d.terminal) * d.discount * np.minimum(q_next, bound)
